@@ -1,0 +1,1 @@
+"""Closed-loop simulation: quadrotor, depth camera, scenarios, lockstep episodes, batches."""
