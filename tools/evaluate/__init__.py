@@ -1,0 +1,1 @@
+"""Evaluation of the collision classifier (``python -m tools.evaluate``)."""

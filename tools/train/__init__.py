@@ -1,0 +1,1 @@
+"""Training of the collision classifier (``python -m tools.train``)."""
