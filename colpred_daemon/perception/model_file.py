@@ -128,13 +128,17 @@ def load_model(path: Path | str, expected_camera: CameraModel | None = None) -> 
 
 def export_onnx(net, camera: CameraModel, out: Path) -> None:
     """Write the depth -> mu encoder as ONNX with the camera's fixed input shape."""
+    import warnings
+
     import torch
 
     from .network import MuEncoder
 
     wrapper = MuEncoder(net.encoder).eval()
     dummy = torch.zeros(1, 1, camera.height, camera.width)
-    with torch.no_grad():
+    # The TorchScript exporter needs no onnxscript and gives a plain static-shape graph.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(
             wrapper,
             (dummy,),

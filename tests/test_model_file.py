@@ -1,0 +1,92 @@
+"""Model directory: save/load round trip, head export equality, one-line errors."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from colpred_daemon.geometry import CameraModel
+from colpred_daemon.perception.model_file import ModelError, load_model, save_model
+from colpred_daemon.perception.network import CollisionNet, NetworkConfig
+
+torch.set_num_threads(1)
+CAM = CameraModel(width=96, height=54)
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    torch.manual_seed(0)
+    net = CollisionNet(NetworkConfig(n_z=32, n_lift=16, hidden=(32, 32, 32))).eval()
+    with torch.no_grad():  # move BN stats away from defaults so the round trip checks them
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.1, 0.1)
+                m.running_var.uniform_(0.5, 1.5)
+    path = tmp_path_factory.mktemp("m") / "model"
+    save_model(net, path, CAM, drone_radius=0.25, safe_radius=0.05, training={"note": "test"})
+    return net, path
+
+
+def test_round_trip(saved):
+    net, path = saved
+    m = load_model(path, expected_camera=CAM)
+    assert m.camera == CAM and m.n_z == 32 and m.drone_radius == 0.25 and m.safe_radius == 0.05
+    assert m.arch["hidden"] == [32, 32, 32]
+    depth = torch.rand(1, 1, 54, 96, generator=torch.Generator().manual_seed(0))
+    a = np.random.default_rng(0).uniform(-1.3, 1.3, (200, 3))
+    with torch.no_grad():
+        mu, _ = net.encoder(depth)
+        ref = net.head(torch.tensor(a[None], dtype=torch.float32), mu)[0].numpy()
+        mu2, _ = m.network().encoder(depth)
+    assert torch.equal(mu, mu2)
+    # HeadWeights (the NMPC's view) equals the torch head to 1e-5
+    assert np.abs(m.head.logit(a, mu[0].numpy()) - ref).max() < 1e-5
+    assert (path / "weights.pt").stat().st_size < 20e6
+
+
+def test_missing_file(saved, tmp_path):
+    _, path = saved
+    for name in ("model.json", "weights.pt", "encoder.onnx"):
+        d = tmp_path / name
+        d.mkdir()
+        for f in ("model.json", "weights.pt", "encoder.onnx"):
+            if f != name:
+                (d / f).write_bytes((path / f).read_bytes())
+        with pytest.raises(ModelError, match=f"missing {name}") as e:
+            load_model(d)
+        assert "\n" not in str(e.value)
+
+
+def test_not_a_directory(tmp_path):
+    with pytest.raises(ModelError, match="not found"):
+        load_model(tmp_path / "nope")
+
+
+def test_camera_mismatch(saved):
+    _, path = saved
+    with pytest.raises(ModelError, match="another camera: width 96") as e:
+        load_model(path, expected_camera=CameraModel())
+    assert "\n" not in str(e.value)
+    with pytest.raises(ModelError, match="alpha_h"):
+        load_model(path, expected_camera=CameraModel(width=96, height=54, alpha_h=0.7))
+
+
+def test_corrupt_files(saved, tmp_path):
+    _, path = saved
+    d = tmp_path / "bad"
+    d.mkdir()
+    for f in ("model.json", "weights.pt", "encoder.onnx"):
+        (d / f).write_bytes((path / f).read_bytes())
+    (d / "weights.pt").write_bytes(b"garbage")
+    with pytest.raises(ModelError, match="cannot load weights"):
+        load_model(d)
+    (d / "model.json").write_text("{not json")
+    with pytest.raises(ModelError, match="unreadable JSON"):
+        load_model(d)
+    meta = json.loads((path / "model.json").read_text())
+    meta["arch"]["hidden"] = [64, 64, 64]  # does not match the stored tensors
+    (d / "model.json").write_text(json.dumps(meta))
+    (d / "weights.pt").write_bytes((path / "weights.pt").read_bytes())
+    with pytest.raises(ModelError, match="cannot load weights") as e:
+        load_model(d)
+    assert "\n" not in str(e.value)
