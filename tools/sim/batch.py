@@ -1,0 +1,177 @@
+"""Batches of seeded episodes on parallel workers, aggregated into rates with 95 % intervals.
+
+Episode ``i`` of a batch with base seed ``s`` uses seed ``s + i`` for its world *and* its sensor
+noise, so every controller of a batch flies the same worlds. Workers are ``spawn``ed processes
+(one thread each for numpy/torch/onnxruntime: the machine has 2 cores) that keep their solvers and
+renderer between episodes.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import multiprocessing as mp
+import os
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from .episode import EpisodeSpec
+from .outcome import COLLISION, FAILSAFE_STOP, OUTCOMES, SOLVER_FAILURE, SUCCESS, TIMEOUT, wilson_interval
+
+
+def episode_specs(base: EpisodeSpec, controllers: Iterable[str], episodes: int, seed: int) -> list[EpisodeSpec]:
+    specs = []
+    for i in range(episodes):
+        s = seed + i
+        for c in controllers:
+            specs.append(replace(base, controller=c, seed=s,
+                                 odometry=replace(base.odometry, seed=s),
+                                 camera=replace(base.camera, seed=s)))
+    return specs
+
+
+def _init_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def _run_one(args: tuple[EpisodeSpec, str | None]) -> dict[str, Any]:
+    spec, plots_dir = args
+    from .episode import run_episode
+
+    try:
+        res = run_episode(spec)
+    except (ValueError, OSError) as e:  # a bad world/model: reported per episode, batch goes on
+        return {"scenario": spec.scenario, "seed": spec.seed, "controller": spec.controller,
+                "speed": spec.speed, "outcome": "error", "detail": str(e).splitlines()[0]}
+    row = res.summary()
+    row["solve_times_ms"] = [round(t * 1e3, 4) for t in res.solve_times_s]
+    if plots_dir:
+        from .plots import episode_figures
+
+        stem = f"{spec.scenario}_{spec.controller}_s{spec.seed}"
+        row["figures"] = [str(p) for p in episode_figures(res, Path(plots_dir), stem)]
+    return row
+
+
+def run_batch(specs: list[EpisodeSpec], workers: int = 1, plots_dir: str | Path | None = None,
+              progress: bool = True) -> list[dict[str, Any]]:
+    """Run every spec; rows come back in spec order."""
+    from tqdm import tqdm
+
+    jobs = [(s, str(plots_dir) if plots_dir else None) for s in specs]
+    rows: list[dict[str, Any] | None] = [None] * len(jobs)
+    bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, dynamic_ncols=True)
+    if workers <= 1:
+        _init_worker()
+        for i, job in enumerate(jobs):
+            rows[i] = _run_one(job)
+            bar.set_postfix_str(_postfix(rows))
+            bar.update()
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker) as pool:
+            for i, row in pool.imap_unordered(_indexed, list(enumerate(jobs))):
+                rows[i] = row
+                bar.set_postfix_str(_postfix(rows))
+                bar.update()
+    bar.close()
+    return [r for r in rows if r is not None]
+
+
+def _indexed(item: tuple[int, tuple[EpisodeSpec, str | None]]) -> tuple[int, dict[str, Any]]:
+    i, job = item
+    return i, _run_one(job)
+
+
+def _postfix(rows: list) -> str:
+    done = [r for r in rows if r is not None]
+    ok = sum(r["outcome"] == SUCCESS for r in done)
+    return f"success {ok}/{len(done)}"
+
+
+# -- aggregation -----------------------------------------------------------------------------------
+def _mean(xs: list[float]) -> float | None:
+    xs = [x for x in xs if x is not None and math.isfinite(x)]
+    return float(np.mean(xs)) if xs else None
+
+
+def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One summary per (scenario, controller, speed)."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["controller"], r["speed"]), []).append(r)
+    out = []
+    for (scen, ctrl, speed), rs in groups.items():
+        n = len(rs)
+        g: dict[str, Any] = {"scenario": scen, "controller": ctrl, "speed": speed, "episodes": n,
+                             "seeds": [min(r["seed"] for r in rs), max(r["seed"] for r in rs)]}
+        for oc in (*OUTCOMES, "error"):
+            k = sum(r["outcome"] == oc for r in rs)
+            lo, hi = wilson_interval(k, n)
+            g[oc] = {"count": k, "rate": k / n if n else 0.0, "ci95": [lo, hi]}
+        ok = [r for r in rs if r["outcome"] == SUCCESS]
+        valid = [r for r in rs if r["outcome"] != "error"]
+        g["time_to_goal_s"] = {"mean": _mean([r["time_to_goal"] for r in ok]),
+                               "median": float(np.median([r["time_to_goal"] for r in ok])) if ok else None}
+        g["path_length_m"] = _mean([r["path_length"] for r in ok])
+        g["mean_speed_mps"] = _mean([r["mean_speed"] for r in ok])
+        gaps = [r["min_clearance"] for r in valid]
+        g["min_clearance_m"] = {"mean": _mean(gaps), "min": float(min(gaps)) if gaps else None}
+        st = np.concatenate([np.asarray(r.get("solve_times_ms", []), float) for r in valid]) if valid else np.zeros(0)
+        g["nmpc_step_ms"] = {"p50": float(np.percentile(st, 50)) if st.size else None,
+                             "p99": float(np.percentile(st, 99)) if st.size else None,
+                             "max": float(st.max()) if st.size else None, "steps": int(st.size)}
+        steps = sum(r["n_steps"] for r in valid)
+        viol = sum(r["violation_steps"] for r in valid)
+        g["horizon_violations"] = {"steps": viol, "fraction": viol / steps if steps else 0.0,
+                                   "max_score": _mean([]) if not valid else float(np.nanmax(
+                                       [r["max_score"] if r["max_score"] is not None else np.nan
+                                        for r in valid] + [-np.inf]))}
+        g["wall_s_per_episode"] = _mean([r.get("wall_s") for r in valid])
+        out.append(g)
+    return out
+
+
+def _fmt(x: Any, spec: str = ".2f") -> str:
+    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+
+
+def table(groups: list[dict[str, Any]]) -> str:
+    head = (f"{'scenario':<9} {'controller':<13} {'v':>4} {'n':>4} {'success [95% CI]':>22} "
+            f"{'collision':>10} {'timeout':>8} {'other':>6} {'t_goal':>7} {'path':>6} {'gap_min':>8} "
+            f"{'speed':>6} {'step p50/p99 ms':>16} {'viol%':>6}")
+    lines = [head, "-" * len(head)]
+    for g in groups:
+        s = g[SUCCESS]
+        other = g[SOLVER_FAILURE]["count"] + g[FAILSAFE_STOP]["count"] + g["error"]["count"]
+        st = g["nmpc_step_ms"]
+        lines.append(
+            f"{g['scenario']:<9} {g['controller']:<13} {g['speed']:>4.1f} {g['episodes']:>4d} "
+            f"{100 * s['rate']:>6.1f}% [{100 * s['ci95'][0]:>5.1f},{100 * s['ci95'][1]:>5.1f}] "
+            f"{100 * g[COLLISION]['rate']:>9.1f}% {100 * g[TIMEOUT]['rate']:>7.1f}% {other:>6d} "
+            f"{_fmt(g['time_to_goal_s']['mean'], '7.1f')} {_fmt(g['path_length_m'], '6.1f')} "
+            f"{_fmt(g['min_clearance_m']['min'], '8.3f')} {_fmt(g['mean_speed_mps'], '6.2f')} "
+            f"{_fmt(st['p50'], '.2f'):>7}/{_fmt(st['p99'], '.2f'):<8} "
+            f"{_fmt(100 * g['horizon_violations']['fraction'], '6.1f')}")
+    return "\n".join(lines)
+
+
+CSV_FIELDS = ("scenario", "seed", "controller", "speed", "outcome", "detail", "t_end", "time_to_goal",
+              "path_length", "min_clearance", "mean_speed", "n_steps", "nmpc_p50_ms", "nmpc_p99_ms",
+              "violation_steps", "violation_frac", "max_score", "frames", "wall_s")
+
+
+def write_csv(rows: list[dict[str, Any]], path: str | Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)

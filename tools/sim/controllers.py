@@ -1,0 +1,256 @@
+"""The controller side of a lockstep episode ("brains"), all around the same NeuralNMPC.
+
+* ``nmpc``: the daemon's perception-to-setpoint chain in process: depth frame -> the daemon's
+  preprocessing (:class:`DepthPreprocessor`, hole filling) -> the shipped model's encoder -> latent
+  paired with the *estimated* pose at capture time (:class:`PoseHistory`, as the daemon does) ->
+  ``NeuralNMPC.set_image``; odometry -> ``set_state``; 100 Hz ``step``. The daemon's stale-depth
+  rule (no usable image for ``stale_depth_s`` -> zero setpoint) is applied.
+* ``no-avoidance``: the same NMPC with ``set_avoidance(False)``. The avoidance flag multiplies both
+  the collision cost and the constraint (``colpred_daemon.control.ocp``), so with it off no head
+  term enters the problem and the image cannot change the command: the solver built for the
+  oracle is reused with avoidance off and a fixed code at the camera rate; no image is rendered
+  (the same commands as the daemon with ``avoidance off``, much faster, and no model needed).
+* ``oracle``: the same NMPC with :class:`ObstacleSetHead`: each control step it gets the
+  ``max_obstacles`` world obstacles nearest to the vehicle (exact geometry, privileged).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from colpred_daemon.geometry import CameraModel, CameraMount, Pose, quat_to_euler, quat_to_rot
+from colpred_daemon.runtime.pose_history import PoseHistory, PoseSample
+
+from .camera import SimFrame
+from .vehicle import OdometrySample
+
+
+@dataclass
+class HoldCommand:
+    """A zero-velocity command with a status (what the daemon sends while it waits)."""
+
+    status: str
+    ok: bool = False
+    forward: float = 0.0
+    right: float = 0.0
+    down: float = 0.0
+    yaw_rate: float = 0.0
+    scores: Any = None
+    solve_time_s: float | None = None
+    x_horizon: Any = None
+    u_horizon: Any = None
+
+
+_RENDERERS: dict[tuple, Any] = {}
+
+
+def shared_renderer(camera: CameraModel) -> Any:
+    """One warp renderer per camera per process (its device buffers are reused across episodes)."""
+    from tools.worlds.render import DepthRenderer
+
+    key = tuple(sorted(camera.to_dict().items()))
+    if key not in _RENDERERS:
+        _RENDERERS[key] = DepthRenderer(camera)
+    return _RENDERERS[key]
+
+
+@dataclass
+class NMPCBrain:
+    ctrl: Any  # NeuralNMPC
+    mount: CameraMount
+    mode: str = "nmpc"  # nmpc | no-avoidance | oracle
+    encoder: Any = None
+    preprocess: Any = None
+    oracle_obstacles: list | None = None
+    oracle_slots: int = 8
+    oracle_prims: Any = None  # scene primitives in the order of oracle_obstacles
+    stale_depth_s: float = 0.5
+    history: PoseHistory = field(default_factory=lambda: PoseHistory(maxlen=256, max_extrapolation=0.05))
+    last_image_t: float = -math.inf
+    images: int = 0
+    rejected_frames: int = 0
+
+    @property
+    def needs_images(self) -> bool:
+        return self.mode == "nmpc"
+
+    def renderer(self, camera: CameraModel) -> Any:
+        return shared_renderer(camera)
+
+    def reset(self, goal: np.ndarray, speed: float) -> None:
+        self.ctrl.set_goal(np.asarray(goal, dtype=float), float(speed))
+        self.ctrl.set_avoidance(self.mode != "no-avoidance")
+        self._next_fake_image = 0.0
+        if self.mode == "no-avoidance":  # any valid code: avoidance off multiplies the head by 0
+            from colpred_daemon.control.heads import obstacle_params
+
+            self._fixed_code = obstacle_params([], self.oracle_slots)
+
+    @property
+    def ctrl_n_z(self) -> int:
+        head = getattr(self.ctrl, "head", None)
+        return int(head.n_z) if head is not None else int(getattr(self.ctrl, "n_z"))
+
+    def on_odometry(self, s: OdometrySample) -> None:
+        self.history.add(PoseSample(s.t, s.p.copy(), s.q.copy(), s.v.copy()))
+
+    def on_frame(self, frame: SimFrame) -> None:
+        at = self.history.at(frame.stamp)
+        if at is None:  # no pose for the capture time: the daemon drops the frame
+            self.rejected_frames += 1
+            return
+        depth = frame.depth
+        if self.preprocess is not None:
+            # The device delivers metres with 0 = no data; the daemon preprocesses that.
+            depth_m = np.where(depth < 1.0, depth * self.preprocess.camera.d_max, 0.0).astype(np.float32)
+            depth = self.preprocess.process_array(depth_m)
+        z = self.encoder.encode(depth)
+        self.ctrl.set_image(z, self.mount.camera_pose(at.pose))
+        self.last_image_t = frame.stamp
+        self.images += 1
+
+    def step(self, t: float) -> Any:
+        latest = self.history.latest()
+        if latest is None:
+            return HoldCommand("no_pose_hold")
+        self.ctrl.set_state(latest.state_vector())
+        if self.mode == "oracle":
+            from colpred_daemon.control.heads import obstacle_params
+
+            obs = self.oracle_obstacles
+            if len(obs) > self.oracle_slots:  # nearest by exact distance (vectorized, one call)
+                from tools.worlds.clearance import primitive_distances
+
+                d = primitive_distances(self.oracle_prims, latest.p[None])[0]
+                obs = [obs[i] for i in np.argsort(d, kind="stable")[: self.oracle_slots]]
+            theta = obstacle_params(obs, self.oracle_slots)
+            self.ctrl.set_image(theta, self.mount.camera_pose(latest.pose))
+            self.last_image_t = t
+        elif self.mode == "no-avoidance" and t >= self._next_fake_image - 1e-9:
+            self._next_fake_image = t + 1.0 / 30.0
+            self.ctrl.set_image(self._fixed_code, self.mount.camera_pose(latest.pose))
+            self.last_image_t = t
+        if t - self.last_image_t > self.stale_depth_s and self.images > 0:
+            return HoldCommand("stale_depth_hold")
+        return self.ctrl.step()
+
+
+# -- world obstacles for the oracle head ---------------------------------------------------------
+def oracle_obstacles(scene: Any) -> list:
+    """Scene obstacles as :mod:`colpred_daemon.control.heads` obstacles (exact or enclosing).
+
+    Spheres, vertical cylinders and boxes rotated about z only are exact; any other orientation is
+    replaced by the smallest yaw-aligned box that encloses it (conservative).
+    """
+    from colpred_daemon.control.heads import BoxObstacle, CylinderObstacle, SphereObstacle
+    from tools.worlds.scene import Box, Cylinder, Sphere, Wall
+
+    out: list = []
+    for o in scene.obstacles:
+        if isinstance(o, Wall):
+            o = o.as_box()
+        if isinstance(o, Sphere):
+            out.append(SphereObstacle(tuple(o.center), float(o.radius)))
+        elif isinstance(o, Cylinder):
+            ax = o.axis_vector
+            if abs(abs(ax[2]) - 1.0) < 1e-9:
+                out.append(CylinderObstacle(tuple(o.center), float(o.radius), float(o.half_length)))
+            else:  # enclosing axis-aligned box of a tilted capped cylinder
+                ext = np.abs(ax) * o.half_length + o.radius * np.sqrt(np.clip(1 - ax * ax, 0, 1))
+                out.append(BoxObstacle(tuple(o.center), tuple(ext), 0.0))
+        elif isinstance(o, Box):
+            r = quat_to_rot(o.quat)
+            roll, pitch, yaw = quat_to_euler(o.quat)
+            if abs(roll) < 1e-9 and abs(pitch) < 1e-9:
+                out.append(BoxObstacle(tuple(o.center), tuple(o.half_extents), float(yaw)))
+            else:
+                ext = np.abs(r) @ o.half_extents  # world-axis-aligned enclosing half extents
+                out.append(BoxObstacle(tuple(o.center), tuple(ext), 0.0))
+        else:
+            raise ValueError(f"oracle: unsupported obstacle {type(o).__name__}")
+    return out
+
+
+# -- construction ------------------------------------------------------------------------------------
+ORACLE_SLOTS = 8
+
+
+def nmpc_config(spec: Any) -> Any:
+    """The NMPC config of an episode: the daemon's defaults (config/nmpc.yaml if present) at the
+    episode's speed (v_max raised to fit it)."""
+    from dataclasses import replace
+
+    from colpred_daemon.control.config import NMPCConfig
+
+    cfg = _default_nmpc_config(NMPCConfig)
+    v_max = max(cfg.v_max, spec.speed * 1.2)
+    return replace(cfg, speed=spec.speed, v_max=v_max)
+
+
+def _default_nmpc_config(cls: type) -> Any:
+    from pathlib import Path
+
+    from colpred_daemon.config import load_section, read_yaml
+
+    path = Path(__file__).resolve().parents[2] / "config" / "nmpc.yaml"
+    if path.is_file():
+        data = read_yaml(path)
+        data = data.get("nmpc", data)
+        return load_section(cls, data, file=path)
+    return cls()
+
+
+_MODELS: dict[str, Any] = {}
+
+
+def load_shipped_model(model_dir: str, camera: CameraModel) -> tuple[Any, Any]:
+    """(LoadedModel, Encoder), cached per process."""
+    from colpred_daemon.perception.encoder import Encoder
+    from colpred_daemon.perception.model_file import load_model
+
+    if model_dir not in _MODELS:
+        model = load_model(model_dir, expected_camera=camera)
+        _MODELS[model_dir] = (model, Encoder.from_model(model, device="cpu", threads=1))
+    return _MODELS[model_dir]
+
+
+_CONTROLLERS: dict[tuple, Any] = {}
+
+
+def make_brain(spec: Any, scene: Any) -> NMPCBrain:
+    """The brain for ``spec.controller`` (NMPC solvers cached per process: a new episode only
+    resets them, which is what a daemon restart would cost in generated code anyway)."""
+    from colpred_daemon.control.controller import NeuralNMPC
+    from colpred_daemon.control.heads import ObstacleSetHead
+    from colpred_daemon.perception.filling import DepthPreprocessor
+
+    cfg = nmpc_config(spec)
+    if spec.controller in ("oracle", "no-avoidance"):
+        # Radius: drone + camera offset (the constraint is on the camera position) + 5 cm.
+        radius = spec.drone_radius + float(np.linalg.norm(spec.mount.position)) + 0.05
+        key = ("oracle", cfg, radius)
+        if key not in _CONTROLLERS:
+            _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, ObstacleSetHead(ORACLE_SLOTS, radius), spec.mount)
+        ctrl = _CONTROLLERS[key]
+        _reset(ctrl)
+        return NMPCBrain(ctrl, spec.mount, spec.controller, oracle_obstacles=oracle_obstacles(scene),
+                         oracle_prims=scene.primitives(), oracle_slots=ORACLE_SLOTS,
+                         stale_depth_s=spec.stale_depth_s)
+    model, encoder = load_shipped_model(spec.model_dir, spec.camera_model)
+    key = ("network", cfg, str(model.path))
+    if key not in _CONTROLLERS:
+        _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, model, spec.mount)
+    ctrl = _CONTROLLERS[key]
+    _reset(ctrl)
+    pre = DepthPreprocessor(spec.camera_model)  # the daemon preprocesses every frame, clean or not
+    return NMPCBrain(ctrl, spec.mount, spec.controller, encoder=encoder, preprocess=pre,
+                     stale_depth_s=spec.stale_depth_s)
+
+
+def _reset(ctrl: Any) -> None:
+    reset = getattr(ctrl, "reset", None)
+    if callable(reset):
+        reset()
