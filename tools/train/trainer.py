@@ -262,9 +262,9 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
             opt.step()
             step += 1
             n_batches += 1
-            run_loss += float(loss)
-            run_bce += float(bce)
-            run_kl += float(kl)
+            run_loss += float(loss.detach())
+            run_bce += float(bce.detach())
+            run_kl += float(kl.detach())
             history["step_loss"].append([step, float(loss)])
             bar.set_postfix(loss=f"{run_loss / n_batches:.4f}", kl=f"{run_kl / n_batches:.1f}", lr=f"{opt.param_groups[0]['lr']:.2g}")
             if budget_s and time.time() - t_start > budget_s:
