@@ -1,0 +1,204 @@
+"""The mission YAML: everything one daemon run needs, validated before anything starts.
+
+Sections (all optional, defaults below and in ``config/mission.yaml``)::
+
+    connection: url, connect_timeout_s, telemetry_hz
+    source:     camera (realsense | replay | mock), pose (mavlink | t265 | replay), sizes, paths
+    camera:     the model camera and the body->camera mount (CameraConfig, config/camera.yaml)
+    model:      path of the model directory, encoder device
+    nmpc:       NMPCConfig (colpred_daemon.control.config)
+    goal:       position relative to the pose at start (x forward / y left / z up at the start
+                heading, as in the paper's experiment), or in world coordinates; speed
+    limits:     clamps on every setpoint sent
+    failsafe:   freshness limits and reaction parameters
+    vehicle:    arm policy, auto start
+    recording:  where every flight is written
+    control:    local control socket
+
+Relative paths are resolved against the working directory (systemd: WorkingDirectory=).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from .camera import CameraConfig
+from .loader import ConfigError, load_section, read_yaml
+
+try:  # owned by the NMPC engineer; the mission loader must not break without it
+    from ..control.config import NMPCConfig
+except ImportError:  # pragma: no cover - only while the control package is incomplete
+    NMPCConfig = None  # type: ignore[assignment,misc]
+
+URL_SCHEMES = ("udp://", "udpin://", "udpout://", "tcp://", "tcpin://", "tcpout://", "serial://")
+
+
+@dataclass(frozen=True)
+class ConnectionConfig:
+    url: str = "udpin://0.0.0.0:14540"
+    connect_timeout_s: float = 30.0
+    telemetry_hz: float = 50.0
+
+    def validate(self) -> None:
+        if not self.url.startswith(URL_SCHEMES):
+            raise ValueError(f"url must start with one of {', '.join(URL_SCHEMES)}, got {self.url!r}")
+        if not self.connect_timeout_s > 0:
+            raise ValueError("connect_timeout_s must be > 0")
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    camera: Literal["realsense", "replay", "mock"] = "realsense"
+    pose: Literal["mavlink", "t265", "replay"] = "mavlink"
+    width: int = 480
+    height: int = 270
+    fps: int = 30
+    serial: str = ""
+    replay_path: str = ""
+    replay_speed: float = 1.0
+    mock_seed: int = 0
+
+    def validate(self) -> None:
+        if (self.camera == "replay" or self.pose == "replay") and not self.replay_path:
+            raise ValueError("replay sources need replay_path")
+        if self.width <= 0 or self.height <= 0 or self.fps <= 0:
+            raise ValueError("width, height and fps must be > 0")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    path: str = "models/default"
+    device: str = "auto"
+
+
+@dataclass(frozen=True)
+class GoalConfig:
+    position: tuple[float, float, float] = (15.0, 0.0, 0.0)
+    frame: Literal["start", "world"] = "start"
+    speed: float = 1.5
+    tolerance_m: float = 0.5
+
+    def validate(self) -> None:
+        if not self.speed > 0:
+            raise ValueError(f"speed must be > 0 m/s, got {self.speed}")
+        if not self.tolerance_m > 0:
+            raise ValueError("tolerance_m must be > 0")
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """|setpoint| clamps (m/s, rad/s); forward may be limited separately backwards."""
+
+    forward_max: float = 3.0
+    backward_max: float = 0.5
+    lateral_max: float = 1.0
+    vertical_max: float = 1.0
+    yaw_rate_max: float = 1.0
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{f.name} must be >= 0, got {v}")
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    depth_max_age_s: float = 0.2  # ~6 frames at 30 fps
+    pose_max_age_s: float = 0.1  # ~5 samples at 50 Hz
+    latent_max_age_s: float = 0.25  # capture -> now, includes fill + encode
+    solver_failures_to_hold: int = 10  # K consecutive failed steps -> Hold, leave offboard
+    link_timeout_s: float = 0.5  # no telemetry this long while engaged = link lost (disengage)
+    stream_before_offboard_s: float = 1.0  # PX4 needs a setpoint stream before OFFBOARD
+    shutdown_timeout_s: float = 1.5  # SIGTERM -> exit budget for zero + leave offboard
+
+    def validate(self) -> None:
+        for name in ("depth_max_age_s", "pose_max_age_s", "latent_max_age_s", "link_timeout_s",
+                     "stream_before_offboard_s", "shutdown_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+        if self.solver_failures_to_hold < 1:
+            raise ValueError("solver_failures_to_hold must be >= 1")
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    # The daemon arms the vehicle only if this is explicitly true (and only on start).
+    allow_arm: bool = False
+    # Engage offboard by itself once inputs are fresh (otherwise wait for `ctl start`).
+    auto_start: bool = False
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    enabled: bool = True
+    # strftime pattern; a dry-run writes next to its input unless --out is given.
+    path: str = "data/flights/flight-%Y%m%d-%H%M%S.mcap"
+    record_depth: bool = True
+
+
+@dataclass(frozen=True)
+class ControlSocketConfig:
+    socket_path: str = "/run/colpred/control.sock"
+    enabled: bool = True
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    connection: ConnectionConfig = field(default_factory=ConnectionConfig)
+    source: SourceConfig = field(default_factory=SourceConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    goal: GoalConfig = field(default_factory=GoalConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    recording: RecordingConfig = field(default_factory=RecordingConfig)
+    control: ControlSocketConfig = field(default_factory=ControlSocketConfig)
+    nmpc: Any = None  # NMPCConfig, loaded separately (see load_mission)
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+
+    @property
+    def rate_hz(self) -> float:
+        return float(getattr(self.nmpc, "rate_hz", 100.0))
+
+
+def load_mission(path: str | Path, overrides: dict[str, Any] | None = None) -> MissionConfig:
+    """Read and validate a mission file; ConfigError("file: key: problem") on the first issue."""
+    data = read_yaml(path)
+    if overrides:
+        data = _merge(data, overrides)
+    return mission_from_mapping(data, path)
+
+
+def mission_from_mapping(data: dict[str, Any], file: Any = "<mission>") -> MissionConfig:
+    data = dict(data)
+    nmpc_raw = data.pop("nmpc", None) or {}
+    if not isinstance(nmpc_raw, dict):
+        raise ConfigError(file, "nmpc", f"expected a mapping, got {nmpc_raw!r}")
+    cfg = load_section(MissionConfig, data, file=file)
+    if NMPCConfig is not None:
+        nmpc = load_section(NMPCConfig, nmpc_raw, file=file, prefix="nmpc")
+    else:
+        nmpc = dict(nmpc_raw)
+    cfg = dataclasses.replace(cfg, nmpc=nmpc)
+    speed_cap = getattr(nmpc, "v_max", None)
+    if speed_cap is not None and cfg.goal.speed > speed_cap:
+        raise ConfigError(file, "goal.speed", f"{cfg.goal.speed} exceeds nmpc.v_max = {speed_cap}")
+    if cfg.goal.speed > cfg.limits.forward_max:
+        raise ConfigError(file, "goal.speed",
+                          f"{cfg.goal.speed} exceeds limits.forward_max = {cfg.limits.forward_max}")
+    return cfg
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out

@@ -1,0 +1,116 @@
+"""Depth preprocessing: device frame (metres, holes = 0) -> model camera image (normalized, [0, 1]).
+
+Steps, all OpenCV on float32 (about 1-2 ms per 480x270 frame on one core):
+
+1. **Check** the frame: 2-D, finite, non-negative, shape equal to its intrinsics. Bad frames raise
+   ValueError; the daemon counts and skips them (a NaN never reaches the encoder).
+2. **Resample** to the model camera if the device intrinsics differ. Both cameras share the optical
+   centre and axes, so the z-depth of a ray is the same in both; only pixel coordinates move. A
+   precomputed nearest-neighbour ``cv2.remap`` (no blending across depth edges); model pixels
+   outside the device image become holes.
+3. **Fill holes** the IP-Basic way (Ku et al., "In Defense of Classical Image Processing", 2018),
+   which the paper uses: invert depth (near = large) so that dilation spreads the *nearer* surface
+   into holes (conservative for collision avoidance), diamond dilation, closing, fill of small
+   holes with a 7x7 dilation, fill of large holes with a 31x31 dilation, 5x5 median to remove
+   outliers, then invert back. Pixels still empty have no return within range.
+4. **Clip and normalize**: depth / d_max clipped to [0, 1]; no return (and anything beyond d_max)
+   is 1. Depths under ``min_depth_m`` (the stereo minimum range) count as holes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..geometry import CameraModel
+from ..sources.base import DepthFrame, Intrinsics
+
+_DIAMOND_5 = np.array(
+    [[0, 0, 1, 0, 0], [0, 1, 1, 1, 0], [1, 1, 1, 1, 1], [0, 1, 1, 1, 0], [0, 0, 1, 0, 0]],
+    np.uint8)
+_FULL_5 = np.ones((5, 5), np.uint8)
+_FULL_7 = np.ones((7, 7), np.uint8)
+_FULL_31 = np.ones((31, 31), np.uint8)
+
+
+def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
+    """Validate a device depth image; returns it as contiguous float32 or raises ValueError."""
+    d = np.asarray(depth)
+    if d.ndim != 2:
+        raise ValueError(f"depth frame must be 2-D, got shape {d.shape}")
+    if intr is not None and d.shape != (intr.height, intr.width):
+        raise ValueError(f"depth frame shape {d.shape} does not match its intrinsics "
+                         f"{intr.height}x{intr.width}")
+    d = np.ascontiguousarray(d, dtype=np.float32)
+    if not np.isfinite(d).all():
+        raise ValueError("depth frame contains NaN or infinite values")
+    if (d < 0).any():
+        raise ValueError("depth frame contains negative depths")
+    return d
+
+
+def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1) -> np.ndarray:
+    """IP-Basic-style hole filling of a metric depth image (0 = hole). Returns metres, 0 = empty."""
+    valid = (depth_m > min_depth_m) & (depth_m <= max_depth_m)
+    # Inverted depth: 0 marks a hole, larger = nearer; offset so valid pixels are >= 0.1.
+    big = max_depth_m + 0.1
+    inv = np.where(valid, big - depth_m, 0.0).astype(np.float32)
+    inv = cv2.dilate(inv, _DIAMOND_5)
+    inv = cv2.morphologyEx(inv, cv2.MORPH_CLOSE, _FULL_5)
+    empty = inv < 0.05
+    dil = cv2.dilate(inv, _FULL_7)
+    inv[empty] = dil[empty]
+    empty = inv < 0.05
+    if empty.any():
+        dil = cv2.dilate(inv, _FULL_31)
+        inv[empty] = dil[empty]
+    inv = cv2.medianBlur(inv, 5)
+    return np.where(inv >= 0.05, big - inv, 0.0).astype(np.float32)
+
+
+def resample_map(src: Intrinsics, dst: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    """Maps for cv2.remap: for each model pixel, the device pixel seen along the same ray."""
+    u = (np.arange(dst.width) + 0.5 - dst.cx) / dst.fx  # x/z of each model column
+    v = (np.arange(dst.height) + 0.5 - dst.cy) / dst.fy
+    map_x = (u * src.fx + src.cx - 0.5).astype(np.float32)
+    map_y = (v * src.fy + src.cy - 0.5).astype(np.float32)
+    mx, my = np.meshgrid(map_x, map_y)
+    return mx, my
+
+
+@dataclass
+class DepthPreprocessor:
+    """Device frames -> normalized model-camera images (see the module docstring)."""
+
+    camera: CameraModel
+    min_depth_m: float = 0.1
+    fill: bool = True
+
+    def __post_init__(self) -> None:
+        self._model_intr = Intrinsics.from_camera(self.camera)
+        self._maps: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
+
+    def resample(self, depth: np.ndarray, intr: Intrinsics) -> np.ndarray:
+        if intr.matches(self._model_intr):
+            return depth
+        maps = self._maps.get(intr)
+        if maps is None:
+            maps = self._maps[intr] = resample_map(intr, self.camera)
+        return cv2.remap(depth, maps[0], maps[1], cv2.INTER_NEAREST,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+
+    def process_array(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
+        intr = intr or self._model_intr
+        d = self.resample(check_depth(depth_m, intr), intr)
+        if self.fill:
+            d = fill_holes(d, self.camera.d_max, self.min_depth_m)
+        else:
+            d = np.where(d > self.min_depth_m, d, 0.0).astype(np.float32)
+        out = d * np.float32(1.0 / self.camera.d_max)
+        out[d <= 0.0] = 1.0  # no return within range
+        np.clip(out, 0.0, 1.0, out=out)
+        return out
+
+    def process(self, frame: DepthFrame) -> np.ndarray:
+        return self.process_array(frame.depth_m, frame.intrinsics)

@@ -1,0 +1,157 @@
+"""Time bases for the daemon: every task reads time and sleeps through an injected :class:`Clock`.
+
+* :class:`WallClock` - the drone: ``time.monotonic`` plus the asyncio loop; blocking work (hole
+  filling, encoding, NMPC steps) runs in a thread pool so the event loop stays responsive.
+* :class:`SimClock` - lockstep simulation and ``--dry-run --fast``: time only moves when the
+  simulator calls :meth:`SimClock.advance_to`; sleepers wake in deadline order (ties in the order
+  they went to sleep), and blocking work runs inline, i.e. it takes zero simulated time. That makes
+  a simulated run deterministic given its inputs.
+
+``run_blocking`` is part of the clock because *where* compute happens is part of the time model:
+on wall time it must leave the loop, on simulated time it must not let the loop run ahead.
+"""
+from __future__ import annotations
+
+import asyncio
+import heapq
+import itertools
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, Callable, Protocol, TypeVar, runtime_checkable
+
+T = TypeVar("T")
+
+
+@runtime_checkable
+class Clock(Protocol):
+    def now(self) -> float:
+        """Seconds on a monotonic time base."""
+
+    async def sleep_until(self, t: float) -> None:
+        """Return once ``now() >= t`` (immediately, after one loop turn, if already past)."""
+
+    async def sleep(self, dt: float) -> None: ...
+
+    async def run_blocking(self, fn: Callable[..., T], *args: Any) -> T:
+        """Run CPU-bound ``fn(*args)`` without stalling the time base's other tasks."""
+
+
+class WallClock:
+    """Monotonic wall time. ``workers`` threads carry the blocking work (encoder, NMPC, recorder)."""
+
+    def __init__(self, workers: int = 3, spin_s: float = 0.0) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="colpred-work")
+        # A short final busy-wait sharpens wake-ups (selector timeouts are ~0.1-1 ms late). Off
+        # by default; 2-core companion computers pay for it in CPU.
+        self._spin_s = spin_s
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    async def sleep_until(self, t: float) -> None:
+        dt = t - time.monotonic()
+        if dt > self._spin_s:
+            await asyncio.sleep(dt - self._spin_s)
+        else:
+            await asyncio.sleep(0)
+        while time.monotonic() < t:  # only reached within spin_s of t (or if the loop woke early)
+            await asyncio.sleep(0)
+
+    async def sleep(self, dt: float) -> None:
+        await self.sleep_until(time.monotonic() + max(0.0, dt))
+
+    async def run_blocking(self, fn: Callable[..., T], *args: Any) -> T:
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._pool, fn, *args)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class SimClock:
+    """Simulated time, advanced explicitly; see the module docstring.
+
+    Typical lockstep driver (the simulator)::
+
+        clock = SimClock()
+        ...start the daemon task...
+        while running:
+            world.step(dt); camera.publish(...)      # simulator side
+            await clock.advance_to(clock.now() + dt) # daemon tasks due by then run, in order
+    """
+
+    def __init__(self, start: float = 0.0, settle_turns: int = 64) -> None:
+        self._t = float(start)
+        self._heap: list[tuple[float, int, asyncio.Future[None]]] = []
+        self._order = itertools.count()
+        self._settle_turns = settle_turns
+
+    def now(self) -> float:
+        return self._t
+
+    async def sleep_until(self, t: float) -> None:
+        if t <= self._t:
+            await asyncio.sleep(0)
+            return
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        heapq.heappush(self._heap, (float(t), next(self._order), fut))
+        await fut
+
+    async def sleep(self, dt: float) -> None:
+        await self.sleep_until(self._t + max(0.0, dt))
+
+    async def run_blocking(self, fn: Callable[..., T], *args: Any) -> T:
+        await asyncio.sleep(0)  # still a scheduling point, like the executor hop on wall time
+        return fn(*args)
+
+    def next_deadline(self) -> float | None:
+        self._drop_cancelled()
+        return self._heap[0][0] if self._heap else None
+
+    def _drop_cancelled(self) -> None:
+        while self._heap and self._heap[0][2].done():
+            heapq.heappop(self._heap)
+
+    async def settle(self) -> None:
+        """Let every task that can run without time passing run (bounded number of loop turns)."""
+        loop = asyncio.get_running_loop()
+        for _ in range(self._settle_turns):
+            await asyncio.sleep(0)
+            ready = getattr(loop, "_ready", None)  # CPython detail; fall back to the full budget
+            if ready is not None and len(ready) == 0:
+                return
+
+    async def advance_to(self, t: float) -> None:
+        """Move time to ``t``, waking each sleeper at its own deadline and letting it run."""
+        await self.settle()
+        while True:
+            self._drop_cancelled()
+            if not self._heap or self._heap[0][0] > t:
+                break
+            deadline, _, fut = heapq.heappop(self._heap)
+            self._t = max(self._t, deadline)
+            fut.set_result(None)
+            # Wake everything due at exactly this instant before letting them run.
+            while self._heap and self._heap[0][0] <= self._t:
+                _, _, f = heapq.heappop(self._heap)
+                if not f.done():
+                    f.set_result(None)
+            await self.settle()
+        self._t = max(self._t, float(t))
+
+    async def advance(self, dt: float) -> None:
+        await self.advance_to(self._t + dt)
+
+    async def run_free(self, stop: asyncio.Event | None = None, idle_step: float = 0.01) -> None:
+        """Run as fast as possible: jump to the next deadline whenever everything is idle.
+
+        ``--dry-run --fast`` uses this. If nothing sleeps on the clock, time moves by ``idle_step``
+        so sources polling real resources still make progress.
+        """
+        while stop is None or not stop.is_set():
+            await self.settle()
+            nxt = self.next_deadline()
+            await self.advance_to(nxt if nxt is not None else self._t + idle_step)
+
+    def close(self) -> None:
+        pass

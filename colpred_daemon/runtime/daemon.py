@@ -1,0 +1,555 @@
+"""The daemon: one asyncio program, tasks coupled only through latest-value slots.
+
+Composition (every part injectable; see docs/architecture.md "Daemon composition")::
+
+    Daemon(mission, DaemonParts(clock, depth_source, link, encoder, controller_factory,
+                                preprocessor, pose_source=None, recorder=None, notifier=None))
+
+Tasks (one ``asyncio.TaskGroup``; any task failing cancels the others, then shutdown runs):
+
+* ``capture``    depth source -> ``depth`` slot (+ recorder)
+* ``pose``       pose source, or the link's telemetry -> pose history + ``pose`` slot
+* ``perception`` newest depth frame -> hole filling + encoder, off the loop -> ``latent`` slot
+                 (stamp = the frame's capture time)
+* ``control``    100 Hz on the clock: pair the newest latent with the pose interpolated at its
+                 capture time, gate on freshness, NMPC step off the loop, check + clamp ->
+                 ``setpoint`` slot; pets the systemd watchdog
+* ``offboard``   sends each new setpoint while engaged (zero while engaging), nothing otherwise
+* ``supervisor`` 20 Hz: flight mode / link watch, auto start, status
+* ``socket``     local control (optional)
+
+Offboard state machine: IDLE -start-> ENGAGING (stream zeros, arm only if allowed, request
+OFFBOARD) -> ENGAGED; pilot leaves offboard / link lost -> DISENGAGED; K solver failures ->
+FAILSAFE (Hold requested); DISENGAGED/FAILSAFE/IDLE re-engage only on a start command.
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from ..config.mission import MissionConfig
+from ..geometry import CameraMount, Pose, quat_to_euler
+from ..perception.filling import DepthPreprocessor
+from ..sources.base import DepthFrame, DepthSource, PoseSource
+from ..vehicle.base import ZERO, LinkError, VehicleLink, VelocitySetpoint
+from . import control_socket
+from .clock import Clock
+from .failsafe import SolverGate, Verdict, stale_reason
+from .notify import Notifier
+from .pose_history import PoseHistory, PoseSample
+from .slots import Slot
+from .stats import RunStats
+
+log = logging.getLogger("colpred.daemon")
+
+IDLE, ENGAGING, ENGAGED, DISENGAGED, FAILSAFE, STOPPED = (
+    "idle", "engaging", "engaged", "disengaged", "failsafe", "stopped")
+
+
+class EncoderLike(Protocol):
+    def encode(self, depth: np.ndarray) -> np.ndarray: ...
+
+
+class ControllerLike(Protocol):
+    def set_image(self, z: np.ndarray, camera_pose: Pose) -> None: ...
+
+    def set_state(self, x: np.ndarray) -> None: ...
+
+    def set_goal(self, p_goal: np.ndarray, speed: float) -> None: ...
+
+    def set_avoidance(self, on: bool) -> None: ...
+
+    def step(self) -> Any: ...
+
+
+@dataclass
+class DaemonParts:
+    """What a daemon is made of. Production: WallClock, RealSense/replay source, MavsdkLink;
+    lockstep simulation: SimClock, a simulated camera, an in-process link."""
+
+    clock: Clock
+    depth_source: DepthSource
+    link: VehicleLink
+    encoder: EncoderLike
+    controller_factory: Callable[[], ControllerLike]
+    preprocessor: DepthPreprocessor
+    pose_source: PoseSource | None = None  # None: poses come from the link's telemetry
+    recorder: Any = None  # colpred_daemon.recording.Recorder or None
+    notifier: Notifier | None = None
+    exit_when_source_ends: bool = False  # dry-run: the replay ending ends the run
+
+
+@dataclass(frozen=True)
+class Latent:
+    z: np.ndarray
+    frame_seq: int
+    fill_ms: float
+    encode_ms: float
+
+
+@dataclass(frozen=True)
+class SetpointOut:
+    setpoint: VelocitySetpoint
+    motion: bool
+    reason: str
+
+
+class _StopRequested(Exception):
+    pass
+
+
+class Daemon:
+    def __init__(self, mission: MissionConfig, parts: DaemonParts,
+                 mount: CameraMount | None = None) -> None:
+        self.cfg = mission
+        self.parts = parts
+        self.clock = parts.clock
+        self.link = parts.link
+        self.mount = mount or mission.camera.mount()
+        self.period = 1.0 / mission.rate_hz
+        self.depth_slot: Slot[DepthFrame] = Slot("depth")
+        self.latent_slot: Slot[Latent] = Slot("latent")
+        self.pose_slot: Slot[PoseSample] = Slot("pose")
+        self.setpoint_slot: Slot[SetpointOut] = Slot("setpoint")
+        self.history = PoseHistory()
+        self.gate = SolverGate(mission.failsafe, mission.limits)
+        self.stats = RunStats(nominal_period=self.period)
+        self.state = IDLE
+        self.controller: ControllerLike | None = None
+        self.goal_rel = np.array(mission.goal.position, float)
+        self.goal_world: np.ndarray | None = None
+        self.start_pose: PoseSample | None = None
+        self.goal_reached = False
+        self.avoidance = True
+        self._image_stamp: float | None = None  # capture time of the image the NMPC holds
+        self._latent_seq_used = 0
+        self._pending_latency: float | None = None
+        self._engaged_at = -math.inf
+        self._auto_started = False
+        self._stop = asyncio.Event()
+        self._engage_task: asyncio.Task | None = None
+        self._exit_reason = ""
+        self.ready = False
+
+    # -- events / logging -----------------------------------------------------------------------
+    def event(self, kind: str, detail: str = "", level: int = logging.WARNING) -> None:
+        t = self.clock.now()
+        self.stats.events.append({"t": t, "kind": kind, "detail": detail})
+        if len(self.stats.events) > 10_000:
+            del self.stats.events[:1000]
+        log.log(level, "event=%s state=%s %s", kind, self.state, detail)
+        if self.parts.recorder is not None:
+            self.parts.recorder.event(t, kind, detail)
+
+    def _set_state(self, new: str, why: str) -> None:
+        if new != self.state:
+            old, self.state = self.state, new
+            self.event("state", f"{old}->{new} ({why})", logging.INFO)
+
+    # -- public API (control socket, simulator, tests) ------------------------------------------
+    def request_shutdown(self, why: str = "signal") -> None:
+        self._exit_reason = why
+        self._stop.set()
+
+    def request_start(self) -> str:
+        if self.state in (ENGAGED, ENGAGING):
+            return f"already {self.state}"
+        self._engage_task = asyncio.get_running_loop().create_task(self._engage("command"))
+        return "engaging"
+
+    async def request_stop(self) -> str:
+        if self.state not in (ENGAGED, ENGAGING):
+            return f"not engaged ({self.state})"
+        await self._leave(IDLE, "stop command")
+        return "stopped"
+
+    def set_goal_relative(self, xyz: Any) -> None:
+        self.goal_rel = np.array(xyz, float)
+        self.goal_reached = False
+        if self.start_pose is not None:
+            self._apply_goal()
+
+    def set_avoidance(self, on: bool) -> None:
+        self.avoidance = bool(on)
+        if self.controller is not None:
+            self.controller.set_avoidance(self.avoidance)
+        self.event("avoidance", "on" if on else "off", logging.INFO)
+
+    def status(self) -> dict[str, Any]:
+        now = self.clock.now()
+
+        def age(slot: Slot) -> float | None:
+            it = slot.latest()
+            return None if it is None else round(now - it.stamp, 4)
+
+        vs = self.link.status()
+        s = self.stats
+        return {
+            "state": self.state, "ready": self.ready,
+            "vehicle": {"connected": vs.connected, "armed": vs.armed, "mode": vs.flight_mode,
+                        "sends_to_vehicle": self.link.sends_to_vehicle},
+            "age_s": {"pose": age(self.pose_slot), "depth": age(self.depth_slot),
+                      "latent": age(self.latent_slot)},
+            "goal_world": None if self.goal_world is None else self.goal_world.tolist(),
+            "goal_relative": self.goal_rel.tolist(), "goal_reached": self.goal_reached,
+            "avoidance": self.avoidance, "ticks": s.ticks, "frames": s.frames,
+            "frames_rejected": s.frames_rejected, "solver_failures": self.gate.total_failures,
+            "events": s.events[-5:],
+        }
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    async def run(self) -> int:
+        """Build the controller (READY), connect, run all tasks until shutdown. Returns 0 on a
+        requested shutdown; raises on a task failure (after the safe shutdown)."""
+        try:
+            sys.setswitchinterval(0.0005)  # the control loop must get the GIL back quickly
+        except (AttributeError, ValueError):
+            pass
+        t0 = time.perf_counter()
+        self.controller = await self.clock.run_blocking(self.parts.controller_factory)
+        self.controller.set_avoidance(self.avoidance)
+        self.event("controller_built", f"{time.perf_counter() - t0:.2f} s wall", logging.INFO)
+        self.ready = True
+        if self.parts.notifier is not None:
+            self.parts.notifier.ready("controller built; connecting")
+        await self.link.connect(self.clock)
+        self.event("link_connected", "sends_to_vehicle=%s" % self.link.sends_to_vehicle,
+                   logging.INFO)
+        failure: BaseException | None = None
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._capture_task(), name="capture")
+                if self.parts.pose_source is not None:
+                    tg.create_task(self._pose_task(), name="pose")
+                tg.create_task(self.link.run(self.clock, self._on_pose), name="link")
+                tg.create_task(self._perception_task(), name="perception")
+                tg.create_task(self._control_task(), name="control")
+                tg.create_task(self._offboard_task(), name="offboard")
+                tg.create_task(self._supervisor_task(), name="supervisor")
+                if self.cfg.control.enabled and self.cfg.control.socket_path:
+                    tg.create_task(control_socket.serve(self.cfg.control.socket_path,
+                                                        self._handle_command), name="socket")
+                tg.create_task(self._wait_stop(), name="stop")
+        except* _StopRequested:
+            pass
+        except* BaseException as eg:  # a task crashed: still leave the vehicle safe
+            failure = eg
+        finally:
+            await self._shutdown()
+        if failure is not None:
+            raise failure
+        return 0
+
+    async def _wait_stop(self) -> None:
+        await self._stop.wait()
+        raise _StopRequested()
+
+    async def _shutdown(self) -> None:
+        """Zero setpoints, leave offboard (if engaged), close the recorder; bounded in time."""
+        if self.parts.notifier is not None:
+            self.parts.notifier.stopping()
+        was = self.state
+        self.state = STOPPED
+        if self._engage_task is not None and not self._engage_task.done():
+            self._engage_task.cancel()
+        budget = self.cfg.failsafe.shutdown_timeout_s
+        try:
+            async with asyncio.timeout(budget):
+                if was in (ENGAGED, ENGAGING):
+                    for _ in range(3):
+                        await self.link.send_velocity(ZERO)
+                    await self.link.stop_offboard()
+        except (TimeoutError, LinkError, Exception) as e:  # best effort: exit in time regardless
+            log.warning("event=shutdown_incomplete detail=%r", e)
+        self.event("shutdown", f"from {was} ({self._exit_reason or 'end'})", logging.INFO)
+        try:
+            async with asyncio.timeout(0.5):
+                await self.link.close()
+        except Exception as e:
+            log.warning("event=link_close_failed detail=%r", e)
+        if self.parts.recorder is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self.parts.recorder.close)
+
+    # -- tasks ----------------------------------------------------------------------------------
+    async def _capture_task(self) -> None:
+        rec = self.parts.recorder
+        async for frame in self.parts.depth_source.frames(self.clock):
+            self.stats.frames += 1
+            self.depth_slot.put(frame, frame.stamp)
+            if rec is not None and self.cfg.recording.record_depth:
+                rec.depth(frame.depth_m, frame.stamp, frame.seq, frame.intrinsics)
+        self.event("depth_source_ended", "", logging.INFO)
+        if self.parts.exit_when_source_ends:
+            # Let the last frame travel through perception and control before stopping.
+            await self.clock.sleep(self.cfg.failsafe.latent_max_age_s)
+            self.request_shutdown("source ended")
+
+    def _on_pose(self, s: PoseSample) -> None:
+        if not (np.all(np.isfinite(s.p)) and np.all(np.isfinite(s.q)) and np.all(np.isfinite(s.v))
+                and abs(float(np.linalg.norm(s.q)) - 1.0) < 1e-2):
+            self.stats.poses_rejected += 1
+            return
+        if not self.history.add(s):
+            self.stats.poses_rejected += 1
+            return
+        self.stats.poses += 1
+        self.pose_slot.put(s, s.stamp)
+        if self.parts.recorder is not None:
+            self.parts.recorder.pose(s.stamp, s.p, s.q, s.v)
+
+    async def _pose_task(self) -> None:
+        assert self.parts.pose_source is not None
+        async for s in self.parts.pose_source.poses(self.clock):
+            self._on_pose(s)
+
+    def _perceive(self, frame: DepthFrame) -> Latent:
+        t0 = time.perf_counter()
+        img = self.parts.preprocessor.process(frame)
+        t1 = time.perf_counter()
+        z = np.asarray(self.parts.encoder.encode(img), np.float32)
+        t2 = time.perf_counter()
+        if z.ndim != 1 or not np.all(np.isfinite(z)):
+            raise ValueError(f"encoder returned an invalid latent (shape {z.shape})")
+        return Latent(z, frame.seq, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
+
+    async def _perception_task(self) -> None:
+        seq = 0
+        rec = self.parts.recorder
+        while True:
+            item = await self.depth_slot.wait_newer(seq)
+            seq = item.seq
+            try:
+                lat = await self.clock.run_blocking(self._perceive, item.value)
+            except ValueError as e:  # bad frame: counted, logged, never reaches the NMPC
+                self.stats.frames_rejected += 1
+                if self.stats.frames_rejected <= 10 or self.stats.frames_rejected % 100 == 0:
+                    self.event("frame_rejected", f"seq={item.value.seq} {e} "
+                               f"(total {self.stats.frames_rejected})")
+                continue
+            self.stats.latents += 1
+            self.stats.fill_ms.append(lat.fill_ms)
+            self.stats.encode_ms.append(lat.encode_ms)
+            self.latent_slot.put(lat, item.stamp)
+            if rec is not None:
+                rec.latent(item.stamp, lat.frame_seq, lat.z, lat.fill_ms, lat.encode_ms)
+
+    async def _control_task(self) -> None:
+        clock = self.clock
+        t0 = clock.now()
+        k = 0
+        prev: float | None = None
+        notifier = self.parts.notifier
+        while True:
+            k += 1
+            t_sched = t0 + k * self.period
+            now = clock.now()
+            if now > t_sched + self.period:  # overran: skip the missed ticks, keep the grid
+                missed = int((now - t_sched) / self.period)
+                k += missed
+                t_sched += missed * self.period
+                self.stats.overruns += missed
+            await clock.sleep_until(t_sched)
+            t = clock.now()
+            self.stats.tick(t, t_sched, prev)
+            prev = t
+            await self._tick(t, t_sched)
+            if notifier is not None:
+                notifier.watchdog(t)
+
+    async def _tick(self, t: float, t_sched: float) -> None:
+        ctrl = self.controller
+        assert ctrl is not None
+        pose = self.history.latest()
+        depth = self.depth_slot.latest()
+        latent = self.latent_slot.latest()
+        if latent is not None and latent.seq != self._latent_seq_used:
+            self._latent_seq_used = latent.seq
+            at_capture = self.history.at(latent.stamp)
+            if at_capture is None:
+                self.stats.latents_without_pose += 1
+            else:
+                ctrl.set_image(latent.value.z, self.mount.camera_pose(at_capture.pose))
+                self._image_stamp = latent.stamp
+                self._pending_latency = latent.stamp
+        reason = stale_reason(t, None if pose is None else pose.stamp,
+                              None if depth is None else depth.stamp, self._image_stamp,
+                              self.cfg.failsafe)
+        status, solve_ms, verdict = "idle", 0.0, None
+        if self.state != ENGAGED:
+            reason = reason or self.state
+        elif reason is None and self.goal_world is not None:
+            assert pose is not None
+            now_pose = self.history.at(t) or pose
+            if np.linalg.norm(now_pose.p - self.goal_world) <= self.cfg.goal.tolerance_m:
+                if not self.goal_reached:
+                    self.goal_reached = True
+                    self.event("goal_reached", f"p={np.round(now_pose.p, 2).tolist()}",
+                               logging.INFO)
+                reason = "goal_reached"
+            else:
+                ctrl.set_state(now_pose.state_vector())
+                t_s = time.perf_counter()
+                cmd = await self.clock.run_blocking(ctrl.step)
+                solve_ms = (time.perf_counter() - t_s) * 1e3
+                self.stats.solve_ms.append(solve_ms)
+                verdict = self.gate.check(cmd)
+                status = str(getattr(cmd, "status", "?"))
+                if verdict.reason != "ok":
+                    reason = verdict.reason
+        elif reason is None:
+            reason = "no_goal"
+        if verdict is None:
+            verdict = Verdict(ZERO, False, reason or "idle")
+        out = SetpointOut(verdict.setpoint, verdict.motion and reason is None,
+                          "ok" if reason is None else reason)
+        if not out.motion:
+            out = SetpointOut(ZERO, False, out.reason)
+            self.stats.zero(out.reason)
+        t_out = self.clock.now()
+        self.setpoint_slot.put(out, t_out)
+        latency_ms = None
+        if verdict.reason == "ok" and self._pending_latency is not None and status != "idle":
+            latency_ms = (t_out - self._pending_latency) * 1e3
+            self.stats.frame_latency_ms.append(latency_ms)
+            self._pending_latency = None
+        rec = self.parts.recorder
+        if rec is not None:
+            sp = out.setpoint
+            rec.setpoint(t_out, sp.forward, sp.right, sp.down, sp.yaw_rate, out.motion, out.reason)
+            rec.status(t_out, status=status, ok=verdict.reason == "ok", solve_ms=solve_ms,
+                       period_ms=(self.stats.period_ms[-1] if self.stats.period_ms else 0.0),
+                       late_ms=(t - t_sched) * 1e3, latent_seq=self._latent_seq_used,
+                       frame_latency_ms=latency_ms, state=self.state)
+        if verdict.hold and self.state == ENGAGED:
+            self.event("solver_failsafe", f"{self.gate.consecutive_failures} consecutive "
+                       f"failures ({verdict.reason}); requesting Hold")
+            asyncio.get_running_loop().create_task(self._leave(FAILSAFE, "solver failures",
+                                                               hold=True))
+
+    async def _offboard_task(self) -> None:
+        seq = 0
+        while True:
+            item = await self.setpoint_slot.wait_newer(seq)
+            seq = item.seq
+            if self.state not in (ENGAGED, ENGAGING):
+                continue  # not our vehicle to command: send nothing
+            sp = item.value.setpoint if self.state == ENGAGED and item.value.motion else ZERO
+            try:
+                await self.link.send_velocity(sp)
+            except Exception as e:  # a link error must not end the loop; supervisor reacts
+                self.event("send_failed", repr(e))
+                continue
+            self.stats.setpoints_sent += 1
+            if not sp.is_zero:
+                self.stats.motion_setpoints += 1
+
+    async def _supervisor_task(self) -> None:
+        fs = self.cfg.failsafe
+        while True:
+            await self.clock.sleep(0.05)
+            now = self.clock.now()
+            vs = self.link.status()
+            if self.state == ENGAGED:
+                pose = self.pose_slot.latest()
+                if not vs.connected:
+                    await self._leave(DISENGAGED, "link lost (autopilot disconnected)",
+                                      stop=False)
+                elif pose is None or now - pose.stamp > fs.link_timeout_s:
+                    await self._leave(DISENGAGED, "link lost (no telemetry for "
+                                      f"{fs.link_timeout_s:g} s)", stop=False)
+                elif vs.flight_mode != "OFFBOARD" and vs.stamp > self._engaged_at:
+                    await self._leave(DISENGAGED, f"pilot left offboard (mode {vs.flight_mode})",
+                                      stop=False)
+            elif (self.state == IDLE and self.cfg.vehicle.auto_start and not self._auto_started
+                  and self._inputs_fresh(now)):
+                self._auto_started = True
+                self._engage_task = asyncio.get_running_loop().create_task(self._engage("auto"))
+
+    def _inputs_fresh(self, now: float) -> bool:
+        p, d = self.pose_slot.latest(), self.depth_slot.latest()
+        return stale_reason(now, p and p.stamp, d and d.stamp, self._image_stamp,
+                            self.cfg.failsafe) is None
+
+    # -- offboard state changes -----------------------------------------------------------------
+    async def _engage(self, why: str) -> None:
+        self._set_state(ENGAGING, why)
+        try:
+            vs = self.link.status()
+            if not vs.connected:
+                raise LinkError("autopilot not connected")
+            if not vs.armed:
+                if not self.cfg.vehicle.allow_arm:
+                    raise LinkError("vehicle is disarmed and vehicle.allow_arm is false")
+                self.event("arming", "vehicle.allow_arm is true", logging.INFO)
+                await self.link.arm()
+            # PX4 only accepts OFFBOARD while setpoints stream: the offboard task sends zeros.
+            await self.clock.sleep(self.cfg.failsafe.stream_before_offboard_s)
+            pose = self.history.latest()
+            if pose is None or self.clock.now() - pose.stamp > self.cfg.failsafe.pose_max_age_s:
+                raise LinkError("no fresh pose to anchor the goal")
+            self.start_pose = pose
+            self._apply_goal()
+            await self.link.start_offboard()
+        except LinkError as e:
+            self.event("engage_failed", str(e))
+            if self.state == ENGAGING:
+                self._set_state(IDLE, "engage failed")
+            return
+        self.gate.reset()
+        self._engaged_at = self.clock.now()
+        self._set_state(ENGAGED, why)
+
+    def _apply_goal(self) -> None:
+        assert self.start_pose is not None
+        if self.cfg.goal.frame == "world":
+            g = self.goal_rel.copy()
+        else:  # x forward / y left / z up at the start heading, from the start position
+            _, _, yaw = quat_to_euler(self.start_pose.q)
+            c, s = math.cos(yaw), math.sin(yaw)
+            r = self.goal_rel
+            g = self.start_pose.p + np.array([c * r[0] - s * r[1], s * r[0] + c * r[1], r[2]])
+        self.goal_world = g
+        self.goal_reached = False
+        assert self.controller is not None
+        self.controller.set_goal(g, self.cfg.goal.speed)
+        self.event("goal", f"world={np.round(g, 2).tolist()}", logging.INFO)
+
+    async def _leave(self, new_state: str, why: str, hold: bool = False, stop: bool = True) -> None:
+        """Stop commanding motion: one zero setpoint, then (optionally) Hold / leave offboard."""
+        if self.state not in (ENGAGED, ENGAGING):
+            return
+        self._set_state(new_state, why)
+        try:
+            async with asyncio.timeout(2.0):
+                await self.link.send_velocity(ZERO)  # MAVSDK re-sends the last one: make it zero
+                if hold:
+                    await self.link.hold()
+                elif stop:
+                    await self.link.stop_offboard()
+        except Exception as e:  # link may be gone: nothing more to do than not sending
+            self.event("leave_incomplete", repr(e))
+
+    # -- control socket -------------------------------------------------------------------------
+    async def _handle_command(self, words: list[str]) -> dict[str, Any]:
+        cmd, arg = control_socket.parse_command(words)
+        if cmd == "status":
+            return {"ok": True, **self.status()}
+        if cmd == "start":
+            return {"ok": True, "result": self.request_start()}
+        if cmd == "stop":
+            return {"ok": True, "result": await self.request_stop()}
+        if cmd == "goto":
+            self.set_goal_relative(arg)
+            return {"ok": True, "goal_relative": list(arg),
+                    "goal_world": None if self.goal_world is None else self.goal_world.tolist()}
+        if cmd == "avoidance":
+            self.set_avoidance(arg)
+            return {"ok": True, "avoidance": self.avoidance}
+        raise ValueError(f"unknown command {cmd!r}")

@@ -1,0 +1,85 @@
+"""Run statistics for the summary (dry-run, bench, `ctl status`): bounded sample buffers."""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+MAX_SAMPLES = 200_000  # ~30 min at 100 Hz; older samples fall off
+
+
+def _buf() -> deque[float]:
+    return deque(maxlen=MAX_SAMPLES)
+
+
+def pct(x: Any) -> dict[str, float | None]:
+    a = np.asarray(list(x), float)
+    if a.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None, "mean": None}
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)), "max": float(a.max()), "mean": float(a.mean())}
+
+
+@dataclass
+class RunStats:
+    nominal_period: float = 0.01
+    period_ms: deque = field(default_factory=_buf)  # wake-to-wake period
+    jitter_ms: deque = field(default_factory=_buf)  # |period - nominal|
+    late_ms: deque = field(default_factory=_buf)  # wake time - scheduled time
+    solve_ms: deque = field(default_factory=_buf)
+    frame_latency_ms: deque = field(default_factory=_buf)  # capture -> first setpoint using it
+    fill_ms: deque = field(default_factory=_buf)
+    encode_ms: deque = field(default_factory=_buf)
+    ticks: int = 0
+    overruns: int = 0
+    frames: int = 0
+    frames_rejected: int = 0
+    latents: int = 0
+    latents_without_pose: int = 0
+    poses: int = 0
+    poses_rejected: int = 0
+    setpoints_sent: int = 0
+    motion_setpoints: int = 0
+    zero_reasons: dict = field(default_factory=dict)
+    events: list = field(default_factory=list)
+    first_tick: float | None = None
+    last_tick: float | None = None
+
+    def tick(self, t: float, scheduled: float, prev: float | None) -> None:
+        self.ticks += 1
+        if self.first_tick is None:
+            self.first_tick = t
+        self.last_tick = t
+        self.late_ms.append((t - scheduled) * 1e3)
+        if prev is not None:
+            p = (t - prev) * 1e3
+            self.period_ms.append(p)
+            self.jitter_ms.append(abs(p - self.nominal_period * 1e3))
+
+    def zero(self, reason: str) -> None:
+        self.zero_reasons[reason] = self.zero_reasons.get(reason, 0) + 1
+
+    def summary(self) -> dict[str, Any]:
+        dur = (self.last_tick - self.first_tick) if self.first_tick is not None and \
+            self.last_tick is not None else 0.0
+        return {
+            "duration_s": dur,
+            "ticks": self.ticks,
+            "loop_rate_hz": (self.ticks - 1) / dur if dur > 0 else None,
+            "overruns": self.overruns,
+            "period_ms": pct(self.period_ms),
+            "jitter_ms": pct(self.jitter_ms),
+            "late_ms": pct(self.late_ms),
+            "solve_ms": pct(self.solve_ms),
+            "frame_to_setpoint_ms": pct(self.frame_latency_ms),
+            "fill_ms": pct(self.fill_ms),
+            "encode_ms": pct(self.encode_ms),
+            "frames": self.frames, "frames_rejected": self.frames_rejected,
+            "latents": self.latents, "latents_without_pose": self.latents_without_pose,
+            "poses": self.poses, "poses_rejected": self.poses_rejected,
+            "setpoints_sent": self.setpoints_sent, "motion_setpoints": self.motion_setpoints,
+            "zero_setpoint_reasons": dict(self.zero_reasons),
+            "events": list(self.events),
+        }

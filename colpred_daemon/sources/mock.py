@@ -1,0 +1,119 @@
+"""A mock depth camera for tests and demos: ray-cast vertical cylinders and a ground plane.
+
+Deterministic for a seed. With ``body_pose_fn`` (returns the current W_T_B) it renders from the
+vehicle's pose, which closes the loop against the fake PX4; without it the camera is static.
+Faults for failsafe tests: ``paused`` (no frames: stale depth), ``bad_every`` (every n-th frame is
+NaN-filled, which preprocessing must reject).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import AsyncIterator, Callable, Sequence
+
+import numpy as np
+
+from ..geometry import CameraModel, CameraMount, Pose
+from ..runtime.clock import Clock
+from .base import DepthFrame, Intrinsics
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Vertical cylinder (infinite height) at (x, y) in W, radius r (m)."""
+
+    x: float
+    y: float
+    r: float
+
+
+def render_depth(camera: CameraModel, cam_pose: Pose, cylinders: Sequence[Cylinder],
+                 ground_z: float | None = 0.0, rays: np.ndarray | None = None) -> np.ndarray:
+    """Depth along z_C (m) of the first hit per pixel; 0 where nothing is hit within d_max."""
+    rays_c = camera.pixel_rays() if rays is None else rays  # (H, W, 3), z = 1
+    d = rays_c.reshape(-1, 3) @ cam_pose.rot.T  # world directions, scaled so that t = z_C depth
+    o = cam_pose.p
+    t_best = np.full(d.shape[0], np.inf)
+    a = d[:, 0] ** 2 + d[:, 1] ** 2
+    for c in cylinders:
+        ox, oy = o[0] - c.x, o[1] - c.y
+        b = 2 * (ox * d[:, 0] + oy * d[:, 1])
+        cc = ox * ox + oy * oy - c.r * c.r
+        disc = b * b - 4 * a * cc
+        ok = (disc >= 0) & (a > 1e-12)
+        sq = np.sqrt(np.where(ok, disc, 0.0))
+        t = np.where(ok, (-b - sq) / (2 * np.where(a > 1e-12, a, 1.0)), np.inf)
+        t = np.where(t > 1e-6, t, np.inf)
+        t_best = np.minimum(t_best, t)
+    if ground_z is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (ground_z - o[2]) / d[:, 2]
+        t_best = np.minimum(t_best, np.where(t > 1e-6, t, np.inf))
+    t_best[t_best > camera.d_max] = 0.0
+    return t_best.reshape(camera.height, camera.width).astype(np.float32)
+
+
+@dataclass
+class MockDepthSource:
+    camera: CameraModel = field(default_factory=CameraModel)
+    mount: CameraMount = field(default_factory=CameraMount)
+    rate_hz: float = 30.0
+    cylinders: tuple[Cylinder, ...] = ()
+    ground_z: float | None = None
+    hole_fraction: float = 0.0  # random pixels dropped to 0, like stereo holes
+    noise_m: float = 0.0
+    seed: int = 0
+    body_pose_fn: Callable[[], Pose | None] | None = None
+    max_frames: int | None = None
+    bad_every: int = 0
+    paused: bool = False
+
+    def frames(self, clock: Clock) -> AsyncIterator[DepthFrame]:
+        return self._gen(clock)
+
+    async def _gen(self, clock: Clock) -> AsyncIterator[DepthFrame]:
+        rng = np.random.default_rng(self.seed)
+        intr = Intrinsics.from_camera(self.camera)
+        rays = self.camera.pixel_rays()
+        period = 1.0 / self.rate_hz
+        t_next = clock.now()
+        seq = 0
+        while self.max_frames is None or seq < self.max_frames:
+            await clock.sleep_until(t_next)
+            t_next += period
+            if self.paused:
+                continue
+            stamp = clock.now()
+            body = self.body_pose_fn() if self.body_pose_fn is not None else Pose.identity()
+            if body is None:
+                continue
+            depth = render_depth(self.camera, self.mount.camera_pose(body), self.cylinders,
+                                 self.ground_z, rays)
+            if self.noise_m > 0:
+                depth = np.where(depth > 0, depth + rng.normal(0, self.noise_m, depth.shape),
+                                 0).astype(np.float32)
+            if self.hole_fraction > 0:
+                depth[rng.random(depth.shape) < self.hole_fraction] = 0.0
+            seq += 1
+            if self.bad_every and seq % self.bad_every == 0:
+                depth = np.full_like(depth, np.nan)
+            yield DepthFrame(depth, stamp, seq, intr)
+
+
+@dataclass
+class StaticPoseSource:
+    """A pose source that holds one pose (bench/tests without a vehicle)."""
+
+    pose: Pose = field(default_factory=Pose.identity)
+    rate_hz: float = 100.0
+
+    def poses(self, clock: Clock):
+        return self._gen(clock)
+
+    async def _gen(self, clock: Clock):
+        from ..runtime.pose_history import PoseSample
+
+        t = clock.now()
+        while True:
+            await clock.sleep_until(t)
+            yield PoseSample(clock.now(), self.pose.p.copy(), self.pose.q.copy(), np.zeros(3))
+            t += 1.0 / self.rate_hz

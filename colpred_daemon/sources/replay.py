@@ -1,0 +1,84 @@
+"""Replay of a flight recording as depth and pose sources, at the recorded pace.
+
+Both sources of one :class:`Replay` share a time anchor: recorded stamp ``s`` is emitted at clock
+time ``t0 + (s - s0) / speed`` where ``t0`` is the clock time when the first source started and
+``s0`` the recording's first stamp. Stamps handed to the daemon are re-based onto its clock, so
+ages and latencies are measured exactly as in flight. Under a :class:`SimClock` run freely
+(``--fast``) the same code replays as fast as the pipeline allows.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import AsyncIterator
+
+from ..recording import reader as R
+from ..recording import schemas as S
+from ..runtime.clock import Clock
+from ..runtime.pose_history import PoseSample
+from .base import DepthFrame, Intrinsics
+
+
+class Replay:
+    def __init__(self, path: str | Path, speed: float = 1.0) -> None:
+        if not speed > 0:
+            raise ValueError(f"replay speed must be > 0, got {speed}")
+        self.path = Path(path)
+        self.speed = speed
+        with R.RecordingReader(self.path) as rec:  # validates: readable, closed, has depth
+            self.counts = dict(rec.counts)
+            self.s0 = rec.start
+            self.duration = rec.end - rec.start
+            self.metadata = rec.metadata
+        self._t0: float | None = None
+        self.finished = {"depth": False, "pose": False}
+
+    def _clock_time(self, clock: Clock, stamp: float) -> float:
+        if self._t0 is None:
+            self._t0 = clock.now()
+        return self._t0 + (stamp - self.s0) / self.speed
+
+    def depth_source(self) -> "ReplayDepthSource":
+        return ReplayDepthSource(self)
+
+    def pose_source(self) -> "ReplayPoseSource":
+        return ReplayPoseSource(self)
+
+
+class ReplayDepthSource:
+    def __init__(self, replay: Replay) -> None:
+        self.replay = replay
+
+    def frames(self, clock: Clock) -> AsyncIterator[DepthFrame]:
+        return self._gen(clock)
+
+    async def _gen(self, clock: Clock) -> AsyncIterator[DepthFrame]:
+        intr: Intrinsics | None = None
+        with R.RecordingReader(self.replay.path) as rec:
+            for msg in rec.messages([S.TOPIC_DEPTH]):
+                d = msg.data
+                if "intrinsics" in d:
+                    intr = Intrinsics.from_dict(d["intrinsics"])
+                if intr is None:
+                    raise R.RecordingError(f"{self.replay.path}: depth frame without intrinsics")
+                depth = R.decode_depth(d)
+                t = self.replay._clock_time(clock, msg.stamp)
+                await clock.sleep_until(t)
+                yield DepthFrame(depth, t, int(d.get("seq", 0)), intr)
+        self.replay.finished["depth"] = True
+
+
+class ReplayPoseSource:
+    def __init__(self, replay: Replay) -> None:
+        self.replay = replay
+
+    def poses(self, clock: Clock) -> AsyncIterator[PoseSample]:
+        return self._gen(clock)
+
+    async def _gen(self, clock: Clock) -> AsyncIterator[PoseSample]:
+        with R.RecordingReader(self.replay.path) as rec:
+            for msg in rec.messages([S.TOPIC_POSE]):
+                s = R.decode_pose(msg)
+                t = self.replay._clock_time(clock, msg.stamp)
+                await clock.sleep_until(t)
+                yield PoseSample(t, s.p, s.q, s.v)
+        self.replay.finished["pose"] = True

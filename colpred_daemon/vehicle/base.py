@@ -1,0 +1,135 @@
+"""The vehicle seam: what the daemon needs from an autopilot link.
+
+Setpoints are PX4 velocity-body + yaw rate: forward/right/down (m/s) in the heading frame (PX4's
+MAV_FRAME_BODY_NED: body axes rotated by yaw only) and yaw rate (rad/s, FRD sense: positive turns
+right). That is the NMPC's ``ControlCommand`` convention, so commands pass through unchanged;
+:func:`setpoint_from_flu` converts from the project's FLU convention where needed.
+
+Implementations: :class:`~colpred_daemon.vehicle.mavsdk_link.MavsdkLink` (production, MAVSDK 4
+offboard), :class:`NullLink` (``--dry-run``: sends nothing, reports an engaged vehicle) and, for
+simulation, ``tools.sim.fake_px4.CoreLink`` (in-process PX4 rules on the daemon's clock).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+from ..geometry import flu_to_frd
+from ..runtime.clock import Clock
+from ..runtime.pose_history import PoseSample
+
+
+class LinkError(RuntimeError):
+    """The autopilot link failed (no answer, command denied): one-line message."""
+
+
+@dataclass(frozen=True)
+class VelocitySetpoint:
+    forward: float = 0.0
+    right: float = 0.0
+    down: float = 0.0
+    yaw_rate: float = 0.0
+
+    @property
+    def is_zero(self) -> bool:
+        return self.forward == 0.0 and self.right == 0.0 and self.down == 0.0 and \
+            self.yaw_rate == 0.0
+
+    def is_finite(self) -> bool:
+        return all(math.isfinite(x) for x in (self.forward, self.right, self.down, self.yaw_rate))
+
+
+ZERO = VelocitySetpoint()
+
+
+def setpoint_from_flu(v_flu: np.ndarray, yaw_rate_flu: float) -> VelocitySetpoint:
+    """Heading-frame FLU velocity and yaw rate about up -> PX4 FRD setpoint."""
+    f, r, d = flu_to_frd(v_flu)
+    return VelocitySetpoint(float(f), float(r), float(d), -float(yaw_rate_flu))
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    connected: bool = False
+    armed: bool = False
+    flight_mode: str = "UNKNOWN"  # PX4 mode name: OFFBOARD, HOLD, POSCTL, ...
+    stamp: float = 0.0
+
+
+PoseCallback = Callable[[PoseSample], None]
+
+
+@runtime_checkable
+class VehicleLink(Protocol):
+    """Async autopilot link. ``run`` is a long-lived task (telemetry); the rest are requests."""
+
+    sends_to_vehicle: bool
+
+    async def connect(self, clock: Clock) -> None:
+        """Open the link and wait for the autopilot; LinkError on timeout / bad URL."""
+
+    async def run(self, clock: Clock, on_pose: PoseCallback | None) -> None:
+        """Receive telemetry until cancelled: update :meth:`status`, call ``on_pose``."""
+
+    def status(self) -> VehicleStatus: ...
+
+    async def send_velocity(self, sp: VelocitySetpoint) -> None: ...
+
+    async def start_offboard(self) -> None:
+        """Switch to offboard (setpoints must already stream); LinkError if refused."""
+
+    async def stop_offboard(self) -> None:
+        """Leave offboard into Hold."""
+
+    async def hold(self) -> None: ...
+
+    async def arm(self) -> None: ...
+
+    async def close(self) -> None: ...
+
+
+class NullLink:
+    """Dry-run link: no vehicle, nothing sent. Reports an armed vehicle in OFFBOARD so the whole
+    pipeline (gates included) runs as in flight; counts what would have been sent."""
+
+    sends_to_vehicle = False
+
+    def __init__(self) -> None:
+        self.sent = 0
+        self.last: VelocitySetpoint | None = None
+        self._status = VehicleStatus(True, True, "UNKNOWN", 0.0)
+        self.requests: list[str] = []
+
+    async def connect(self, clock: Clock) -> None:
+        self._status = VehicleStatus(True, True, "UNKNOWN", clock.now())
+
+    async def run(self, clock: Clock, on_pose: PoseCallback | None) -> None:
+        return None
+
+    def status(self) -> VehicleStatus:
+        return self._status
+
+    async def send_velocity(self, sp: VelocitySetpoint) -> None:
+        self.sent += 1
+        self.last = sp
+
+    async def start_offboard(self) -> None:
+        self.requests.append("start_offboard")
+        self._status = VehicleStatus(True, True, "OFFBOARD", self._status.stamp)
+
+    async def stop_offboard(self) -> None:
+        self.requests.append("stop_offboard")
+        self._status = VehicleStatus(True, True, "HOLD", self._status.stamp)
+
+    async def hold(self) -> None:
+        self.requests.append("hold")
+        self._status = VehicleStatus(True, True, "HOLD", self._status.stamp)
+
+    async def arm(self) -> None:
+        self.requests.append("arm")
+
+    async def close(self) -> None:
+        return None

@@ -1,0 +1,191 @@
+"""Production autopilot link: MAVSDK 4 (native binding, ``mavsdk.asyncio``) offboard control.
+
+* connect: ``Mavsdk(Configuration(COMPANION_COMPUTER))``, ``add_any_connection(url)``,
+  ``first_autopilot(timeout)``; nothing is sent before the daemon's startup checks passed.
+* telemetry: flight mode, armed, connection state, ``position_velocity_ned`` (LOCAL_POSITION_NED)
+  and ``attitude_quaternion`` (ATTITUDE_QUATERNION); NED/FRD -> ENU/FLU happens here.
+  Pose stamps: the autopilot's ``timestamp_us`` mapped onto the daemon clock with the smallest
+  observed (arrival - vehicle time) offset, so a delayed link shows up as old poses (and trips the
+  stale-pose failsafe) instead of looking fresh.
+* setpoints: ``Offboard.set_velocity_body`` (forward/right/down m/s, yaw speed in deg/s).
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from ..geometry import quat_to_rot, rot_to_quat
+from ..runtime.clock import Clock
+from ..runtime.pose_history import PoseSample
+from .base import LinkError, PoseCallback, VehicleStatus, VelocitySetpoint
+
+log = logging.getLogger("colpred.vehicle")
+
+_T_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_T_FLU_FRD = np.diag([1.0, -1.0, -1.0])
+URL_SCHEMES = ("udp://", "udpin://", "udpout://", "tcp://", "tcpin://", "tcpout://", "serial://")
+
+
+def ned_frd_to_enu_flu(q_ned_frd: np.ndarray) -> np.ndarray:
+    return rot_to_quat(_T_ENU_NED @ quat_to_rot(q_ned_frd) @ _T_FLU_FRD)
+
+
+class ClockOffset:
+    """Vehicle time -> daemon time: min over samples of (arrival - vehicle), relaxed slowly so
+    clock drift (and an initial burst of delayed packets) cannot pin it forever."""
+
+    def __init__(self, relax_per_s: float = 1e-3) -> None:
+        self.offset: float | None = None
+        self._last_arrival = 0.0
+        self.relax = relax_per_s
+
+    def map(self, vehicle_t: float, arrival: float) -> float:
+        o = arrival - vehicle_t
+        if self.offset is None or o < self.offset:
+            self.offset = o
+        else:
+            self.offset += self.relax * max(0.0, arrival - self._last_arrival)
+            self.offset = min(self.offset, o)
+        self._last_arrival = arrival
+        return vehicle_t + self.offset
+
+
+def _mode_name(mode: Any) -> str:
+    name = getattr(mode, "name", str(mode))
+    return "POSCTL" if name == "POSCTL" else name
+
+
+class MavsdkLink:
+    sends_to_vehicle = True
+
+    def __init__(self, url: str, connect_timeout_s: float = 10.0, telemetry_hz: float = 50.0) -> None:
+        if not url.startswith(URL_SCHEMES):
+            raise LinkError(f"connection url {url!r} must start with one of {', '.join(URL_SCHEMES)}")
+        self.url = url
+        self.connect_timeout_s = connect_timeout_s
+        self.telemetry_hz = telemetry_hz
+        self._status = VehicleStatus()
+        self._mavsdk: Any = None
+        self._pv: Any = None
+        self._offset = ClockOffset()
+
+    async def connect(self, clock: Clock) -> None:
+        import mavsdk
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        def _log(level: Any, msg: str, file: Any, line: int) -> bool:
+            lvl = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING}.get(int(level),
+                                                                              logging.ERROR)
+            log.log(lvl, "mavsdk: %s", msg)
+            return True  # suppress MAVSDK's own stdout printing
+
+        mavsdk.log_subscribe(_log)
+        cfg = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
+        self._mavsdk = Mavsdk(cfg)
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except Exception as e:
+            raise LinkError(f"cannot open connection {self.url!r} ({e})") from None
+        system = await self._mavsdk.first_autopilot(timeout_s=self.connect_timeout_s)
+        if system is None:
+            raise LinkError(f"no autopilot answered on {self.url} within "
+                            f"{self.connect_timeout_s:g} s")
+        self._system = system
+        self._tel = TelemetryAsync(system)
+        self._off = OffboardAsync(system)
+        self._action = ActionAsync(system)
+        self._status = VehicleStatus(True, False, "UNKNOWN", clock.now())
+        for setter in (self._tel.set_rate_position_velocity_ned, self._tel.set_rate_attitude_quaternion):
+            try:
+                await asyncio.wait_for(setter(self.telemetry_hz), 2.0)
+            except Exception as e:  # PX4 may refuse; its default rates still work
+                log.info("telemetry rate request refused: %s", e)
+
+    def status(self) -> VehicleStatus:
+        return self._status
+
+    def _update(self, clock: Clock, **kw: Any) -> None:
+        s = self._status
+        self._status = VehicleStatus(kw.get("connected", s.connected), kw.get("armed", s.armed),
+                                     kw.get("flight_mode", s.flight_mode), clock.now())
+
+    async def run(self, clock: Clock, on_pose: PoseCallback | None) -> None:
+        async def modes() -> None:
+            async for m in self._tel.subscribe_flight_mode():
+                self._update(clock, flight_mode=_mode_name(m))
+
+        async def armed() -> None:
+            async for a in self._tel.subscribe_armed():
+                self._update(clock, armed=bool(a))
+
+        async def connected() -> None:
+            async for c in self._system.is_connected_state():
+                self._update(clock, connected=bool(c))
+
+        async def position() -> None:
+            async for pv in self._tel.subscribe_position_velocity_ned():
+                self._pv = pv
+
+        async def attitude() -> None:
+            async for q in self._tel.subscribe_attitude_quaternion():
+                pv = self._pv
+                if pv is None or on_pose is None:
+                    continue
+                arrival = clock.now()
+                stamp = (self._offset.map(q.timestamp_us * 1e-6, arrival)
+                         if q.timestamp_us else arrival)
+                p = _T_ENU_NED @ np.array([pv.position.north_m, pv.position.east_m,
+                                           pv.position.down_m])
+                v = _T_ENU_NED @ np.array([pv.velocity.north_m_s, pv.velocity.east_m_s,
+                                           pv.velocity.down_m_s])
+                qn = np.array([q.w, q.x, q.y, q.z], float)
+                if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and
+                        np.all(np.isfinite(qn)) and abs(np.linalg.norm(qn) - 1) < 1e-2):
+                    continue  # rejected telemetry never becomes a pose
+                on_pose(PoseSample(stamp, p, ned_frd_to_enu_flu(qn / np.linalg.norm(qn)), v))
+
+        async with asyncio.TaskGroup() as tg:
+            for f in (modes, armed, connected, position, attitude):
+                tg.create_task(f())
+
+    async def send_velocity(self, sp: VelocitySetpoint) -> None:
+        from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed
+
+        await self._off.set_velocity_body(VelocityBodyYawspeed(
+            float(sp.forward), float(sp.right), float(sp.down), math.degrees(sp.yaw_rate)))
+
+    async def start_offboard(self) -> None:
+        try:
+            await self._off.start()
+        except Exception as e:
+            raise LinkError(f"offboard start refused ({e})") from None
+
+    async def stop_offboard(self) -> None:
+        try:
+            await self._off.stop()
+        except Exception as e:
+            raise LinkError(f"offboard stop failed ({e})") from None
+
+    async def hold(self) -> None:
+        try:
+            await self._action.hold()
+        except Exception as e:
+            raise LinkError(f"hold request failed ({e})") from None
+
+    async def arm(self) -> None:
+        try:
+            await self._action.arm()
+        except Exception as e:
+            raise LinkError(f"arming refused ({e})") from None
+
+    async def close(self) -> None:
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None
