@@ -463,6 +463,7 @@ class CoreLink:
         self.core = core or FakePX4Core()
         self.telemetry_hz, self.heartbeat_hz = telemetry_hz, heartbeat_hz
         self.link_lost = False
+        self.telemetry_paused = False  # poses stop, link stays up (stale-pose fault)
         self._connected = False
         self._reported_mode = self.core.mode
         self._mode_stamp = 0.0
@@ -498,7 +499,7 @@ class CoreLink:
             if now >= next_hb:
                 next_hb = now + 1.0 / self.heartbeat_hz
                 self._report_mode()
-            if on_pose is not None:
+            if on_pose is not None and not self.telemetry_paused:
                 on_pose(PoseSample(now, np.array(st.p, float), np.array(st.q, float),
                                    np.array(st.v, float)))
 

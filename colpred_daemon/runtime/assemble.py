@@ -1,0 +1,127 @@
+"""Production assembly: a validated MissionConfig -> the daemon's parts.
+
+Everything that can fail on bad input (model directory, recording, camera driver, connection URL)
+fails here, before the link is opened, with a one-line ValueError subclass; the CLI turns that
+into exit code 2 with nothing sent to any vehicle.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ..config.loader import to_plain
+from ..config.mission import MissionConfig
+from ..perception.filling import DepthPreprocessor
+from ..recording.writer import Recorder
+from ..sources.base import SourceError
+from ..vehicle.base import LinkError, NullLink
+from .clock import SimClock, WallClock
+from .daemon import Daemon, DaemonParts
+from .notify import Notifier
+
+
+class StartupError(ValueError):
+    """Any startup problem: one line, exit code 2."""
+
+
+@dataclass
+class Assembled:
+    daemon: Daemon
+    clock: Any
+    recording_path: Path | None
+    fast: bool
+
+
+def _load_model(cfg: MissionConfig) -> Any:
+    from ..perception.model_file import load_model
+
+    return load_model(cfg.model.path, expected_camera=cfg.camera.model())
+
+
+def default_dry_run_output(recording: Path) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("out") / "dry-run" / f"{recording.stem}-dryrun-{stamp}.mcap"
+
+
+def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool = False,
+             out: str | Path | None = None, notifier: Notifier | None = None) -> Assembled:
+    from ..control.controller import NeuralNMPC
+    from ..perception.encoder import Encoder
+    from ..sources.replay import Replay
+
+    model = _load_model(cfg)  # ModelError (ValueError) on a missing/broken model
+    encoder = Encoder.from_model(model, cfg.model.device)
+    mount = cfg.camera.mount()
+    nmpc_cfg = cfg.nmpc
+
+    def controller_factory() -> Any:
+        return NeuralNMPC.from_config(nmpc_cfg, model, mount)
+
+    pre = DepthPreprocessor(model.camera)
+    pose_source = None
+    if dry_run is not None:
+        replay = Replay(dry_run)  # RecordingError (ValueError) if unreadable/truncated
+        clock: Any = SimClock() if fast else WallClock()
+        depth_source: Any = replay.depth_source()
+        pose_source = replay.pose_source()
+        link: Any = NullLink()
+        rec_path = Path(out) if out else default_dry_run_output(Path(dry_run))
+        import dataclasses
+
+        cfg = dataclasses.replace(
+            cfg, vehicle=dataclasses.replace(cfg.vehicle, auto_start=True, allow_arm=False),
+            control=dataclasses.replace(cfg.control, enabled=False))
+    else:
+        clock = WallClock()
+        src = cfg.source
+        if src.camera == "realsense":
+            from ..sources.realsense import RealSenseDepthSource
+
+            depth_source = RealSenseDepthSource(src.width, src.height, src.fps, src.serial or None)
+        elif src.camera == "replay":
+            depth_source = Replay(src.replay_path, src.replay_speed).depth_source()
+        else:
+            from ..sources.mock import MockDepthSource
+
+            depth_source = MockDepthSource(camera=cfg.camera.model(), mount=mount,
+                                           rate_hz=float(src.fps), seed=src.mock_seed)
+        if src.pose == "t265":
+            from ..sources.realsense import T265PoseSource
+
+            pose_source = T265PoseSource()
+        elif src.pose == "replay":
+            pose_source = Replay(src.replay_path, src.replay_speed).pose_source()
+        from ..vehicle.mavsdk_link import MavsdkLink
+
+        link = MavsdkLink(cfg.connection.url, cfg.connection.connect_timeout_s,
+                          cfg.connection.telemetry_hz)
+        rec_path = Path(time.strftime(cfg.recording.path)) if cfg.recording.enabled else None
+    recorder = None
+    if rec_path is not None:
+        meta = {"mission": {"yaml": repr(to_plain(cfg))},
+                "model": {"path": str(model.path), "encoder": encoder.backend},
+                "run": {"mode": "dry-run" if dry_run is not None else "flight",
+                        "input": str(dry_run or ""), "fast": str(fast)}}
+        try:
+            recorder = Recorder(rec_path, metadata=meta)
+        except OSError as e:
+            raise StartupError(f"{rec_path}: cannot write recording ({e.strerror or e})") from None
+    parts = DaemonParts(clock=clock, depth_source=depth_source, link=link, encoder=encoder,
+                        controller_factory=controller_factory, preprocessor=pre,
+                        pose_source=pose_source, recorder=recorder, notifier=notifier,
+                        exit_when_source_ends=dry_run is not None)
+    daemon = Daemon(cfg, parts, mount)
+    if dry_run is None and cfg.source.camera == "mock":
+        # Closed loop for bench tests: the mock camera renders from the latest vehicle pose.
+        def body_pose() -> Any:
+            s = daemon.history.latest()
+            return None if s is None else s.pose
+
+        depth_source.body_pose_fn = body_pose
+    return Assembled(daemon, clock, rec_path, fast)
+
+
+__all__ = ["Assembled", "LinkError", "SourceError", "StartupError", "assemble",
+           "default_dry_run_output"]

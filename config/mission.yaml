@@ -1,0 +1,78 @@
+# colpred-daemon mission (schema: colpred_daemon/config/mission.py; validate with
+#   colpred-daemon check-config config/mission.yaml).
+# Relative paths are relative to the working directory (systemd: WorkingDirectory=/var/lib/colpred).
+log_level: info
+
+connection:
+  url: udpin://0.0.0.0:14540       # PX4 onboard MAVLink (mavlink-router / SITL default port)
+  connect_timeout_s: 30.0          # no autopilot by then: one-line error, exit 2
+  telemetry_hz: 50.0               # LOCAL_POSITION_NED + ATTITUDE_QUATERNION rate requested
+
+source:
+  camera: realsense                # realsense | replay | mock
+  pose: mavlink                    # mavlink (autopilot telemetry) | t265 | replay
+  width: 480                       # RealSense D455 depth stream
+  height: 270
+  fps: 30
+  serial: ""                       # "" = first device
+  replay_path: ""                  # for camera/pose: replay
+  replay_speed: 1.0
+  mock_seed: 0
+
+# The model camera and the body->camera mount (same keys as config/camera.yaml).
+camera:
+  width: 480
+  height: 270
+  alpha_h: 0.785
+  alpha_v: 0.442
+  d_max: 5.0
+  mount_position: [0.10, 0.0, 0.0]
+  mount_pitch: 0.0
+
+model:
+  path: models/default
+  device: auto                     # auto (CUDA if present, else onnxruntime CPU) | cpu | cuda | torch
+
+# Goal relative to the pose when offboard is engaged: x forward / y left / z up along the start
+# heading (the paper's experiment: 15 m ahead, behind a wall, at 1.5 m/s).
+goal:
+  position: [15.0, 0.0, 0.0]
+  frame: start                     # start | world (ENU, the autopilot's local origin)
+  speed: 1.5
+  tolerance_m: 0.5
+
+# Every setpoint is clamped to these (m/s, rad/s).
+limits:
+  forward_max: 3.0
+  backward_max: 0.5
+  lateral_max: 1.0
+  vertical_max: 1.0
+  yaw_rate_max: 1.0
+
+failsafe:
+  depth_max_age_s: 0.2             # older depth -> zero velocity (recovers when fresh)
+  pose_max_age_s: 0.1              # older pose -> zero velocity
+  latent_max_age_s: 0.25           # capture -> now of the image the NMPC uses
+  link_timeout_s: 0.5              # no telemetry this long while engaged -> disengage
+  solver_failures_to_hold: 10      # K consecutive solver failures -> Hold, leave offboard
+  stream_before_offboard_s: 1.0    # zero setpoints streamed before requesting OFFBOARD
+  shutdown_timeout_s: 1.5          # SIGTERM: zero + leave offboard within this, then exit 0
+
+vehicle:
+  allow_arm: false                 # the daemon never arms unless this is true
+  auto_start: false                # false: engage only on `colpred-daemon ctl start`
+
+recording:
+  enabled: true
+  path: data/flights/flight-%Y%m%d-%H%M%S.mcap
+  record_depth: true
+
+control:
+  enabled: true
+  socket_path: /run/colpred/control.sock   # mode 0600, owned by the service user
+
+nmpc:
+  backend: acados
+  speed: 1.5
+  v_max: 2.0
+  drone_radius: 0.25

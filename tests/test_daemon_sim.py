@@ -1,0 +1,378 @@
+"""The daemon's task graph and every failsafe, on simulated time (SimClock + in-process PX4 rules).
+
+Deterministic and fast: the fake PX4 core (tools.sim.fake_px4.CoreLink) stands in for MAVSDK+UDP
+(that path is covered by test_daemon_mavlink.py). Encoder and controller are the test-only doubles
+of runtime_doubles.py.
+"""
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+
+from colpred_daemon.config.mission import mission_from_mapping
+from colpred_daemon.config.loader import to_plain
+from colpred_daemon.geometry import CameraModel, Pose
+from colpred_daemon.perception.filling import DepthPreprocessor
+from colpred_daemon.runtime.clock import SimClock
+from colpred_daemon.runtime.daemon import DISENGAGED, ENGAGED, FAILSAFE, IDLE, Daemon, DaemonParts
+from colpred_daemon.sources.mock import Cylinder, MockDepthSource
+from runtime_doubles import GoalSeeker, MeanEncoder
+from tools.sim.fake_px4 import (MAV_CMD_COMPONENT_ARM_DISARM, CoreLink, FakePX4Core,
+                                KinematicVehicle)
+
+BASE = {
+    "vehicle": {"auto_start": True},
+    "control": {"enabled": False},
+    "recording": {"enabled": False},
+    "goal": {"position": [30.0, 0.0, 0.0], "speed": 1.5},
+    "failsafe": {"stream_before_offboard_s": 0.2, "solver_failures_to_hold": 5},
+}
+MOCK_CAM = CameraModel(120, 68, 0.785, 0.442, 5.0)  # small and != model camera: resampled
+
+
+class RecordingLink(CoreLink):
+    """CoreLink that logs every setpoint with its (simulated) send time."""
+
+    def __init__(self, core):
+        super().__init__(core)
+        self.log: list[tuple[float, Any]] = []
+
+    async def send_velocity(self, sp):
+        self.log.append((self._clock.now(), sp))
+        await super().send_velocity(sp)
+
+
+@dataclass
+class H:
+    daemon: Daemon
+    clock: SimClock
+    core: FakePX4Core
+    link: RecordingLink
+    ctrl: GoalSeeker
+    src: MockDepthSource
+    enc: MeanEncoder
+    task: Any = None
+
+    async def until(self, t_end: float, cond=None) -> float:
+        while self.clock.now() < t_end:
+            await self.clock.advance(0.01)
+            if self.task.done():
+                self.task.result()
+                break
+            if cond is not None and cond():
+                break
+        return self.clock.now()
+
+    def sent_between(self, t0, t1=1e9):
+        return [sp for t, sp in self.link.log if t0 <= t < t1]
+
+
+def _merge(a, b):
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def make(overrides=None, armed=True, ctrl=None, **src_kw) -> H:
+    cfg = mission_from_mapping(_merge(BASE, overrides or {}))
+    clock = SimClock()
+    core = FakePX4Core(KinematicVehicle(position=(0.0, 0.0, 1.5)), armed=armed)
+    link = RecordingLink(core)
+    ctrl = ctrl or GoalSeeker()
+    holder: dict[str, Daemon] = {}
+
+    def body_pose():
+        s = holder["d"].history.latest()
+        return None if s is None else s.pose
+
+    src = MockDepthSource(camera=MOCK_CAM, rate_hz=30.0, cylinders=(Cylinder(40.0, 5.0, 0.5),),
+                          body_pose_fn=body_pose, **src_kw)
+    enc = MeanEncoder()
+    d = Daemon(cfg, DaemonParts(clock, src, link, enc, lambda: ctrl,
+                                DepthPreprocessor(cfg.camera.model())))
+    holder["d"] = d
+    return H(d, clock, core, link, ctrl, src, enc)
+
+
+def run(h: H, body):
+    async def main():
+        h.task = asyncio.create_task(h.daemon.run())
+        try:
+            await body(h)
+        finally:
+            if not h.task.done():
+                h.daemon.request_shutdown("test end")
+                await h.until(h.clock.now() + 3.0)
+            assert h.task.done()
+            return h.task.result()
+
+    return asyncio.run(main())
+
+
+def test_engages_streams_first_and_moves_toward_goal():
+    h = make()
+
+    async def body(h):
+        await h.until(5.0)
+        assert h.daemon.state == ENGAGED and h.core.mode == "OFFBOARD"
+        # PX4 rule honoured: zero setpoints streamed before the OFFBOARD request was accepted
+        t_off = next(t for t, m, why in h.core.mode_log if m == "OFFBOARD")
+        before = h.sent_between(0.0, t_off)
+        assert len(before) >= 15 and all(sp.is_zero for sp in before)
+        assert h.core.state.p[0] > 3.0  # ~1.5 m/s for ~3.5 s along +x (start heading)
+        assert abs(h.core.state.p[1]) < 0.2
+        assert h.daemon.goal_world == pytest.approx([30.0, 0.0, 1.5])
+        assert not any(c.command == MAV_CMD_COMPONENT_ARM_DISARM for c in h.core.commands)
+
+    assert run(h, body) == 0
+    assert h.core.mode == "HOLD"  # left offboard on shutdown
+    assert h.link.log[-1][1].is_zero
+
+
+def test_no_motion_until_depth_fresh_then_recovers():
+    h = make({"vehicle": {"auto_start": False}}, paused=True)
+
+    async def body(h):
+        await h.until(1.0)
+        assert h.daemon.request_start() == "engaging"
+        await h.until(3.0)
+        assert h.daemon.state == ENGAGED  # engaged (zero stream) but no depth yet
+        assert h.link.log and all(sp.is_zero for _, sp in h.link.log)
+        assert h.ctrl.steps == 0 and h.daemon.stats.zero_reasons.get("no_depth", 0) > 100
+        h.src.paused = False
+        t_on = h.clock.now()
+        await h.until(5.0)
+        first_motion = next(t for t, sp in h.link.log if not sp.is_zero)
+        # first frame 1/30 s later, fill+encode inline, next tick: well under 0.1 s
+        assert first_motion - t_on < 0.1
+
+    run(h, body)
+
+
+def test_stale_depth_zeroes_within_max_age_and_recovers():
+    h = make()
+
+    async def body(h):
+        await h.until(3.0)
+        assert h.daemon.state == ENGAGED
+        h.src.paused = True
+        t_stop = h.clock.now()
+        last_frame = h.daemon.depth_slot.latest().stamp
+        await h.until(4.0)
+        first_zero = next(t for t, sp in h.link.log if t > t_stop and sp.is_zero)
+        max_age = h.daemon.cfg.failsafe.depth_max_age_s
+        assert first_zero - last_frame <= max_age + 0.011  # reaction: max age + one tick
+        assert all(sp.is_zero for sp in h.sent_between(first_zero))
+        assert h.daemon.state == ENGAGED  # stale data is not a disengage: it recovers
+        h.src.paused = False
+        t_on = h.clock.now()
+        await h.until(5.0)
+        assert any(not sp.is_zero for sp in h.sent_between(t_on, t_on + 0.1))
+
+    run(h, body)
+
+
+def test_stale_pose_zeroes_then_link_timeout_disengages_until_command():
+    h = make()
+
+    async def body(h):
+        await h.until(3.0)
+        h.link.telemetry_paused = True
+        t0 = h.clock.now()
+        await h.until(t0 + 0.3)  # < link_timeout_s (0.5): zeros, still engaged
+        first_zero = next(t for t, sp in h.link.log if t > t0 and sp.is_zero)
+        assert first_zero - t0 <= h.daemon.cfg.failsafe.pose_max_age_s + 0.03
+        assert h.daemon.state == ENGAGED
+        h.link.telemetry_paused = False
+        await h.until(t0 + 0.6)
+        assert any(not sp.is_zero for sp in h.sent_between(t0 + 0.35))  # recovered
+        h.link.telemetry_paused = True
+        t1 = h.clock.now()
+        await h.until(t1 + 1.0)
+        assert h.daemon.state == DISENGAGED
+        n = len(h.link.log)
+        h.link.telemetry_paused = False
+        await h.until(t1 + 2.5)
+        assert h.daemon.state == DISENGAGED and len(h.link.log) == n  # nothing sent, no re-engage
+        h.daemon.request_start()
+        await h.until(t1 + 4.0)
+        assert h.daemon.state == ENGAGED and any(not sp.is_zero for sp in h.sent_between(t1 + 2.5))
+
+    run(h, body)
+
+
+def test_link_lost_disengages_and_sends_nothing():
+    h = make()
+
+    async def body(h):
+        await h.until(3.0)
+        h.link.link_lost = True
+        t0 = h.clock.now()
+        await h.until(t0 + 1.0)
+        assert h.daemon.state == DISENGAGED
+        ev = [e for e in h.daemon.stats.events if e["kind"] == "state" and "link lost" in e["detail"]]
+        assert ev and ev[0]["t"] - t0 <= h.daemon.cfg.failsafe.link_timeout_s + 0.06
+        before = h.core.setpoints_received
+        h.link.link_lost = False
+        await h.until(t0 + 3.0)
+        assert h.core.setpoints_received == before  # re-engage only on command
+
+    run(h, body)
+
+
+def test_solver_failure_zero_then_hold_after_k():
+    h = make()
+
+    async def body(h):
+        await h.until(3.0)
+        h.ctrl.fail = True
+        t0 = h.clock.now()
+        await h.until(t0 + 0.5)
+        assert h.daemon.state == FAILSAFE and h.core.mode == "HOLD"
+        after = h.sent_between(t0)
+        assert after and all(sp.is_zero for sp in after)
+        hold_t = next(t for t, m, why in h.core.mode_log if m == "HOLD")
+        k = h.daemon.cfg.failsafe.solver_failures_to_hold
+        assert hold_t - t0 <= (k + 1) * 0.01 + 1e-6
+        h.ctrl.fail = False
+        await h.until(t0 + 1.5)
+        assert h.daemon.state == FAILSAFE  # no automatic re-engage
+        h.daemon.request_start()
+        await h.until(t0 + 3.0)
+        assert h.daemon.state == ENGAGED
+
+    run(h, body)
+
+
+def test_non_finite_command_never_sent():
+    h = make({"failsafe": {"solver_failures_to_hold": 1000}})
+
+    async def body(h):
+        await h.until(2.5)
+        h.ctrl.nan = True
+        t0 = h.clock.now()
+        await h.until(t0 + 0.5)
+        assert all(sp.is_zero and sp.is_finite() for sp in h.sent_between(t0))
+        assert h.daemon.stats.zero_reasons.get("non_finite_command", 0) >= 40
+
+    run(h, body)
+
+
+def test_setpoints_clamped_to_limits():
+    lim = {"forward_max": 1.0, "lateral_max": 0.3, "vertical_max": 0.2, "yaw_rate_max": 0.4}
+    h = make({"limits": lim, "goal": {"speed": 1.0, "position": [5.0, 5.0, 3.0]}},
+             ctrl=GoalSeeker(overspeed=10.0))
+
+    async def body(h):
+        await h.until(4.0)
+        sps = [sp for _, sp in h.link.log]
+        assert any(not sp.is_zero for sp in sps)
+        assert max(sp.forward for sp in sps) <= 1.0 and max(abs(sp.down) for sp in sps) <= 0.2
+        assert max(abs(sp.yaw_rate) for sp in sps) <= 0.4
+        assert max(abs(sp.yaw_rate) for sp in sps) == pytest.approx(0.4)  # clamp was active
+
+    run(h, body)
+
+
+def test_pilot_leaving_offboard_stops_commands_until_start():
+    h = make()
+
+    async def body(h):
+        await h.until(3.0)
+        h.core.pilot_set_mode("POSCTL")
+        t0 = h.clock.now()
+        await h.until(t0 + 1.5)
+        assert h.daemon.state == DISENGAGED
+        ev = next(e for e in h.daemon.stats.events if e["kind"] == "state" and "pilot" in e["detail"])
+        assert ev["t"] - t0 <= 1.0 + 0.06  # heartbeat period (1 Hz) + supervisor period
+        assert h.core.mode == "POSCTL"  # the daemon does not fight the pilot
+        moving_after = [sp for sp in h.sent_between(ev["t"]) if not sp.is_zero]
+        assert not moving_after
+        n = len(h.link.log)
+        await h.until(t0 + 3.0)
+        assert len(h.link.log) == n
+
+    run(h, body)
+
+
+def test_never_arms_unless_allowed():
+    h = make(armed=False)
+
+    async def body(h):
+        await h.until(3.0)
+        assert h.daemon.state == IDLE
+        assert not [c for c in h.core.commands if c.command == MAV_CMD_COMPONENT_ARM_DISARM]
+        assert any(e["kind"] == "engage_failed" and "allow_arm" in e["detail"]
+                   for e in h.daemon.stats.events)
+
+    run(h, body)
+    h2 = make({"vehicle": {"allow_arm": True}}, armed=False)
+
+    async def body2(h):
+        await h.until(3.0)
+        assert h.daemon.state == ENGAGED and h.core.armed
+        assert len([c for c in h.core.commands if c.command == MAV_CMD_COMPONENT_ARM_DISARM]) == 1
+
+    run(h2, body2)
+
+
+def test_bad_frames_rejected_and_counted():
+    h = make(bad_every=3)
+
+    async def body(h):
+        await h.until(3.0)
+        st = h.daemon.stats
+        assert st.frames_rejected >= 25 and st.latents >= 50
+        assert h.enc.calls == st.latents  # NaN frames never reached the encoder
+        assert h.daemon.state == ENGAGED
+
+    run(h, body)
+
+
+def test_latent_paired_with_pose_at_capture_time():
+    h = make()
+
+    async def body(h):
+        await h.until(4.0)
+        d = h.daemon
+        # the controller double keeps (z, camera pose) of every set_image; check the last ones
+        # against the true camera pose at the frame's capture stamp (vehicle at 1.5 m/s)
+        lat = d.latent_slot.latest()
+        z, cam_pose = h.ctrl.images[-1]
+        truth = d.history.at(lat.stamp)
+        assert np.allclose(cam_pose.p, d.mount.camera_pose(truth.pose).p, atol=1e-6)
+        now = d.history.latest()
+        assert np.linalg.norm(now.p - truth.p) > 0.005  # pairing with "now" would be wrong
+
+    run(h, body)
+
+
+def test_goal_reached_zero_velocity():
+    h = make({"goal": {"position": [2.0, 0.0, 0.0]}})
+
+    async def body(h):
+        await h.until(5.0)
+        assert h.daemon.goal_reached
+        assert np.linalg.norm(h.core.state.p - np.array([2.0, 0, 1.5])) < 0.6
+        tail = h.sent_between(4.5)
+        assert tail and all(sp.is_zero for sp in tail)
+
+    run(h, body)
+
+
+def test_same_inputs_same_setpoints():
+    def once():
+        h = make()
+
+        async def body(h):
+            await h.until(3.0)
+
+        run(h, body)
+        return [(round(t, 6), sp) for t, sp in h.link.log]
+
+    assert once() == once()

@@ -1,0 +1,166 @@
+"""Clock, slots, pose history, failsafe gate: unit tests (no I/O)."""
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from colpred_daemon.config.mission import FailsafeConfig, LimitsConfig
+from colpred_daemon.geometry import quat_from_euler
+from colpred_daemon.runtime.clock import SimClock, WallClock
+from colpred_daemon.runtime.failsafe import SolverGate, clamp, stale_reason
+from colpred_daemon.runtime.pose_history import PoseHistory, PoseSample, slerp
+from colpred_daemon.runtime.slots import Slot
+from colpred_daemon.vehicle.base import VelocitySetpoint
+from runtime_doubles import Cmd
+
+
+def test_slot_latest_value_seq_and_never_blocks():
+    s: Slot[int] = Slot("x")
+    assert s.latest() is None
+    for i in range(1000):  # a writer far faster than any reader: no queue grows
+        s.put(i, stamp=i * 0.1)
+    it = s.latest()
+    assert (it.value, it.seq) == (999, 1000) and it.stamp == pytest.approx(99.9)
+    assert len(s._waiters) == 0
+
+
+def test_slot_wait_newer_wakes_reader_with_newest():
+    async def main():
+        s: Slot[str] = Slot()
+        got = []
+
+        async def reader():
+            got.append(await s.wait_newer(0))
+
+        t = asyncio.create_task(reader())
+        await asyncio.sleep(0)
+        s.put("a", 1.0)
+        s.put("b", 2.0)  # reader has not run yet: it must see the newest
+        await t
+        return got[0]
+
+    it = asyncio.run(main())
+    assert it.value == "b" and it.seq == 2
+
+
+def test_simclock_wakes_in_deadline_order_and_is_deterministic():
+    async def main():
+        clock = SimClock()
+        log = []
+
+        async def sleeper(name, t):
+            await clock.sleep_until(t)
+            log.append((name, clock.now()))
+
+        tasks = [asyncio.create_task(sleeper(n, t)) for n, t in
+                 (("c", 0.3), ("a", 0.1), ("b", 0.2), ("a2", 0.1))]
+        await clock.advance_to(0.25)
+        assert [n for n, _ in log] == ["a", "a2", "b"]
+        assert clock.now() == pytest.approx(0.25)
+        await clock.advance_to(1.0)
+        await asyncio.gather(*tasks)
+        return log
+
+    log = asyncio.run(main())
+    assert log == [("a", 0.1), ("a2", 0.1), ("b", 0.2), ("c", 0.3)]
+
+
+def test_simclock_run_blocking_inline_and_run_free():
+    async def main():
+        clock = SimClock()
+        ticks = []
+
+        async def loop():
+            for _ in range(100):
+                await clock.sleep(0.01)
+                ticks.append(await clock.run_blocking(lambda: clock.now()))
+
+        stop = asyncio.Event()
+        drv = asyncio.create_task(clock.run_free(stop))
+        await loop()
+        stop.set()
+        drv.cancel()
+        return ticks
+
+    ticks = asyncio.run(main())
+    assert len(ticks) == 100 and ticks[-1] == pytest.approx(1.0)
+    assert np.allclose(np.diff(ticks), 0.01)
+
+
+def test_wallclock_sleep_until_precision():
+    async def main():
+        c = WallClock()
+        lates = []
+        t = c.now()
+        for _ in range(50):
+            t += 0.005
+            await c.sleep_until(t)
+            lates.append(c.now() - t)
+        c.close()
+        return lates
+
+    lates = asyncio.run(main())
+    assert min(lates) >= 0.0  # never early
+    assert np.percentile(lates, 50) < 0.002
+
+
+def _sample(t, x, yaw=0.0, vx=1.0):
+    return PoseSample(t, np.array([x, 0.0, 1.0]), quat_from_euler(0, 0, yaw), np.array([vx, 0, 0]))
+
+
+def test_pose_history_interpolates_and_bounds_extrapolation():
+    h = PoseHistory(maxlen=8, max_extrapolation=0.05)
+    for i in range(10):
+        h.add(_sample(i * 0.02, i * 0.02, yaw=i * 0.1))
+    assert len(h) == 8  # bounded
+    s = h.at(0.15)
+    assert s.p[0] == pytest.approx(0.15)
+    from colpred_daemon.geometry import quat_to_euler
+    assert quat_to_euler(s.q)[2] == pytest.approx(0.75, abs=1e-6)
+    assert h.at(0.0) is None  # older than kept
+    assert h.at(0.18 + 0.04).p[0] == pytest.approx(0.22)  # extrapolated with velocity
+    assert h.at(0.18 + 0.06) is None
+    assert not h.add(_sample(0.1, 0.0)) and h.dropped_out_of_order == 1
+
+
+def test_slerp_shortest_path_and_unit():
+    q0, q1 = quat_from_euler(0, 0, 0.1), -quat_from_euler(0, 0, 0.3)
+    q = slerp(q0, q1, 0.5)
+    assert np.linalg.norm(q) == pytest.approx(1.0)
+    from colpred_daemon.geometry import quat_to_euler
+    assert quat_to_euler(q)[2] == pytest.approx(0.2, abs=1e-9)
+
+
+def test_stale_reason_orders_and_ages():
+    cfg = FailsafeConfig(depth_max_age_s=0.2, pose_max_age_s=0.1, latent_max_age_s=0.25)
+    assert stale_reason(1.0, None, 1.0, 1.0, cfg) == "no_pose"
+    assert stale_reason(1.0, 0.95, None, 1.0, cfg) == "no_depth"
+    assert stale_reason(1.0, 0.95, 0.9, None, cfg) == "no_latent"
+    assert stale_reason(1.0, 0.85, 0.9, 0.9, cfg) == "stale_pose"
+    assert stale_reason(1.0, 0.95, 0.75, 0.9, cfg) == "stale_depth"
+    assert stale_reason(1.0, 0.95, 0.9, 0.7, cfg) == "stale_latent"
+    assert stale_reason(1.0, 0.95, 0.9, 0.8, cfg) is None
+
+
+def test_clamp_to_limits():
+    lim = LimitsConfig(forward_max=2.0, backward_max=0.5, lateral_max=1.0, vertical_max=0.7,
+                       yaw_rate_max=0.8)
+    c = clamp(VelocitySetpoint(9.0, -5.0, 3.0, -4.0), lim)
+    assert (c.forward, c.right, c.down, c.yaw_rate) == (2.0, -1.0, 0.7, -0.8)
+    assert clamp(VelocitySetpoint(-3.0, 0, 0, 0), lim).forward == -0.5
+
+
+def test_solver_gate_zero_on_failure_and_hold_after_k():
+    gate = SolverGate(FailsafeConfig(solver_failures_to_hold=3), LimitsConfig())
+    v = gate.check(Cmd(forward=1.0))
+    assert v.motion and v.reason == "ok"
+    for i in range(2):
+        v = gate.check(Cmd(status="solver_failed", ok=False, forward=1.0))
+        assert not v.motion and v.setpoint.is_zero and not v.hold
+    v = gate.check(Cmd(forward=math.nan))
+    assert v.reason == "non_finite_command" and v.hold  # third consecutive failure
+    v = gate.check(Cmd(forward=0.5))
+    assert v.motion and gate.consecutive_failures == 0 and gate.total_failures == 3
