@@ -12,10 +12,10 @@ torch.set_num_threads(1)
 CAM = CameraModel(width=96, height=54)
 
 
-@pytest.fixture(scope="module")
-def model(tmp_path_factory):
+@pytest.fixture(scope="module", params=[1, 2], ids=["full-res", "min-pool-2"])
+def model(tmp_path_factory, request):
     torch.manual_seed(0)
-    net = CollisionNet(NetworkConfig(n_z=32)).eval()
+    net = CollisionNet(NetworkConfig(n_z=32, input_pool=request.param)).eval()
     path = tmp_path_factory.mktemp("m") / "model"
     save_model(net, path, CAM, 0.2, 0.05)
     return net, load_model(path)

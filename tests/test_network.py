@@ -13,9 +13,9 @@ def _net(seed=0, **kw):
     return CollisionNet(NetworkConfig(**kw)).eval()
 
 
-@pytest.mark.parametrize("hw", [(54, 96), (270, 480), (33, 41)])
-def test_shapes_any_resolution(hw):
-    net = _net()
+@pytest.mark.parametrize("hw, pool", [((54, 96), 1), ((270, 480), 1), ((33, 41), 1), ((33, 41), 2), ((270, 480), 2)])
+def test_shapes_any_resolution(hw, pool):
+    net = _net(input_pool=pool)
     depth = torch.rand(2, 1, *hw)
     a = torch.rand(2, 7, 3)
     logits, mu, logvar = net(depth, a)
@@ -84,6 +84,15 @@ def test_bad_config_rejected(kw):
         NetworkConfig(**kw).validate()
 
 
+def test_min_pool_keeps_nearest_obstacle():
+    net = _net(input_pool=2)
+    depth = torch.ones(1, 1, 5, 7)
+    depth[0, 0, 4, 6] = 0.2  # a one-pixel near obstacle in the odd border row/column
+    pooled = -torch.nn.functional.max_pool2d(-depth, 2, stride=2, ceil_mode=True)
+    assert pooled.shape == (1, 1, 3, 4) and pooled.min().item() == pytest.approx(0.2)
+    assert net(depth, torch.zeros(1, 1, 3))[0].shape == (1, 1)
+
+
 def test_config_dict_round_trip():
-    cfg = NetworkConfig(n_z=64, hidden=(32, 32, 16), dropout=0.2)
+    cfg = NetworkConfig(n_z=64, hidden=(32, 32, 16), dropout=0.2, input_pool=2)
     assert NetworkConfig.from_dict(cfg.to_dict()) == cfg

@@ -31,6 +31,9 @@ class NetworkConfig:
     channels: tuple[int, ...] = (32, 64, 128)
     stem_channels: int = 32
     dropout: float = 0.1
+    # Optional k x k min-pooling of the input depth (keeps the nearest obstacle of each block, so it
+    # never hides one): 1 = the paper's full-resolution input; 2 = 4x fewer encoder FLOPs.
+    input_pool: int = 1
 
     def validate(self) -> None:
         if self.n_z <= 0 or self.n_lift <= 0 or self.stem_channels <= 0:
@@ -39,6 +42,8 @@ class NetworkConfig:
             raise ValueError(f"network hidden widths must be in 1..128, got {list(self.hidden)}")
         if not self.channels or any(c <= 0 for c in self.channels):
             raise ValueError(f"network channels must be positive, got {list(self.channels)}")
+        if self.input_pool < 1:
+            raise ValueError(f"network input_pool must be >= 1, got {self.input_pool}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"network dropout must be in [0, 1), got {self.dropout}")
 
@@ -50,7 +55,7 @@ class NetworkConfig:
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> "NetworkConfig":
-        known = {k: d[k] for k in ("n_z", "n_lift", "stem_channels", "dropout") if k in d}
+        known = {k: d[k] for k in ("n_z", "n_lift", "stem_channels", "dropout", "input_pool") if k in d}
         cfg = NetworkConfig(
             hidden=tuple(int(h) for h in d.get("hidden", (64, 64, 64))),
             channels=tuple(int(c) for c in d.get("channels", (32, 64, 128))),
@@ -83,6 +88,7 @@ class Encoder(nn.Module):
 
     def __init__(self, cfg: NetworkConfig) -> None:
         super().__init__()
+        self.input_pool = cfg.input_pool
         self.stem = nn.Conv2d(1, cfg.stem_channels, 5, stride=2, padding=2)
         self.pool = nn.MaxPool2d(3, stride=2, padding=1)
         blocks = []
@@ -96,6 +102,9 @@ class Encoder(nn.Module):
         self.fc_logvar = nn.Linear(c, cfg.n_z)
 
     def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.input_pool > 1:  # min-pool = -maxpool(-x); ceil_mode keeps odd borders
+            k = self.input_pool
+            depth = -F.max_pool2d(-depth, k, stride=k, ceil_mode=True)
         x = self.blocks(self.pool(self.stem(depth)))
         x = F.relu(self.bn_out(x)).mean(dim=(2, 3))  # global average pooling: any resolution
         return self.fc_mu(x), self.fc_logvar(x)

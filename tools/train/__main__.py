@@ -35,6 +35,7 @@ def parse(argv: list[str] | None) -> TrainConfig:
     p.add_argument("--n-lift", type=int, default=32)
     p.add_argument("--hidden", type=int, nargs="+", default=[64, 64, 64], help="head hidden widths (<= 128)")
     p.add_argument("--dropout", type=float, default=0.1)
+    p.add_argument("--input-pool", type=int, default=1, help="k x k min-pool of the input depth (1 = full resolution)")
     a = p.parse_args(argv)
     return TrainConfig(
         data=a.data,
@@ -57,7 +58,7 @@ def parse(argv: list[str] | None) -> TrainConfig:
         threads=a.threads,
         device=a.device,
         augment=not a.no_augment,
-        net=NetworkConfig(n_z=a.n_z, n_lift=a.n_lift, hidden=tuple(a.hidden), dropout=a.dropout),
+        net=NetworkConfig(n_z=a.n_z, n_lift=a.n_lift, hidden=tuple(a.hidden), dropout=a.dropout, input_pool=a.input_pool),
     )
 
 
