@@ -23,6 +23,7 @@ def render_card(model_dir: Path, result: dict[str, Any], eval_command: str, note
         "depth image to z (mu at inference) + coordinate FC head g(a, z) -> collision logit.",
         "",
         "## Architecture",
+        f"- input: {'full resolution' if arch.get('input_pool', 1) == 1 else str(arch['input_pool']) + 'x' + str(arch['input_pool']) + ' min-pooling of the depth image (keeps the nearest depth of each block)'}",
         f"- encoder: 5x5/2 conv {arch['stem_channels']}, 3x3/2 max-pool, residual blocks {arch['channels']} (BN, ReLU, "
         f"dropout {arch['dropout']}), global average pooling, FC -> mu, log sigma^2 (n_z = {arch['n_z']})",
         f"- head: lift FC 3 -> {arch['n_lift']} (tanh), concat z, tanh hidden {arch['hidden']}, 1 logit",
