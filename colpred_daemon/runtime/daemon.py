@@ -464,7 +464,7 @@ class Daemon:
                 elif pose is None or now - pose.stamp > fs.link_timeout_s:
                     await self._leave(DISENGAGED, "link lost (no telemetry for "
                                       f"{fs.link_timeout_s:g} s)", stop=False)
-                elif vs.flight_mode != "OFFBOARD" and vs.stamp > self._engaged_at:
+                elif vs.flight_mode != "OFFBOARD" and vs.mode_stamp > self._engaged_at:
                     await self._leave(DISENGAGED, f"pilot left offboard (mode {vs.flight_mode})",
                                       stop=False)
             elif (self.state == IDLE and self.cfg.vehicle.auto_start and not self._auto_started
@@ -481,16 +481,20 @@ class Daemon:
     async def _engage(self, why: str) -> None:
         self._set_state(ENGAGING, why)
         try:
+            # The autopilot's state (mode, armed) arrives with its heartbeat: wait for one.
+            t_end = self.clock.now() + 3.0
+            while self.link.status().flight_mode == "UNKNOWN" and self.clock.now() < t_end:
+                await self.clock.sleep(0.05)
             vs = self.link.status()
-            if not vs.connected:
-                raise LinkError("autopilot not connected")
-            if not vs.armed:
+            if not vs.connected or vs.flight_mode == "UNKNOWN":
+                raise LinkError("autopilot not connected (no heartbeat)")
+            # PX4 only accepts OFFBOARD while setpoints stream: the offboard task sends zeros.
+            await self.clock.sleep(self.cfg.failsafe.stream_before_offboard_s)
+            if not self.link.status().armed:
                 if not self.cfg.vehicle.allow_arm:
                     raise LinkError("vehicle is disarmed and vehicle.allow_arm is false")
                 self.event("arming", "vehicle.allow_arm is true", logging.INFO)
                 await self.link.arm()
-            # PX4 only accepts OFFBOARD while setpoints stream: the offboard task sends zeros.
-            await self.clock.sleep(self.cfg.failsafe.stream_before_offboard_s)
             pose = self.history.latest()
             if pose is None or self.clock.now() - pose.stamp > self.cfg.failsafe.pose_max_age_s:
                 raise LinkError("no fresh pose to anchor the goal")

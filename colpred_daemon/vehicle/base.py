@@ -56,7 +56,8 @@ class VehicleStatus:
     connected: bool = False
     armed: bool = False
     flight_mode: str = "UNKNOWN"  # PX4 mode name: OFFBOARD, HOLD, POSCTL, ...
-    stamp: float = 0.0
+    stamp: float = 0.0  # last update of any field (daemon clock)
+    mode_stamp: float = 0.0  # when flight_mode was last reported
 
 
 PoseCallback = Callable[[PoseSample], None]
@@ -100,11 +101,11 @@ class NullLink:
     def __init__(self) -> None:
         self.sent = 0
         self.last: VelocitySetpoint | None = None
-        self._status = VehicleStatus(True, True, "UNKNOWN", 0.0)
+        self._status = VehicleStatus(True, True, "HOLD", 0.0)
         self.requests: list[str] = []
 
     async def connect(self, clock: Clock) -> None:
-        self._status = VehicleStatus(True, True, "UNKNOWN", clock.now())
+        self._status = VehicleStatus(True, True, "HOLD", clock.now())
 
     async def run(self, clock: Clock, on_pose: PoseCallback | None) -> None:
         return None

@@ -112,9 +112,10 @@ class MavsdkLink:
         return self._status
 
     def _update(self, clock: Clock, **kw: Any) -> None:
-        s = self._status
+        s, now = self._status, clock.now()
         self._status = VehicleStatus(kw.get("connected", s.connected), kw.get("armed", s.armed),
-                                     kw.get("flight_mode", s.flight_mode), clock.now())
+                                     kw.get("flight_mode", s.flight_mode), now,
+                                     now if "flight_mode" in kw else s.mode_stamp)
 
     async def run(self, clock: Clock, on_pose: PoseCallback | None) -> None:
         async def modes() -> None:

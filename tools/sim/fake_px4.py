@@ -130,7 +130,8 @@ class KinematicVehicle:
             v_sp *= self.max_speed / n
         k = 1.0 if self.tau <= 0 else 1.0 - math.exp(-dt / self.tau)
         v_new = self.v + k * (v_sp - self.v)
-        self.p = self.p + 0.5 * (self.v + v_new) * dt
+        # instant response: the new velocity holds over dt; lagged: trapezoid
+        self.p = self.p + (v_new if self.tau <= 0 else 0.5 * (self.v + v_new)) * dt
         self.v = v_new
         self.r = -yr  # FRD yaw rate (about down) -> FLU (about up)
         self.yaw = math.remainder(self.yaw + self.r * dt, math.tau)
@@ -478,7 +479,7 @@ class CoreLink:
         from colpred_daemon.vehicle.base import VehicleStatus
 
         return VehicleStatus(self._connected and not self.link_lost, self.core.armed,
-                             self._reported_mode, self._mode_stamp)
+                             self._reported_mode, self._mode_stamp, self._mode_stamp)
 
     def _report_mode(self) -> None:
         self._reported_mode = self.core.mode

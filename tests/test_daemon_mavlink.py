@@ -1,0 +1,149 @@
+"""The real daemon against the fake PX4 over MAVLink/UDP on 127.0.0.1 (MAVSDK 4, wall clock).
+
+Encoder and controller are the test-only doubles (the real ones: test_daemon_real.py), so these
+tests check the transport, PX4 mode rules and failsafes end to end in real time.
+"""
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from colpred_daemon.config.mission import mission_from_mapping
+from colpred_daemon.geometry import CameraModel
+from colpred_daemon.perception.filling import DepthPreprocessor
+from colpred_daemon.runtime.clock import WallClock
+from colpred_daemon.runtime.daemon import DISENGAGED, ENGAGED, Daemon, DaemonParts
+from colpred_daemon.sources.mock import MockDepthSource
+from colpred_daemon.vehicle.mavsdk_link import MavsdkLink
+from runtime_doubles import GoalSeeker, MeanEncoder
+from tools.sim.fake_px4 import MAV_CMD_COMPONENT_ARM_DISARM, FakePX4, free_udp_port
+
+CFG = {
+    "vehicle": {"auto_start": True},
+    "control": {"enabled": False},
+    "recording": {"enabled": False},
+    "goal": {"position": [30.0, 0.0, 0.0], "speed": 1.5},
+    "failsafe": {"stream_before_offboard_s": 0.3},
+}
+
+
+def _daemon(port, overrides=None):
+    raw = dict(CFG, connection={"url": f"udpin://127.0.0.1:{port}", "connect_timeout_s": 5.0})
+    raw.update(overrides or {})
+    cfg = mission_from_mapping(raw)
+    clock = WallClock()
+    holder = {}
+
+    def body_pose():
+        s = holder["d"].history.latest()
+        return None if s is None else s.pose
+
+    src = MockDepthSource(camera=CameraModel(120, 68, 0.785, 0.442, 5.0), rate_hz=30.0,
+                          body_pose_fn=body_pose)
+    d = Daemon(cfg, DaemonParts(clock, src, MavsdkLink(cfg.connection.url, 5.0), MeanEncoder(),
+                                GoalSeeker, DepthPreprocessor(cfg.camera.model())))
+    holder["d"] = d
+    return d
+
+
+async def _wait(cond, timeout):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        await asyncio.sleep(0.02)
+    return cond()
+
+
+@pytest.mark.slow
+def test_connects_streams_offboard_moves_and_shuts_down_cleanly():
+    port = free_udp_port()
+    with FakePX4(port) as fake:
+        d = _daemon(port)
+
+        async def main():
+            task = asyncio.create_task(d.run())
+            assert await _wait(lambda: fake.mode == "OFFBOARD", 8.0), d.stats.events
+            # streaming started before the switch (PX4 would have refused otherwise)
+            assert fake.core.setpoints_received > fake.core.offboard_setpoints
+            x0 = fake.state.p[0]
+            await asyncio.sleep(1.5)
+            assert d.state == ENGAGED
+            assert fake.state.p[0] - x0 > 1.0  # moving toward the goal (+x at start heading)
+            assert fake.core.offboard_setpoints > 80  # ~100 Hz stream
+            t0 = time.monotonic()
+            d.request_shutdown("SIGTERM")
+            code = await task
+            return code, time.monotonic() - t0
+
+        code, dt = asyncio.run(main())
+        assert code == 0 and dt < 2.0
+        assert fake.mode == "HOLD"  # left offboard
+        assert fake.core.last_setpoint.forward == 0.0  # last setpoint was zero
+        assert not fake.commands(MAV_CMD_COMPONENT_ARM_DISARM)  # never armed by itself
+        assert fake.error is None
+
+
+@pytest.mark.slow
+def test_pilot_mode_change_link_loss_and_delay_over_udp():
+    port = free_udp_port()
+    with FakePX4(port) as fake:
+        d = _daemon(port)
+
+        async def main():
+            task = asyncio.create_task(d.run())
+            assert await _wait(lambda: d.state == ENGAGED, 8.0)
+            await asyncio.sleep(0.5)
+            # 1) telemetry delayed by 0.3 s: poses are old (vehicle timestamps) -> zero setpoints
+            zeros0 = d.stats.zero_reasons.get("stale_pose", 0)
+            fake.delay_s = 0.3
+            await asyncio.sleep(0.8)
+            assert d.stats.zero_reasons.get("stale_pose", 0) > zeros0 + 20
+            assert d.state == ENGAGED
+            fake.delay_s = 0.0
+            await asyncio.sleep(0.8)
+            # 2) the pilot flips to POSCTL: disengage, no more motion setpoints
+            fake.pilot_set_mode("POSCTL")
+            assert await _wait(lambda: d.state == DISENGAGED, 1.5)
+            n = fake.core.setpoints_received
+            await asyncio.sleep(0.5)
+            # MAVSDK may re-send the last (zero) setpoint at 20 Hz; never a motion one
+            assert fake.core.last_setpoint is None or fake.core.last_setpoint.forward == 0.0
+            assert fake.mode == "POSCTL"
+            # 3) re-engage only on command
+            assert d.request_start() == "engaging"
+            assert await _wait(lambda: d.state == ENGAGED and fake.mode == "OFFBOARD", 4.0)
+            assert fake.core.setpoints_received > n
+            # 4) link loss: telemetry stops -> disengage within link_timeout_s + supervisor
+            fake.link_lost = True
+            t0 = time.monotonic()
+            assert await _wait(lambda: d.state == DISENGAGED, 2.0)
+            assert time.monotonic() - t0 < d.cfg.failsafe.link_timeout_s + 0.3
+            fake.link_lost = False
+            await asyncio.sleep(0.5)
+            assert d.state == DISENGAGED
+            d.request_shutdown("test")
+            return await task
+
+        assert asyncio.run(main()) == 0
+        assert fake.error is None
+
+
+@pytest.mark.slow
+def test_connect_timeout_is_a_link_error():
+    from colpred_daemon.vehicle.base import LinkError
+
+    port = free_udp_port()  # nobody answers there
+    link = MavsdkLink(f"udpin://127.0.0.1:{port}", connect_timeout_s=1.0)
+
+    async def main():
+        try:
+            await link.connect(WallClock())
+        finally:
+            await link.close()
+
+    with pytest.raises(LinkError, match="no autopilot answered"):
+        asyncio.run(main())
