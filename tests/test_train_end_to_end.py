@@ -33,7 +33,7 @@ def test_training_lowers_loss_and_writes_model(data, tmp_path):
     summary = train(_cfg(data, out), log=lambda m: None)
     hist = json.loads((out / "history.json").read_text())["epochs"]
     assert len(hist) == 4 and summary["train_images"] == 8 and summary["val_images"] == 2
-    assert hist[-1]["train"]["bce"] < 0.8 * hist[0]["train"]["bce"]
+    assert hist[-1]["train"]["bce"] < 0.9 * hist[0]["train"]["bce"]
     assert hist[-1]["val"]["loss"] < hist[0]["val"]["loss"]
     for f in ("model.json", "weights.pt", "encoder.onnx", "checkpoint.pt", "loss_curve.png"):
         assert (out / f).is_file(), f

@@ -21,6 +21,16 @@ from colpred_daemon.geometry import CameraModel
 UINT16_SCALE = 65535.0
 
 
+def open_h5(path: Path | str):
+    """Read-only handle; SWMR when the writer uses it (a file still being generated), else plain."""
+    import h5py
+
+    try:
+        return h5py.File(path, "r", libver="latest", swmr=True, locking=False)
+    except (OSError, ValueError):
+        return h5py.File(path, "r", locking=False)
+
+
 @dataclass(frozen=True)
 class DatasetInfo:
     path: Path
@@ -40,7 +50,7 @@ def read_info(path: Path | str) -> DatasetInfo:
     if not path.is_file():
         raise ValueError(f"{path}: dataset file not found")
     try:
-        f = h5py.File(path, "r", locking=False)
+        f = open_h5(path)
     except OSError as e:
         raise ValueError(f"{path}: not a readable HDF5 file ({str(e).splitlines()[0]})") from None
     with f:
@@ -133,9 +143,7 @@ class DepthPairs(Dataset):
 
     def _file(self):
         if self._h5 is None:  # opened lazily, once per worker process
-            import h5py
-
-            self._h5 = h5py.File(self.path, "r", locking=False)
+            self._h5 = open_h5(self.path)
         return self._h5
 
     def __getitem__(self, k: int):

@@ -265,7 +265,7 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
             run_loss += float(loss.detach())
             run_bce += float(bce.detach())
             run_kl += float(kl.detach())
-            history["step_loss"].append([step, float(loss)])
+            history["step_loss"].append([step, float(loss.detach())])
             bar.set_postfix(loss=f"{run_loss / n_batches:.4f}", kl=f"{run_kl / n_batches:.1f}", lr=f"{opt.param_groups[0]['lr']:.2g}")
             if budget_s and time.time() - t_start > budget_s:
                 stopped_by_budget = True
