@@ -1,0 +1,113 @@
+"""python -m tools.dataset {generate, info, preview}: the training dataset of depth/collision images.
+
+    python -m tools.dataset generate --out data/train.h5 --images 10000 --seed 1 --workers 2
+    python -m tools.dataset info data/train.h5 [--json]
+    python -m tools.dataset preview data/train.h5 --out preview.png
+
+Bad input (unknown generator, negative counts, unwritable path, corrupt or foreign file, invalid
+config) prints one line ``error: ...`` and exits with code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from colpred_daemon.config import CameraConfig, ConfigError, load_file
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2 (argparse's own convention too)
+        print(f"error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="python -m tools.dataset", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    g = sub.add_parser("generate", help="render a dataset (resumes an interrupted run)")
+    g.add_argument("--out", type=Path, required=True, help="output HDF5 file")
+    g.add_argument("--images", type=int, required=True, help="number of image pairs")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    g.add_argument("--config", type=Path, default=None, help="dataset config (default config/dataset.yaml)")
+    g.add_argument("--camera", type=Path, default=None, help="camera config (default config/camera.yaml)")
+    g.add_argument("--generator", default=None, help="override the config's generator (e.g. clutter)")
+    g.add_argument("--force", action="store_true", help="overwrite an existing file made with other parameters")
+    g.add_argument("--json", action="store_true", help="print figures as JSON on stdout")
+    g.add_argument("--no-progress", action="store_true")
+    i = sub.add_parser("info", help="metadata and completion of a dataset file")
+    i.add_argument("path", type=Path)
+    i.add_argument("--json", action="store_true")
+    p = sub.add_parser("preview", help="PNG grid of depth and collision images")
+    p.add_argument("path", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.add_argument("--count", type=int, default=6, help="number of image pairs (default 6)")
+    p.add_argument("--start", type=int, default=0, help="first image index")
+    return ap
+
+
+def _camera(path: Path | None):
+    from .config import DEFAULT_CAMERA
+
+    p = path if path is not None else DEFAULT_CAMERA
+    if path is None and not p.exists():
+        return CameraConfig().model()
+    return load_file(CameraConfig, p).model()
+
+
+def _cmd_generate(a: argparse.Namespace) -> int:
+    from .config import load_dataset_config
+    from .generate import generate
+
+    cfg = load_dataset_config(a.config, a.generator)
+    res = generate(a.out, a.images, a.seed, cfg, _camera(a.camera), workers=a.workers,
+                   force=a.force, progress=not a.no_progress)
+    if a.json:
+        print(json.dumps(res, sort_keys=True))
+    else:
+        state = "complete" if res["complete"] else ("interrupted; rerun the same command to resume" if res["interrupted"] else "incomplete")
+        print(f"{res['path']}: {res['n_done']}/{res['n_images']} images ({state}); "
+              f"generated {res['generated']} in {res['seconds']:.1f} s = {res['pairs_per_s']:.1f} pairs/s")
+    return 130 if res["interrupted"] else 0
+
+
+def _cmd_info(a: argparse.Namespace) -> int:
+    from .h5io import summary
+
+    s = summary(a.path)
+    if a.json:
+        print(json.dumps(s, sort_keys=True))
+        return 0
+    m = s["meta"]
+    cam = m["camera"]
+    gen = m["generator"]
+    print(f"{s['path']}: {s['n_done']}/{s['n_images']} images done ({'complete' if s['complete'] else 'incomplete'}), "
+          f"{s['file_size_bytes'] / 1e6:.1f} MB")
+    print(f"  camera   {cam['width']}x{cam['height']}, alpha_h {cam['alpha_h']}, alpha_v {cam['alpha_v']}, d_max {cam['d_max']} m")
+    print(f"  radii    drone {m['drone_radius']} m (collision image), safe ball {m['safe_radius']} m")
+    print(f"  generator {gen['name']} seed {m['seed']}  code {m.get('code_version', '?')}")
+    print(f"  params   {json.dumps(gen['params'], sort_keys=True)}")
+    return 0
+
+
+def _cmd_preview(a: argparse.Namespace) -> int:
+    from .preview import write_preview
+
+    n = write_preview(a.path, a.out, a.count, a.start)
+    print(f"{a.out}: {n} image pairs")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _parser().parse_args(argv)
+    try:
+        return {"generate": _cmd_generate, "info": _cmd_info, "preview": _cmd_preview}[a.cmd](a)
+    except (ConfigError, ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""Dataset generation: image i is a pure function of (seed, i), so it shards and resumes.
+
+Workers render images by index and send uint16 arrays back; the main process is the only writer
+and sets ``done[i]`` after image i is stored, flushing regularly, so an interrupted run leaves a
+file that ``info`` reads and a rerun completes.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import signal
+import subprocess
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+import colpred_daemon
+from colpred_daemon.config import to_plain
+from colpred_daemon.geometry import CameraModel
+
+from tools.worlds.generators import DATASET_GENERATORS
+
+from . import h5io
+from .config import REPO_ROOT, DatasetConfig
+
+FLUSH_EVERY_S = 2.0
+TASK_SIZE = 4  # images per worker task
+
+
+def code_version() -> str:
+    try:
+        rev = subprocess.run(["git", "-C", str(REPO_ROOT), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    return f"{colpred_daemon.__version__}+g{rev}" if rev else colpred_daemon.__version__
+
+
+def build_meta(cfg: DatasetConfig, camera: CameraModel, seed: int, n_images: int) -> dict[str, Any]:
+    return {
+        "format": h5io.FORMAT,
+        "camera": camera.to_dict(),
+        "drone_radius": cfg.drone_radius,
+        "safe_radius": cfg.safe_radius,
+        "generator": {"name": cfg.generator, "params": to_plain(cfg.generator_params())},
+        "seed": int(seed),
+        "n_images": int(n_images),
+        "code_version": code_version(),
+        "depth_scale": h5io.DEPTH_SCALE,
+        "pose": "W_T_C [px, py, pz, qw, qx, qy, qz], camera optical frame (x right, y down, z forward)",
+    }
+
+
+@dataclass(frozen=True)
+class PairSpec:
+    """Everything a worker needs to render image i (picklable)."""
+
+    camera: CameraModel
+    cfg: DatasetConfig
+    seed: int
+
+
+class PairMaker:
+    def __init__(self, spec: PairSpec) -> None:
+        from tools.worlds.render import DepthRenderer
+
+        self.spec = spec
+        self.renderer = DepthRenderer(spec.camera)
+        self.sample = DATASET_GENERATORS[spec.cfg.generator][1]
+
+    def make(self, i: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        rng = np.random.default_rng(np.random.SeedSequence([self.spec.seed, int(i)]))
+        scene, pose = self.sample(rng, self.spec.cfg.generator_params(), self.spec.cfg.drone_radius)
+        depth, coll = self.renderer.render_pair(scene, pose, self.spec.cfg.drone_radius)
+        return int(i), h5io.to_uint16(depth), h5io.to_uint16(coll), pose.as_array()
+
+
+# Worker-process state: one PairMaker per process (created by the pool initializer).
+_WORKER: list[PairMaker] = []
+
+
+def _init_worker(spec: PairSpec) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and shuts us down
+    _WORKER.append(PairMaker(spec))
+
+
+def _work(indices: list[int]) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    return [_WORKER[0].make(i) for i in indices]
+
+
+def _pairs(spec: PairSpec, todo: list[int], workers: int) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    if workers <= 1:
+        maker = PairMaker(spec)
+        for i in todo:
+            yield maker.make(i)
+        return
+    tasks = [todo[k:k + TASK_SIZE] for k in range(0, len(todo), TASK_SIZE)]
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                             initializer=_init_worker, initargs=(spec,)) as pool:
+        pending: set = set()
+        it = iter(tasks)
+        try:
+            while True:
+                while len(pending) < 2 * workers:
+                    try:
+                        pending.add(pool.submit(_work, next(it)))
+                    except StopIteration:
+                        break
+                if not pending:
+                    return
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    yield from fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+class _Terminated(Exception):
+    pass
+
+
+def _on_term(signum: int, frame: Any) -> None:
+    raise _Terminated()
+
+
+def generate(
+    out: Path,
+    n_images: int,
+    seed: int,
+    cfg: DatasetConfig,
+    camera: CameraModel,
+    workers: int = 1,
+    force: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Create or resume ``out``; returns figures for the CLI (``interrupted`` True if stopped)."""
+    if n_images < 0:
+        raise ValueError(f"--images must be >= 0, got {n_images}")
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    if seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {seed}")
+    meta = build_meta(cfg, camera, seed, n_images)
+    out = Path(out)
+    if out.exists() and out.is_dir():
+        raise ValueError(f"{out}: is a directory")
+    if out.exists() and not force:
+        f = h5io.open_resume(out, meta)
+        resumed = True
+    else:
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            if out.exists():
+                out.unlink()
+            f = h5io.create(out, meta)
+        except OSError as e:
+            raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+        resumed = False
+    from tqdm import tqdm
+
+    old_term = signal.signal(signal.SIGTERM, _on_term)
+    t0 = time.perf_counter()
+    made = 0
+    interrupted = False
+    try:
+        done = np.asarray(f["done"][:], dtype=bool)
+        todo = [int(i) for i in np.nonzero(~done)[0]]
+        spec = PairSpec(camera, cfg, seed)
+        bar = tqdm(total=n_images, initial=n_images - len(todo), unit="img", desc=out.name,
+                   disable=not progress, mininterval=2.0, smoothing=0.05)
+        last_flush = time.perf_counter()
+        try:
+            for i, depth, coll, pose in _pairs(spec, todo, workers):
+                f["depth"][i] = depth
+                f["collision"][i] = coll
+                f["pose"][i] = pose
+                f["done"][i] = True
+                made += 1
+                bar.update(1)
+                if time.perf_counter() - last_flush > FLUSH_EVERY_S:
+                    f.flush()
+                    last_flush = time.perf_counter()
+        except (KeyboardInterrupt, _Terminated):
+            interrupted = True
+        finally:
+            bar.close()
+        f.flush()
+        n_done = int(np.asarray(f["done"][:], dtype=bool).sum())
+    finally:
+        f.close()
+        signal.signal(signal.SIGTERM, old_term)
+    dt = time.perf_counter() - t0
+    return {
+        "path": str(out),
+        "n_images": n_images,
+        "n_done": n_done,
+        "complete": n_done == n_images,
+        "generated": made,
+        "resumed": resumed,
+        "interrupted": interrupted,
+        "seconds": round(dt, 3),
+        "pairs_per_s": round(made / dt, 2) if dt > 0 and made else 0.0,
+        "workers": workers,
+        "seed": seed,
+    }
+
+
+def summary_json(d: dict[str, Any]) -> str:
+    return json.dumps(d, sort_keys=True)
