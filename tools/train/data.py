@@ -84,12 +84,23 @@ def read_info(path: Path | str) -> DatasetInfo:
     )
 
 
-def split_indices(done: np.ndarray, val_fraction: float, max_val: int) -> tuple[np.ndarray, np.ndarray]:
-    """Deterministic split: the last images (by index) are validation, the rest training."""
-    n_val = min(int(max_val), max(1, int(round(len(done) * val_fraction)))) if val_fraction > 0 else 0
-    if len(done) - n_val < 1:
-        raise ValueError(f"dataset has {len(done)} finished images: too few to split off {n_val} for validation")
-    return done[: len(done) - n_val], done[len(done) - n_val :]
+def split_indices(done: np.ndarray, n_total: int, val_fraction: float, max_val: int) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic split by index: every k-th image (k = round(1 / val_fraction)), at most
+    ``max_val`` of them, is validation; the rest of the finished images is training.
+
+    The split depends only on the file's planned size, so it is the same while the file is still
+    being generated (the validation images that exist so far) and after.
+    """
+    done = np.asarray(done, dtype=np.int64)
+    if val_fraction <= 0:
+        return done, done[:0]
+    stride = max(2, int(round(1.0 / val_fraction)))
+    cand = np.arange(stride - 1, n_total, stride)[: max(0, int(max_val))]
+    is_val = np.isin(done, cand)
+    train, val = done[~is_val], done[is_val]
+    if len(train) < 1:
+        raise ValueError(f"dataset has {len(done)} finished images: too few to split off validation")
+    return train, val
 
 
 @dataclass(frozen=True)

@@ -176,6 +176,20 @@ def hardware_line(device: torch.device, threads: int) -> str:
     return f"{platform.machine()} CPU, {os.cpu_count()} cores visible, torch threads {threads}, no GPU"
 
 
+def _split(cfg: TrainConfig, info, vinfo) -> tuple[np.ndarray, np.ndarray, str]:
+    """(train indices, val indices, val file) from the images finished so far."""
+    n_total = min(info.n_total, cfg.max_images) if cfg.max_images else info.n_total
+    done = info.done[info.done < n_total]
+    if vinfo is not None:
+        train_idx, val_idx, val_path = done, vinfo.done[: cfg.max_val_images], str(cfg.val)
+    else:
+        train_idx, val_idx = split_indices(done, n_total, cfg.val_fraction, cfg.max_val_images)
+        val_path = str(cfg.data)
+    if len(train_idx) < 1 or len(val_idx) < 1:
+        raise ValueError(f"{cfg.data}: not enough finished images ({len(done)}) for training and validation")
+    return train_idx, val_idx, val_path
+
+
 def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, Any]:
     """Run (or resume) a training; return the final summary (also stored in model.json)."""
     cfg.validate()
@@ -186,17 +200,10 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
     out.mkdir(parents=True, exist_ok=True)
 
     info = read_info(cfg.data)
-    done = info.done[: cfg.max_images] if cfg.max_images else info.done
-    if cfg.val:
-        vinfo = read_info(cfg.val)
-        if not vinfo.camera.matches(info.camera):
-            raise ValueError(f"{cfg.val}: camera differs from the training set's")
-        train_idx, val_idx, val_path = done, vinfo.done[: cfg.max_val_images], cfg.val
-    else:
-        train_idx, val_idx = split_indices(done, cfg.val_fraction, cfg.max_val_images)
-        val_path = cfg.data
-    if len(train_idx) < 1 or len(val_idx) < 1:
-        raise ValueError(f"{cfg.data}: not enough finished images ({len(done)})")
+    vinfo = read_info(cfg.val) if cfg.val else None
+    if vinfo is not None and not vinfo.camera.matches(info.camera):
+        raise ValueError(f"{cfg.val}: camera differs from the training set's")
+    train_idx, val_idx, val_path = _split(cfg, info, vinfo)
     camera, safe_r = info.camera, info.safe_radius
 
     torch.manual_seed(cfg.seed)
@@ -225,7 +232,9 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
     val_set = DepthPairs(val_path, val_idx, None, cfg.seed)
     loader_kw = dict(num_workers=cfg.workers, pin_memory=device.type == "cuda")
     val_loader = DataLoader(val_set, batch_size=cfg.batch, shuffle=False, **loader_kw)
-    steps_per_epoch = math.ceil(len(train_set) / cfg.batch)
+    # Planned steps from the planned file size (the file may still be growing).
+    n_planned = min(info.n_total, cfg.max_images) if cfg.max_images else info.n_total
+    steps_per_epoch = math.ceil(max(len(train_set), n_planned - len(val_idx)) / cfg.batch)
     total_steps = steps_per_epoch * cfg.epochs
     budget_s = cfg.time_budget_min * 60.0 if cfg.time_budget_min else None
     eps_gen = torch.Generator(device=device)
@@ -237,6 +246,12 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
     stopped_by_budget = False
     tty = sys.stderr.isatty()
     for epoch in range(start_epoch, cfg.epochs):
+        if len(info.done) < info.n_total:  # file still being generated: use what is finished now
+            info = read_info(cfg.data)
+            train_idx, val_idx, _ = _split(cfg, info, vinfo)
+            train_set.indices, val_set.indices = train_idx, val_idx
+            log(f"epoch {epoch + 1}: dataset still growing, {len(info.done)}/{info.n_total} images finished; "
+                f"train {len(train_idx)}, val {len(val_idx)}")
         train_set.epoch = epoch
         order = torch.Generator().manual_seed(cfg.seed * 100003 + epoch)
         loader = DataLoader(train_set, batch_size=cfg.batch, shuffle=True, generator=order, drop_last=False, **loader_kw)
@@ -266,7 +281,7 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
             run_bce += float(bce.detach())
             run_kl += float(kl.detach())
             history["step_loss"].append([step, float(loss.detach())])
-            bar.set_postfix(loss=f"{run_loss / n_batches:.4f}", kl=f"{run_kl / n_batches:.1f}", lr=f"{opt.param_groups[0]['lr']:.2g}")
+            bar.set_postfix(loss=f"{run_loss / n_batches:.4f}", kl=f"{run_kl / n_batches:.1f}", lr=f"{opt.param_groups[0]['lr']:.2g}", refresh=False)
             if budget_s and time.time() - t_start > budget_s:
                 stopped_by_budget = True
                 break
@@ -277,6 +292,7 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
             "epoch": epoch + 1,
             "step": step,
             "batches": n_batches,
+            "train_images": int(len(train_set)),
             "complete": not stopped_by_budget,
             "train": {"loss": run_loss / max(n_batches, 1), "bce": run_bce / max(n_batches, 1), "kl": run_kl / max(n_batches, 1)},
             "val": val,
@@ -319,8 +335,9 @@ def _summary(cfg, info, train_idx, val_idx, history, train_seconds, device, step
         "data": str(cfg.data),
         "data_meta": {k: info.meta.get(k) for k in ("generator", "seed", "n_images", "code_version") if k in info.meta},
         "train_images": int(len(train_idx)),
+        "train_images_per_epoch": [int(e.get("train_images", 0)) for e in history["epochs"]],
         "val_images": int(len(val_idx)),
-        "val_source": cfg.val or f"last {len(val_idx)} images of {cfg.data}",
+        "val_source": cfg.val or f"every {max(2, round(1 / cfg.val_fraction))}th image of {cfg.data} (at most {cfg.max_val_images})",
         "epochs_done": len(history["epochs"]),
         "steps": step,
         "train_seconds": round(train_seconds, 1),
