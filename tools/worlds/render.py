@@ -58,31 +58,33 @@ def box_interval(o: wp.vec3, d: wp.vec3, h: wp.vec3) -> wp.vec2:
 @wp.func
 def cylinder_interval(o: wp.vec3, d: wp.vec3, radius: float, half_length: float) -> wp.vec2:
     a = d[0] * d[0] + d[1] * d[1]
-    b = o[0] * d[0] + o[1] * d[1]
-    c = o[0] * o[0] + o[1] * o[1] - radius * radius
     rad = wp.vec2(-BIG, BIG)
     if a < 1.0e-12:
-        if c > 0.0:
+        if o[0] * o[0] + o[1] * o[1] > radius * radius:
             return wp.vec2(BIG, -BIG)
     else:
-        disc = b * b - a * c
-        if disc < 0.0:
+        # Closest approach to the axis, then the half chord: no cancellation near the silhouette.
+        tc = -(o[0] * d[0] + o[1] * d[1]) / a
+        px = o[0] + tc * d[0]
+        py = o[1] + tc * d[1]
+        h2 = radius * radius - (px * px + py * py)
+        if h2 < 0.0:
             return wp.vec2(BIG, -BIG)
-        s = wp.sqrt(disc)
-        rad = wp.vec2((-b - s) / a, (-b + s) / a)
+        hw = wp.sqrt(h2 / a)
+        rad = wp.vec2(tc - hw, tc + hw)
     iz = axis_interval(o[2], d[2], half_length)
     return wp.vec2(wp.max(rad[0], iz[0]), wp.min(rad[1], iz[1]))
 
 
 @wp.func
 def sphere_interval(o: wp.vec3, d: wp.vec3, radius: float) -> wp.vec2:
-    b = wp.dot(o, d)
-    c = wp.dot(o, o) - radius * radius
-    disc = b * b - c
-    if disc < 0.0:
+    tc = -wp.dot(o, d)
+    p = o + tc * d
+    h2 = radius * radius - wp.dot(p, p)
+    if h2 < 0.0:
         return wp.vec2(BIG, -BIG)
-    s = wp.sqrt(disc)
-    return wp.vec2(-b - s, -b + s)
+    hw = wp.sqrt(h2)
+    return wp.vec2(tc - hw, tc + hw)
 
 
 @wp.func

@@ -114,7 +114,8 @@ class Cylinder:
             n = float(np.linalg.norm(a))
             if n < 1e-9:
                 raise ValueError("cylinder axis must be a non-zero vector")
-            object.__setattr__(self, "axis", a / n)
+            # Normalize once; an already-unit axis is kept bit for bit (file round trips).
+            object.__setattr__(self, "axis", a if abs(n - 1.0) < 1e-12 else a / n)
 
     @property
     def axis_vector(self) -> np.ndarray:
