@@ -1,0 +1,97 @@
+"""The ``nmpc:`` section of a mission YAML: horizon, bounds, weights, solver choice.
+
+Defaults are LMF-like (paper Sec. V: T = 4 s, N = 10, 1.5 m/s cruise, ~0.43 m wide airframe) and
+live in ``config/nmpc.yaml`` too. All units SI (m, s, rad).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+BACKENDS = ("acados", "casadi")
+CASADI_SOLVERS = ("ipopt", "fatrop")
+ALTITUDE_REFERENCES = ("goal", "start")
+
+
+@dataclass(frozen=True)
+class NMPCConfig:
+    # Receding horizon (paper: T = 4 s sampled in N = 10 shooting intervals) and control rate.
+    horizon_s: float = 4.0
+    nodes: int = 10
+    rate_hz: float = 100.0
+    # RK4 sub-steps per shooting interval (same discretisation in both backends).
+    integrator_steps: int = 2
+    # "acados" (SQP-RTI + HPIPM, generated C, the paper's choice) or "casadi" (ipopt/fatrop to
+    # convergence: the reference and a pure-PyPI fallback).
+    backend: str = "acados"
+    casadi_solver: str = "ipopt"
+    casadi_max_iter: int = 100
+    # SQP iterations per control step for acados (1 = real-time iteration).
+    rti_iterations: int = 1
+    qp_max_iter: int = 50
+    # Bounds: 0 <= v_x <= v_max; a_x in [accel_min, accel_max]; |omega_y|, |omega_z| bounded.
+    v_max: float = 2.0
+    accel_min: float = -2.0
+    accel_max: float = 1.5
+    pitch_rate_max: float = 0.5
+    yaw_rate_max: float = 1.0
+    # Reference: horizontal velocity of norm `speed` toward the goal (recomputed every step),
+    # ramped down linearly inside `arrival_radius`; altitude held at the goal's or start's z.
+    speed: float = 1.5
+    arrival_radius: float = 1.0
+    altitude_reference: str = "goal"
+    # Least-squares weights: world velocity (x, y, z), altitude, inputs (a_x, omega_y, omega_z).
+    w_velocity: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    w_altitude: float = 2.0
+    w_input: tuple[float, float, float] = (0.2, 2.0, 1.0)
+    # The paper's w: weight of the exp collision score exp(logit)/2 in the cost.
+    w_collision: float = 5.0
+    # Avoidance constraint exp(logit)/2 <= collision_bound (0.5 <=> sigmoid(logit) <= 0.5).
+    avoidance: bool = True
+    collision_bound: float = 0.5
+    # Soft-constraint penalties (L1, L2) on the avoidance slack; 0 and 0 make it hard. A large
+    # exact (L1) penalty keeps the solution of a feasible problem unchanged while a momentarily
+    # infeasible QP (new image, RTI far from the optimum) degrades instead of failing.
+    slack_l1: float = 1000.0
+    slack_l2: float = 1000.0
+    # Airframe radius (m): must equal the model's drone_radius (the collision labels were
+    # inflated by it); also the default radius of the oracle obstacle head.
+    drone_radius: float = 0.25
+    # Setpoint mapping: the commanded velocity is the model's v_x + a_x * lookahead (see
+    # controller.py); about the time constant of the autopilot's velocity loop.
+    setpoint_lookahead_s: float = 0.2
+    # Generated-code cache; empty -> ${XDG_CACHE_HOME:-~/.cache}/colpred-daemon/acados.
+    cache_dir: str = ""
+
+    @property
+    def dt(self) -> float:
+        return self.horizon_s / self.nodes
+
+    def validate(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.casadi_solver not in CASADI_SOLVERS:
+            raise ValueError(
+                f"casadi_solver must be one of {', '.join(CASADI_SOLVERS)}, got {self.casadi_solver!r}")
+        if self.altitude_reference not in ALTITUDE_REFERENCES:
+            raise ValueError(f"altitude_reference must be one of {', '.join(ALTITUDE_REFERENCES)}, "
+                             f"got {self.altitude_reference!r}")
+        positive = ("horizon_s", "rate_hz", "v_max", "accel_max", "pitch_rate_max", "yaw_rate_max",
+                    "collision_bound", "drone_radius", "arrival_radius")
+        for name in positive:
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v}")
+        for name in ("nodes", "integrator_steps", "rti_iterations", "qp_max_iter", "casadi_max_iter"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.accel_min < 0:
+            raise ValueError(f"accel_min must be < 0 (braking), got {self.accel_min}")
+        if not 0 <= self.speed <= self.v_max:
+            raise ValueError(f"speed must be in [0, v_max = {self.v_max}], got {self.speed}")
+        weights = (*self.w_velocity, self.w_altitude, *self.w_input, self.w_collision,
+                   self.slack_l1, self.slack_l2, self.setpoint_lookahead_s)
+        if any(not math.isfinite(w) or w < 0 for w in weights):
+            raise ValueError("weights, slack penalties and setpoint_lookahead_s must be finite and >= 0")
+        if min(self.w_input) <= 0:
+            raise ValueError(f"w_input must be > 0 (keeps the QP Hessian positive), got {self.w_input}")

@@ -1,0 +1,293 @@
+"""NeuralNMPC: the collision predictor as a constraint of a receding-horizon controller.
+
+    ctrl = NeuralNMPC.from_config(cfg, model, mount)   # builds or loads the cached solver
+    ctrl.set_image(z, W_T_C0)                           # latent + camera pose at capture
+    ctrl.set_state(x)                                   # [p, q, v_x] (see dynamics.py)
+    ctrl.set_goal(p_goal, speed)
+    cmd = ctrl.step()                                   # never raises
+
+Behaviour
+* Before the first image (or without a state or goal) the controller HOLDS: zero velocity,
+  status "no_image_hold" ("no_state" / "no_goal"). Avoidance is thus never off while moving.
+* A new image, a new goal or toggling avoidance change solver *parameters* only: no rebuild.
+* Solver failure or a non-finite solution: zero-velocity command, status "solver_failed", and
+  the warm start is reset (the next step starts from a cold guess).
+* Bad input (non-finite state/latent/goal, quaternion norm off by > 1e-3, wrong sizes): the
+  ``set_*`` call does not raise; it is rejected, and ``step()`` returns a zero command with status
+  "invalid_input" and a message until a valid value of that kind arrives. Construction errors
+  (unknown backend, head not fitting the config) raise ValueError with a one-line message.
+
+Setpoint mapping (NMPC solution -> PX4 velocity-body + yaw-rate setpoint)
+  PX4 takes a velocity in its body frame FRD (forward, right, down; rotated by the current yaw
+  only) and a yaw rate about "down". The model applies u_0 = [a_x, w_y, w_z] over the whole first
+  interval, so we command the model's state a short ``setpoint_lookahead_s`` (tau) ahead:
+    v     = clip(v_x0 + a_x0 * tau, 0, v_max)        # speed along the body x axis
+    q_tau = q_0 (x) exp(tau/2 [0, 0, w_y0, w_z0])      # attitude after tau of constant rates
+    d     = R(q_tau) e_x                               # unit flight direction in W (ENU)
+    forward = v * |d_xy|,  right = 0,  down = -v * d_z
+    yaw_rate = -(w_y0 sin(roll) + w_z0 cos(roll)) / cos(pitch)   # Euler yaw rate, sign: ENU
+                                                                  # z-up -> FRD/NED z-down
+  Why not a node: node 0 is the measurement itself (commanding v_x0 means "no acceleration",
+  so the vehicle would never speed up or brake), and node 1 is 0.4 s = 40 control periods ahead
+  (commanding it would over-accelerate). tau about the autopilot velocity-loop time constant turns
+  the planned acceleration into the velocity error the loop needs to realise it; at 100 Hz the
+  next step corrects with fresh state. Heading changes are commanded through the yaw rate,
+  never through sideslip (right = 0), so the camera keeps looking where the vehicle goes.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..geometry import CameraMount, Pose
+from ..geometry.frames import QUAT_NORM_TOL
+from ..perception.head import HeadWeights
+from .backend import SolveResult, SolverBackend
+from .config import NMPCConfig
+from .dynamics import NU, NX, P, Q, U_ACCEL, U_PITCH_RATE, U_YAW_RATE, V
+from .heads import CollisionHead, NetworkHead
+from .ocp import OcpDescription, build_ocp, velocity_reference
+
+
+@dataclass
+class ControlCommand:
+    status: str
+    ok: bool
+    forward: float = 0.0   # m/s, PX4 body FRD (yaw-rotated) velocity setpoint
+    right: float = 0.0
+    down: float = 0.0
+    yaw_rate: float = 0.0  # rad/s about "down" (FRD/NED convention)
+    x_horizon: np.ndarray = field(default_factory=lambda: np.zeros((0, NX)))
+    u_horizon: np.ndarray = field(default_factory=lambda: np.zeros((0, NU)))
+    scores: np.ndarray = field(default_factory=lambda: np.zeros(0))  # sigmoid(logit) per node
+    solve_time_s: float = 0.0
+    message: str = ""
+    logits: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def velocity_frd(self) -> np.ndarray:
+        return np.array([self.forward, self.right, self.down])
+
+
+def _head_from_model(model: object, cfg: NMPCConfig) -> CollisionHead:
+    weights = getattr(model, "head", None)
+    if isinstance(weights, HeadWeights):  # a LoadedModel (perception.model_file)
+        radius = float(getattr(model, "drone_radius", 0.0) or 0.0)
+        if radius > 0 and abs(radius - cfg.drone_radius) > 1e-6:
+            raise ValueError(f"model drone_radius {radius} m does not fit nmpc.drone_radius "
+                             f"{cfg.drone_radius} m (labels were inflated by the model's radius)")
+        n_z = int(getattr(model, "n_z", weights.n_z))
+        if n_z != weights.n_z:
+            raise ValueError(f"model n_z {n_z} does not match its head ({weights.n_z} latent inputs)")
+        return NetworkHead(weights, model.camera)
+    if isinstance(model, CollisionHead):
+        return model
+    raise ValueError(f"model must be a LoadedModel or a CollisionHead, got {type(model).__name__}")
+
+
+def make_backend(ocp: OcpDescription, cache_root: str | None = None) -> SolverBackend:
+    if ocp.cfg.backend == "acados":
+        from .acados_backend import AcadosBackend
+
+        return AcadosBackend(ocp, cache_root=cache_root)
+    if ocp.cfg.backend == "casadi":
+        from .casadi_backend import CasadiBackend
+
+        return CasadiBackend(ocp)
+    raise ValueError(f"unknown NMPC backend {ocp.cfg.backend!r} (expected acados or casadi)")
+
+
+class NeuralNMPC:
+    def __init__(self, cfg: NMPCConfig, head: CollisionHead, mount: CameraMount,
+                 cache_root: str | None = None) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.head = head
+        self.mount = mount
+        t0 = time.perf_counter()
+        self.ocp = build_ocp(cfg, head, mount)
+        self.backend = make_backend(self.ocp, cache_root)
+        self.start_s = time.perf_counter() - t0
+        n = cfg.nodes
+        self.n_nodes = n
+        lay = self.ocp.layout
+        self._params = np.zeros((n + 1, lay.n))
+        self._x: np.ndarray | None = None
+        self._goal: np.ndarray | None = None
+        self._z_start = 0.0
+        self._speed = cfg.speed
+        self._theta: np.ndarray | None = None
+        self._c0: Pose | None = None
+        self._c0_rot = np.eye(3)
+        self._b_p_c = np.asarray(mount.position, dtype=float)
+        self._avoid = cfg.avoidance
+        self._errors: dict[str, str] = {}
+
+    @staticmethod
+    def from_config(cfg: NMPCConfig, model: object, mount: CameraMount | None = None,
+                    cache_root: str | None = None) -> "NeuralNMPC":
+        """``model``: a perception LoadedModel (network head) or any CollisionHead."""
+        cfg.validate()
+        return NeuralNMPC(cfg, _head_from_model(model, cfg), mount or CameraMount(), cache_root)
+
+    # -- inputs (never raise; rejected values are reported by step()) -------------------------
+    def set_image(self, z: np.ndarray, camera_pose: Pose) -> bool:
+        try:
+            theta = self.head.params(z)
+            cp = np.asarray(camera_pose.p, dtype=float).reshape(3)
+            cq = np.asarray(camera_pose.q, dtype=float).reshape(4)
+            if not (np.all(np.isfinite(cp)) and np.all(np.isfinite(cq))):
+                raise ValueError("camera pose contains non-finite values")
+            if abs(float(np.linalg.norm(cq)) - 1.0) > QUAT_NORM_TOL:
+                raise ValueError(f"camera pose quaternion norm {np.linalg.norm(cq):.6f} is not 1")
+        except (ValueError, TypeError, AttributeError) as e:
+            self._errors["image"] = f"image rejected: {e}"
+            return False
+        self._theta = theta
+        self._c0 = Pose(cp, cq / np.linalg.norm(cq))
+        self._c0_rot = self._c0.rot
+        # The image part of every node's parameter row, packed once per image.
+        self._params[:] = self.ocp.layout.pack(theta, self._c0, np.zeros(3), 0.0, 0.0)
+        self._errors.pop("image", None)
+        return True
+
+    def set_state(self, x: np.ndarray) -> bool:
+        try:
+            x = np.asarray(x, dtype=float).reshape(-1)
+            if x.shape != (NX,):
+                raise ValueError(f"state must have {NX} values [p, q, v_x], got {x.size}")
+            if not np.all(np.isfinite(x)):
+                raise ValueError("state contains non-finite values")
+            n = float(np.linalg.norm(x[Q]))
+            if abs(n - 1.0) > QUAT_NORM_TOL:
+                raise ValueError(f"state quaternion norm {n:.6f} is not 1 (tolerance {QUAT_NORM_TOL})")
+        except (ValueError, TypeError) as e:
+            self._errors["state"] = f"state rejected: {e}"
+            return False
+        x = x.copy()
+        x[Q] /= n
+        self._x = x
+        self._errors.pop("state", None)
+        return True
+
+    def set_goal(self, p_goal: np.ndarray, speed: float | None = None) -> bool:
+        try:
+            g = np.asarray(p_goal, dtype=float).reshape(-1)
+            if g.shape != (3,) or not np.all(np.isfinite(g)):
+                raise ValueError(f"goal must be 3 finite numbers, got {g.tolist()}")
+            s = self.cfg.speed if speed is None else float(speed)
+            if not (math.isfinite(s) and 0.0 <= s <= self.cfg.v_max):
+                raise ValueError(f"speed must be in [0, {self.cfg.v_max}] m/s, got {speed}")
+        except (ValueError, TypeError) as e:
+            self._errors["goal"] = f"goal rejected: {e}"
+            return False
+        self._goal, self._speed = g, s
+        self._z_start = float(self._x[2]) if self._x is not None else float(g[2])
+        self._errors.pop("goal", None)
+        return True
+
+    def set_avoidance(self, on: bool) -> None:
+        self._avoid = bool(on)
+
+    @property
+    def avoidance(self) -> bool:
+        return self._avoid
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self.backend.reset()
+
+    # -- the control step ----------------------------------------------------------------------
+    def step(self) -> ControlCommand:
+        t0 = time.perf_counter()
+        try:
+            cmd = self._step()
+        except Exception as e:  # step() never raises: a safe hold with the reason
+            try:
+                self.backend.reset()
+            except Exception:
+                pass
+            cmd = ControlCommand(status="internal_error", ok=False, message=f"{type(e).__name__}: {e}")
+        cmd.solve_time_s = time.perf_counter() - t0
+        return cmd
+
+    def _hold(self, status: str, message: str = "") -> ControlCommand:
+        return ControlCommand(status=status, ok=False, message=message)
+
+    def _fill_params(self, x0: np.ndarray) -> np.ndarray:
+        lay, cfg = self.ocp.layout, self.cfg
+        v_ref = velocity_reference(x0[P], self._goal, self._speed, cfg.arrival_radius)
+        z_ref = self._goal[2] if cfg.altitude_reference == "goal" else self._z_start
+        avoid = 1.0 if self._avoid else 0.0
+        self._params[:, lay.v_ref] = v_ref
+        self._params[:, lay.z_ref] = z_ref
+        self._params[1:, lay.avoid] = avoid
+        self._params[0, lay.avoid] = 0.0  # node 0 is fixed by x0 (see ocp.py)
+        return self._params
+
+    def _step(self) -> ControlCommand:
+        if self._errors:
+            return self._hold("invalid_input", "; ".join(self._errors.values()))
+        if self._x is None:
+            return self._hold("no_state", "no state received yet")
+        if self._goal is None:
+            return self._hold("no_goal", "no goal set")
+        if self._theta is None:
+            return self._hold("no_image_hold", "holding until the first depth image")
+        x0 = self._x
+        params = self._fill_params(x0)
+        if self.backend.name == "acados":
+            res: SolveResult = self.backend.solve(x0, params, iterations=self.cfg.rti_iterations)
+        else:
+            res = self.backend.solve(x0, params)
+        if not res.ok:
+            self.backend.reset()
+            return ControlCommand(status="solver_failed", ok=False, x_horizon=res.x, u_horizon=res.u,
+                                  message=f"{self.backend.name}: {res.message} (status {res.status})")
+        logits = self.node_logits(res.x)
+        cmd = self._setpoint(x0, res.u[0])
+        cmd.x_horizon, cmd.u_horizon = res.x, res.u
+        cmd.logits = logits
+        cmd.scores = 1.0 / (1.0 + np.exp(-np.clip(logits, -50, 50)))
+        if not all(math.isfinite(v) for v in (cmd.forward, cmd.down, cmd.yaw_rate)):
+            self.backend.reset()
+            return self._hold("solver_failed", "non-finite setpoint")
+        return cmd
+
+    def node_logits(self, xs: np.ndarray) -> np.ndarray:
+        """Head logits at the camera positions of states xs (K, 8), for the current image."""
+        w, v = xs[:, 3:4], xs[:, 4:7]
+        b = self._b_p_c
+        t = 2.0 * np.cross(v, b)  # R(q) b = b + w t + v x t (unit q), vectorised over nodes
+        p_cam_w = b + w * t + np.cross(v, t) + xs[:, P]
+        p_c0 = (p_cam_w - self._c0.p) @ self._c0_rot  # rows: R_C0^T (p - W_p_C0)
+        return self.head.logit_np(p_c0, self._c0.p, self._c0_rot, self._theta)
+
+    def _setpoint(self, x0: np.ndarray, u0: np.ndarray) -> ControlCommand:
+        # Scalar maths on purpose: numpy on 3/4-vectors costs ~10x more at 100 Hz.
+        cfg = self.cfg
+        tau = cfg.setpoint_lookahead_s
+        a_x, w_y, w_z = float(u0[U_ACCEL]), float(u0[U_PITCH_RATE]), float(u0[U_YAW_RATE])
+        v = min(max(float(x0[V]) + a_x * tau, 0.0), cfg.v_max)
+        qw, qx, qy, qz = (float(c) for c in x0[Q])
+        # q_tau = q0 (x) [cos(n tau/2), sin(n tau/2) w/n] with w = (0, w_y, w_z)
+        n = math.hypot(w_y, w_z)
+        if n * tau > 1e-12:
+            c, s_ = math.cos(0.5 * n * tau), math.sin(0.5 * n * tau) / n
+            by, bz = s_ * w_y, s_ * w_z
+            qw, qx, qy, qz = (qw * c - qy * by - qz * bz, qx * c + qy * bz - qz * by,
+                              qy * c + qw * by + qx * bz, qz * c + qw * bz - qx * by)
+        # d = first column of R(q_tau): the flight direction in W
+        dx = 1 - 2 * (qy * qy + qz * qz)
+        dy = 2 * (qx * qy + qw * qz)
+        dz = 2 * (qx * qz - qw * qy)
+        dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+        qw0, qx0, qy0, qz0 = (float(c) for c in x0[Q])
+        roll = math.atan2(2 * (qw0 * qx0 + qy0 * qz0), 1 - 2 * (qx0 * qx0 + qy0 * qy0))
+        pitch = math.asin(min(1.0, max(-1.0, 2 * (qw0 * qy0 - qz0 * qx0))))
+        yaw_rate_enu = (w_y * math.sin(roll) + w_z * math.cos(roll)) / max(math.cos(pitch), 1e-3)
+        return ControlCommand(status="ok", ok=True, forward=v * math.hypot(dx, dy) / dn, right=0.0,
+                              down=-v * dz / dn, yaw_rate=-yaw_rate_enu)

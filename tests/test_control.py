@@ -1,0 +1,308 @@
+"""Neural NMPC without acados: model, heads, config, controller behaviour (CasADi backend)."""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+
+from colpred_daemon.config import ConfigError, load_section, read_yaml
+from colpred_daemon.control import (
+    BoxObstacle,
+    CylinderObstacle,
+    NetworkHead,
+    NeuralNMPC,
+    NMPCConfig,
+    ObstacleSetHead,
+    SphereHead,
+    SphereObstacle,
+    obstacle_params,
+)
+from colpred_daemon.control.backend import SolveResult
+from colpred_daemon.control.dynamics import ca_rk4, rk4, rollout
+from colpred_daemon.control.heads import obstacle_distance_np
+from colpred_daemon.geometry import CameraModel, CameraMount, Pose, quat_from_euler, quat_to_euler
+from colpred_daemon.perception.head import HeadWeights
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parents[1]
+GOAL = np.array([12.0, 0.0, 1.0])
+SPHERE = np.array([5.0, 0.3, 1.0, 1.0])  # slightly off the straight line: breaks the symmetry
+
+
+def level_state(p=(0.0, 0.0, 1.0), yaw=0.0, v=1.0) -> np.ndarray:
+    return np.concatenate([p, quat_from_euler(0.0, 0.0, yaw), [v]])
+
+
+# -- model ------------------------------------------------------------------------------------
+
+def test_rk4_numpy_matches_casadi_and_flies_forward():
+    x = ca.SX.sym("x", 8)
+    u = ca.SX.sym("u", 3)
+    f = ca.Function("f", [x, u], [ca_rk4(x, u, 0.4, 2)])
+    x0 = np.concatenate([[1, 2, 3], quat_from_euler(0.1, -0.2, 0.7), [1.3]])
+    u0 = np.array([0.5, 0.3, -0.4])
+    np.testing.assert_allclose(rk4(x0, u0, 0.4, 2), np.asarray(f(x0, u0)).ravel(), atol=1e-12)
+    # yaw 90 deg, level: flies along +y (ENU) at v
+    xs = rollout(level_state(yaw=math.pi / 2, v=2.0), np.zeros((5, 3)), 0.1)
+    np.testing.assert_allclose(xs[-1, :3], [0.0, 1.0, 1.0], atol=1e-9)
+    # positive omega_z turns left (counter-clockwise seen from above)
+    x1 = rk4(level_state(), np.array([0.0, 0.0, 0.5]), 1.0, 4)
+    assert quat_to_euler(x1[3:7])[2] == pytest.approx(0.5, abs=1e-6)
+    assert x1[1] > 0
+    # positive omega_y pitches nose down (FLU y is left): the vehicle descends
+    x2 = rk4(level_state(), np.array([0.0, 0.3, 0.0]), 1.0, 4)
+    assert x2[2] < 1.0
+
+
+# -- heads ------------------------------------------------------------------------------------
+
+def _torch_head(seed: int = 0):
+    from colpred_daemon.perception.network import CoordinateHead, NetworkConfig
+
+    torch.manual_seed(seed)
+    return CoordinateHead(NetworkConfig(n_z=128, n_lift=32, hidden=(64, 64, 64)))
+
+
+def test_network_head_equals_torch():
+    cam = CameraModel()
+    th = _torch_head().double()
+    head = NetworkHead(th.head_weights(), cam)
+    rng = np.random.default_rng(1)
+    z = rng.normal(size=128)
+    theta = head.params(z)
+    p_c0 = np.column_stack([rng.uniform(-3, 3, 50), rng.uniform(-2, 2, 50), rng.uniform(0, 6, 50)])
+    with torch.no_grad():
+        a = torch.as_tensor(p_c0 * cam.scale)[None]
+        ref = th(a, torch.as_tensor(z)[None])[0].numpy()
+    ps = ca.SX.sym("p", 3)
+    th_sym = ca.SX.sym("th", head.n_params)
+    fn = ca.Function("g", [ps, th_sym], [head.logit(ps, ca.SX.zeros(3), ca.SX.eye(3), th_sym)])
+    got = np.array([float(fn(p, theta)) for p in p_c0])
+    np.testing.assert_allclose(got, ref, atol=1e-5)
+    np.testing.assert_allclose(head.logit_np(p_c0, np.zeros(3), np.eye(3), theta), ref, atol=1e-5)
+    # the numpy reference of the seam (HeadWeights.logit) agrees too
+    np.testing.assert_allclose(head.weights.logit(p_c0 * cam.scale, z), ref, atol=1e-5)
+    with pytest.raises(ValueError, match="128"):
+        head.params(np.zeros(64))
+    with pytest.raises(ValueError, match="non-finite"):
+        head.params(np.full(128, np.nan))
+
+
+def test_exp_and_sigmoid_forms_agree_on_the_boundary():
+    head = SphereHead(k=3.0)
+    theta = head.params(SPHERE)
+    c, r = SPHERE[:3], SPHERE[3]
+    dirs = np.random.default_rng(2).normal(size=(20, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    for scale, inside in ((1.0, None), (0.98, True), (1.02, False)):
+        pts = c + scale * r * dirs
+        logit = head.logit_np(pts, np.zeros(3), np.eye(3), theta)
+        sig = 1 / (1 + np.exp(-logit))
+        expo = np.exp(logit) / 2
+        if inside is None:  # on the sphere: both exactly 0.5
+            np.testing.assert_allclose(sig, 0.5, atol=1e-12)
+            np.testing.assert_allclose(expo, 0.5, atol=1e-12)
+        else:
+            assert np.all((sig > 0.5) == inside) and np.all((expo > 0.5) == inside)
+    ls = np.linspace(-5, 5, 1001)
+    assert np.array_equal(1 / (1 + np.exp(-ls)) <= 0.5, np.exp(ls) / 2 <= 0.5)
+
+
+def test_obstacle_set_head_distances_and_params():
+    obs = [SphereObstacle((5, 0, 1), 0.5), CylinderObstacle((3, 2, 1), 0.4, 2.0),
+           BoxObstacle((0, -3, 1), (1.0, 0.5, 1.0), yaw=0.6)]
+    head = ObstacleSetHead(max_obstacles=4, radius=0.3, k=8.0, beta=30.0)
+    theta = head.params(obstacle_params(obs, 4))
+    pts = np.array([[5, 0, 2.0], [3, 3, 1], [3, 2, 4.0], [0, -3 + 1.5, 1], [0, -3, 3.0]])
+    exact = np.min([obstacle_distance_np(o, pts) for o in obs], axis=0)
+    np.testing.assert_allclose(exact[[0, 1, 2, 4]], [0.5, 0.6, 1.0, 1.0], atol=1e-9)
+    # box point: 1.5 m along world y from a box yawed 0.6 rad; check against the rotation by hand
+    local = np.array([math.cos(0.6) * 0 + math.sin(0.6) * 1.5, -math.sin(0.6) * 0 + math.cos(0.6) * 1.5])
+    q = np.abs(local) - [1.0, 0.5]
+    assert exact[3] == pytest.approx(np.linalg.norm(np.maximum(q, 0)) + min(q.max(), 0), abs=1e-9)
+    soft = head.distance_np(pts, theta)
+    assert np.all(soft <= exact + 1e-6) and np.all(soft > exact - 0.05)
+    ps, th_sym = ca.SX.sym("p", 3), ca.SX.sym("t", head.n_params)
+    fn = ca.Function("d", [ps, th_sym], [head.distance(ps, th_sym)])
+    np.testing.assert_allclose([float(fn(p, theta)) for p in pts], soft, atol=1e-9)
+    # nearest-M selection and padding
+    many = [SphereObstacle((float(i), 0, 0), 0.1) for i in range(10)]
+    rows = obstacle_params(many, 3, near=np.array([7.2, 0, 0])).reshape(3, -1)
+    assert sorted(rows[:, 0].tolist()) == [6.0, 7.0, 8.0]
+    with pytest.raises(ValueError, match="near"):
+        obstacle_params(many, 3)
+    assert obstacle_params(obs[:1], 3).reshape(3, -1)[2, 2] < -1e3
+
+
+# -- config -----------------------------------------------------------------------------------
+
+def test_nmpc_yaml_matches_defaults_and_rejects_bad_values():
+    data = read_yaml(ROOT / "config" / "nmpc.yaml")["nmpc"]
+    assert load_section(NMPCConfig, data, file="nmpc.yaml", prefix="nmpc") == NMPCConfig()
+    with pytest.raises(ConfigError, match="nmpc: backend must be one of acados, casadi"):
+        load_section(NMPCConfig, {**data, "backend": "osqp"}, file="nmpc.yaml", prefix="nmpc")
+    with pytest.raises(ConfigError, match="nmpc.horizon_s"):
+        load_section(NMPCConfig, {"horizon_s": "four"}, file="nmpc.yaml", prefix="nmpc")
+    with pytest.raises(ValueError, match="speed"):
+        NMPCConfig(speed=5.0).validate()
+
+
+# -- controller (CasADi backend: no code generation) -----------------------------------------
+
+@pytest.fixture(scope="module")
+def casadi_ctrl():
+    return NeuralNMPC.from_config(NMPCConfig(backend="casadi"), SphereHead(), CameraMount())
+
+
+def _fly(ctrl: NeuralNMPC, steps: int, avoid: bool, dt: float = 0.05, x0=None):
+    ctrl.reset()
+    x = level_state(v=0.5) if x0 is None else x0
+    ctrl.set_state(x)
+    ctrl.set_goal(GOAL)
+    ctrl.set_avoidance(avoid)
+    ctrl.set_image(SPHERE, Pose.identity())
+    path, cmds = [x], []
+    for _ in range(steps):
+        ctrl.set_state(x)
+        cmd = ctrl.step()
+        assert cmd.ok, cmd.message
+        cmds.append(cmd)
+        x = rk4(x, cmd.u_horizon[0], dt)
+        x[3:7] /= np.linalg.norm(x[3:7])
+        path.append(x)
+    return np.array(path), cmds
+
+
+def test_holds_before_first_image_and_without_state_or_goal():
+    ctrl = NeuralNMPC.from_config(NMPCConfig(backend="casadi"), SphereHead(), CameraMount())
+    assert ctrl.step().status == "no_state"
+    ctrl.set_state(level_state())
+    assert ctrl.step().status == "no_goal"
+    ctrl.set_goal(GOAL)
+    cmd = ctrl.step()
+    assert cmd.status == "no_image_hold" and not cmd.ok
+    assert (cmd.forward, cmd.right, cmd.down, cmd.yaw_rate) == (0.0, 0.0, 0.0, 0.0)
+    ctrl.set_image(SPHERE, Pose.identity())
+    cmd = ctrl.step()
+    assert cmd.status == "ok" and cmd.x_horizon.shape == (11, 8) and cmd.u_horizon.shape == (10, 3)
+    assert cmd.scores.shape == (11,) and cmd.forward > 0
+
+
+def test_bad_inputs_give_a_safe_zero_command(casadi_ctrl):
+    ctrl = casadi_ctrl
+    ctrl.set_state(level_state())
+    ctrl.set_goal(GOAL)
+    ctrl.set_image(SPHERE, Pose.identity())
+    assert ctrl.step().ok
+    bad_q = level_state()
+    bad_q[3] += 0.01
+    cases = [
+        (lambda: ctrl.set_state(np.full(8, np.nan)), "non-finite"),
+        (lambda: ctrl.set_state(bad_q), "quaternion norm"),
+        (lambda: ctrl.set_state(np.zeros(5)), "8 values"),
+        (lambda: ctrl.set_image(np.array([1, 2, 3, np.inf]), Pose.identity()), "non-finite"),
+        (lambda: ctrl.set_image(np.zeros(7), Pose.identity()), "4 values"),
+        (lambda: ctrl.set_goal([np.nan, 0, 0]), "goal"),
+        (lambda: ctrl.set_goal(GOAL, speed=99.0), "speed"),
+    ]
+    for bad, msg in cases:
+        assert bad() is False
+        cmd = ctrl.step()
+        assert cmd.status == "invalid_input" and msg in cmd.message
+        assert (cmd.forward, cmd.right, cmd.down, cmd.yaw_rate) == (0.0, 0.0, 0.0, 0.0)
+        # a valid value of the same kind clears the error
+        ctrl.set_state(level_state())
+        ctrl.set_goal(GOAL)
+        ctrl.set_image(SPHERE, Pose.identity())
+        assert ctrl.step().ok
+
+
+def test_construction_errors_are_clear():
+    with pytest.raises(ValueError, match="backend must be one of"):
+        NeuralNMPC.from_config(NMPCConfig(backend="qpoases"), SphereHead(), CameraMount())
+    with pytest.raises(ValueError, match="LoadedModel or a CollisionHead"):
+        NeuralNMPC.from_config(NMPCConfig(backend="casadi"), object(), CameraMount())
+
+    class FakeModel:  # a LoadedModel-like object trained for another airframe
+        head = _torch_head().head_weights()
+        camera = CameraModel()
+        n_z = 128
+        drone_radius = 0.4
+
+    with pytest.raises(ValueError, match="drone_radius"):
+        NeuralNMPC.from_config(NMPCConfig(backend="casadi"), FakeModel(), CameraMount())
+
+
+def test_solver_failure_returns_zero_and_resets_warm_start(casadi_ctrl):
+    ctrl = casadi_ctrl
+    ctrl.set_state(level_state())
+    ctrl.set_goal(GOAL)
+    ctrl.set_image(SPHERE, Pose.identity())
+    real_solve, resets = ctrl.backend.solve, []
+    real_reset = ctrl.backend.reset
+
+    def failing(x0, params, **kw):
+        return SolveResult(False, 4, "qp_failure", np.full((11, 8), np.nan), np.zeros((10, 3)), 1, 0.0)
+
+    ctrl.backend.solve = failing
+    ctrl.backend.reset = lambda: resets.append(1) or real_reset()
+    try:
+        cmd = ctrl.step()
+        assert cmd.status == "solver_failed" and not cmd.ok and resets
+        assert (cmd.forward, cmd.down, cmd.yaw_rate) == (0.0, 0.0, 0.0)
+
+        def raising(x0, params, **kw):
+            raise RuntimeError("boom")
+
+        ctrl.backend.solve = raising
+        cmd = ctrl.step()  # never raises
+        assert cmd.status == "internal_error" and "boom" in cmd.message
+    finally:
+        ctrl.backend.solve, ctrl.backend.reset = real_solve, real_reset
+    assert ctrl.step().ok
+
+
+def test_casadi_avoidance_respects_constraint_and_changes_path(casadi_ctrl):
+    path_on, cmds_on = _fly(casadi_ctrl, 60, avoid=True, dt=0.1)
+    path_off, cmds_off = _fly(casadi_ctrl, 60, avoid=False, dt=0.1)
+    # every planned node (1..N) satisfies exp(logit)/2 <= 0.5 (sigmoid <= 0.5), every step
+    worst = max(float(np.max(c.scores[1:])) for c in cmds_on)
+    assert worst <= 0.5 + 1e-6
+    # the camera never enters the sphere with avoidance; without it the vehicle flies straight
+    cam = lambda p: p[:, :3] + np.array([0.1, 0, 0])  # noqa: E731  (level flight along +x)
+    d_on = np.linalg.norm(cam(path_on) - SPHERE[:3], axis=1).min()
+    d_off = np.linalg.norm(cam(path_off) - SPHERE[:3], axis=1).min()
+    assert d_on >= SPHERE[3] - 0.02
+    assert d_off < SPHERE[3] - 0.5
+    assert np.abs(path_off[:, 1]).max() < 1e-6  # "off" goes straight at the goal
+    assert np.abs(path_on[:, 1]).max() > 0.5  # "on" swerves
+    assert path_on[-1, 0] > 6.0  # and gets past the obstacle
+
+
+def test_setpoint_mapping_signs(casadi_ctrl):
+    ctrl = casadi_ctrl
+    ctrl.reset()
+    ctrl.set_image(SPHERE, Pose.identity())
+    ctrl.set_avoidance(False)
+    # goal ahead-left and slower than the cruise: accelerate, turn left, no vertical motion
+    ctrl.set_state(level_state(p=(0, 0, 1), v=0.5))
+    ctrl.set_goal([10.0, 10.0, 1.0])
+    cmd = ctrl.step()
+    u0 = cmd.u_horizon[0]
+    assert u0[0] > 0 and u0[2] > 0  # a_x > 0, omega_z > 0 (left, ENU)
+    assert cmd.forward == pytest.approx(0.5 + u0[0] * ctrl.cfg.setpoint_lookahead_s, rel=1e-3, abs=1e-3)
+    assert cmd.yaw_rate == pytest.approx(-u0[2], rel=1e-6)  # FRD: yaw about down
+    assert cmd.right == 0.0 and abs(cmd.down) < 1e-3
+    # goal below: pitch down (omega_y > 0 in FLU) -> down > 0 (FRD)
+    ctrl.reset()
+    ctrl.set_state(level_state(p=(0, 0, 3), v=1.0))
+    ctrl.set_goal([10.0, 0.0, 0.0])
+    cmd = ctrl.step()
+    assert cmd.u_horizon[0][1] > 0 and cmd.down > 0
