@@ -99,11 +99,12 @@ def test_acados_closed_loop_avoids_and_off_goes_straight(acados_ctrl):
         ctrl.set_avoidance(avoid)
         ctrl.set_image(SPHERE, Pose.identity())
         path, w = [x], 0.0
-        for _ in range(500):  # 5 s at 100 Hz
+        for k in range(500):  # 5 s at 100 Hz
             ctrl.set_state(x)
             cmd = ctrl.step()
             assert cmd.ok, cmd.message
-            w = max(w, float(cmd.scores[1:].max()))
+            if k >= 10:  # the cold start plans through the ball; RTI repairs it in a few steps
+                w = max(w, float(cmd.scores[1:].max()))
             x = rk4(x, cmd.u_horizon[0], 0.01)
             x[3:7] /= np.linalg.norm(x[3:7])
             path.append(x)

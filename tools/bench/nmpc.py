@@ -1,0 +1,191 @@
+"""NMPC step latency in closed loop: acados SQP-RTI vs CasADi (ipopt), plus compile / cached start.
+
+``python -m tools.bench nmpc [--model models/default] [--steps 2000] [--backends acados casadi]
+[--casadi-steps N] [--head network|sphere] [--cache-dir D] [--json out.json]``
+
+The loop: the paper's model is integrated (RK4, 10 ms) with the first input of each solution,
+flying toward a goal 15 m ahead at 1.5 m/s; every 3rd step (a 33 Hz camera) ``set_image`` is
+called again with a fixed latent z and the current camera pose (a new image changes parameters
+only). The timed quantity is ``NeuralNMPC.step()``: set parameters + one SQP-RTI iteration (or one
+ipopt solve) + read the horizon + per-node scores + setpoint mapping. p50/p99/max are over the
+steps after ``--warmup``.
+
+z: with a model directory, the encoder's latent of a synthetic depth image (a pillar 3 m ahead);
+without one, a randomly initialised head of the planned size (n_z 128, lift 32, hidden 64x3) and
+z ~ N(0, 1) (latency does not depend on the weight values). Compile time is measured in a fresh
+temporary cache unless ``--cache-dir`` is given; the cached start is a second construction
+that finds the compiled solver.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+STEP_DT = 0.01
+GOAL_DIST = 15.0
+
+
+def _network_head(model_dir: str | None):
+    from colpred_daemon.control import NetworkHead
+    from colpred_daemon.geometry import CameraModel
+
+    if model_dir and Path(model_dir).is_dir():
+        from colpred_daemon.perception.model_file import load_model
+
+        model = load_model(model_dir)
+        z = _latent(model)
+        return model, z, f"{model_dir} (n_z {model.n_z})"
+    import torch
+
+    from colpred_daemon.perception.network import CoordinateHead, NetworkConfig
+
+    torch.manual_seed(0)
+    cfg = NetworkConfig(n_z=128, n_lift=32, hidden=(64, 64, 64))
+    head = NetworkHead(CoordinateHead(cfg).head_weights(), CameraModel())
+    z = np.random.default_rng(0).normal(size=cfg.n_z)
+    return head, z, "random-init head (n_z 128, lift 32, hidden 64x3): models/default absent"
+
+
+def _latent(model) -> np.ndarray:
+    """Encoder latent of a synthetic image: free space with a pillar 3 m ahead, right of centre."""
+    cam = model.camera
+    depth = np.ones(cam.shape, dtype=np.float32)
+    c0, c1 = int(cam.width * 0.55), int(cam.width * 0.70)
+    depth[:, c0:c1] = 3.0 / cam.d_max
+    try:
+        from colpred_daemon.perception.encoder import Encoder
+
+        return Encoder.from_model(model, device="auto").encode(depth)
+    except (ImportError, ValueError, OSError) as e:  # no onnx runtime / encoder: still benchmark
+        print(f"note: encoder unavailable ({e}); using z ~ N(0, 1)", file=sys.stderr)
+        return np.random.default_rng(0).normal(size=model.n_z)
+
+
+def _build(cfg, head_or_model, mount, cache: str):
+    from colpred_daemon.control import NeuralNMPC
+
+    t0 = time.perf_counter()
+    ctrl = NeuralNMPC.from_config(cfg, head_or_model, mount, cache_root=cache)
+    return ctrl, time.perf_counter() - t0
+
+
+def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> dict[str, Any]:
+    from colpred_daemon.control.dynamics import rk4
+    from colpred_daemon.geometry import Pose
+
+    x = np.array([0.0, 0.0, 1.5, 1.0, 0.0, 0.0, 0.0, 0.0])
+    goal = np.array([GOAL_DIST, 0.0, 1.5])
+    ctrl.set_state(x)
+    ctrl.set_goal(goal)
+    statuses: dict[str, int] = {}
+    times = np.empty(steps + warmup)
+    worst_score = 0.0
+    for k in range(steps + warmup):
+        if k % 3 == 0:
+            if sphere:  # the analytic scene: a ball 5 m ahead of the start, world-fixed
+                ctrl.set_image(np.array([5.0, 0.3, 1.5, 1.0]), Pose.identity())
+            else:
+                ctrl.set_image(z, ctrl.mount.camera_pose(Pose(x[:3], x[3:7])))
+        ctrl.set_state(x)
+        t0 = time.perf_counter()
+        cmd = ctrl.step()
+        times[k] = time.perf_counter() - t0
+        statuses[cmd.status] = statuses.get(cmd.status, 0) + 1
+        if cmd.ok:
+            if k >= warmup:
+                worst_score = max(worst_score, float(cmd.scores[1:].max()))
+            x = rk4(x, cmd.u_horizon[0], STEP_DT)
+            x[3:7] /= np.linalg.norm(x[3:7])
+        if np.linalg.norm(x[:2] - goal[:2]) < 1.0:  # arrived: fly the leg again
+            x = np.array([0.0, 0.0, 1.5, 1.0, 0.0, 0.0, 0.0, x[7]])
+            ctrl.reset()
+    ms = times[warmup:] * 1e3
+    return {"steps": steps, "warmup": warmup, "p50_ms": float(np.percentile(ms, 50)),
+            "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
+            "mean_ms": float(ms.mean()), "statuses": statuses, "max_planned_score": worst_score}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m tools.bench nmpc", description=__doc__.splitlines()[0])
+    p.add_argument("--model", default="models/default")
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--casadi-steps", type=int, default=None, help="steps for casadi (default --steps)")
+    p.add_argument("--warmup", type=int, default=100)
+    p.add_argument("--backends", nargs="+", default=["acados", "casadi"], choices=["acados", "casadi"])
+    p.add_argument("--head", choices=["network", "sphere"], default="network")
+    p.add_argument("--cache-dir", default=None, help="acados code cache (default: a fresh temp dir)")
+    p.add_argument("--json", dest="json_path", default=None)
+    args = p.parse_args(argv)
+    if args.steps < 200 or args.warmup < 1:
+        print("error: --steps must be >= 200 and --warmup >= 1", file=sys.stderr)
+        return 2
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from colpred_daemon.control import NMPCConfig, SphereHead
+    from colpred_daemon.geometry import CameraMount
+
+    mount = CameraMount()
+    try:
+        if args.head == "sphere":
+            head, z, source = SphereHead(), np.zeros(4), "analytic sphere head"
+        else:
+            head, z, source = _network_head(args.model)
+    except (ValueError, OSError) as e:
+        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
+    rows: list[dict[str, Any]] = []
+    load_before = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = args.cache_dir or tmp
+        for backend in args.backends:
+            cfg = NMPCConfig(backend=backend)
+            try:
+                ctrl, first_s = _build(cfg, head, mount, cache)
+                _, second_s = _build(cfg, head, mount, cache)
+            except (ValueError, OSError, RuntimeError) as e:
+                print(f"error: {backend}: {str(e).splitlines()[0]}", file=sys.stderr)
+                return 2
+            be = ctrl.backend
+            steps = args.steps if backend == "acados" else (args.casadi_steps or args.steps)
+            print(f"{backend}: built in {first_s:.1f} s, running {steps} steps ...", file=sys.stderr)
+            r = closed_loop(ctrl, z, steps, args.warmup, args.head == "sphere")
+            row = {"backend": backend, "solver": "SQP-RTI + HPIPM (GN)" if backend == "acados"
+                   else f"{cfg.casadi_solver} to convergence",
+                   "first_start_s": first_s, "cached_start_s": second_s,
+                   "compiled": bool(backend == "acados" and not be.cached), **r}
+            if backend == "acados":
+                row["compile_s"] = be.compile_s
+                row["hash"] = be.hash
+            rows.append(row)
+    load_after = os.getloadavg()[0]
+    print(f"NMPC step latency (closed loop, {STEP_DT * 1e3:.0f} ms model steps), head: {source}")
+    print(f"{'backend':8s} {'solver':24s} {'steps':>6s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}"
+          f" {'1st start s':>11s} {'cached s':>9s}")
+    for r in rows:
+        print(f"{r['backend']:8s} {r['solver']:24s} {r['steps']:6d} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f}"
+              f" {r['max_ms']:8.2f} {r['first_start_s']:11.2f} {r['cached_start_s']:9.3f}")
+    for r in rows:
+        print(f"  {r['backend']}: statuses {r['statuses']}, max planned score (nodes 1..N) "
+              f"{r['max_planned_score']:.3f}" + (" (fresh compile)" if r.get("compiled") else ""))
+    print(f"targets (acados): p50 <= 1 ms (aim 0.5), p99 <= 2 ms; load average {load_before:.2f} "
+          f"before, {load_after:.2f} after")
+    out = {"benchmark": "nmpc", "head": source, "machine": f"{platform.machine()}, "
+           f"{os.cpu_count()} cores, no GPU", "loadavg_before": load_before,
+           "loadavg_after": load_after, "rows": rows,
+           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    if args.json_path:
+        Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json_path).write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
