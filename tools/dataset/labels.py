@@ -30,42 +30,57 @@ def label_points(collision_depth: Any, a_norm: Any, camera: CameraModel, safe_ra
     (both arguments the same kind; torch tensors may live on any device).
     """
     torch_mode = _is_torch(a_norm)
-    if torch_mode:
-        import torch
-
-        xp: Any = torch
-        img = collision_depth
-    else:
-        xp = np
-        img = np.asarray(collision_depth)
+    img = collision_depth if torch_mode else np.asarray(collision_depth)
+    if not torch_mode:
         a_norm = np.asarray(a_norm)
     if img.ndim != 3 or a_norm.ndim != 3 or a_norm.shape[-1] != 3 or img.shape[0] != a_norm.shape[0]:
         raise ValueError(f"expected images (B,H,W) and points (B,P,3), got {tuple(img.shape)} and {tuple(a_norm.shape)}")
     b, h, w = img.shape
     if (h, w) != camera.shape:
         raise ValueError(f"image shape {(h, w)} does not match the camera {camera.shape}")
-    ax, ay, az = a_norm[..., 0], a_norm[..., 1], a_norm[..., 2]
-    in_fov = (az > 0) & (az <= 1.0) & (xp.abs(ax) <= az) & (xp.abs(ay) <= az)
-    safe_az = xp.where(az > 0, az, xp.ones_like(az))
-    col = xp.floor((ax / safe_az + 1.0) * (w / 2.0))
-    row = xp.floor((ay / safe_az + 1.0) * (h / 2.0))
-    col = xp.clip(col, 0, w - 1)
-    row = xp.clip(row, 0, h - 1)
-    flat = img.reshape(b, h * w)
+    # Metric scale of the normalized axes, for the safe ball |p| < safe_radius.
+    sx, sy, sz = (1.0 / v for v in camera.scale)
+    r2_max = safe_radius * safe_radius
     if torch_mode:
-        idx = (row.long() * w + col.long())
-        surface = torch.gather(flat, 1, idx).to(a_norm.dtype)
-    else:
-        idx = row.astype(np.int64) * w + col.astype(np.int64)
-        surface = np.take_along_axis(flat, idx, axis=1)
-    behind = az >= surface
-    collide = (~in_fov) | behind
-    # Safe ball: metric distance from O_C, computed from the normalized point.
-    s = camera.scale
-    r2 = (ax / s[0]) ** 2 + (ay / s[1]) ** 2 + (az / s[2]) ** 2
-    safe = r2 < safe_radius * safe_radius
-    out = collide & ~safe
-    return out.to(torch.uint8) if torch_mode else out.astype(np.uint8)
+        return _label_torch(img, a_norm, h, w, sx, sy, sz, r2_max)
+    return _label_numpy(img, a_norm, h, w, sx, sy, sz, r2_max)
+
+
+def _label_numpy(img, a, h, w, sx, sy, sz, r2_max) -> np.ndarray:
+    b = img.shape[0]
+    a = a.astype(np.float32, copy=False)
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    in_fov = (az > 0) & (az <= 1.0) & (np.abs(ax) <= az) & (np.abs(ay) <= az)
+    inv = 1.0 / np.maximum(az, np.float32(1e-12))
+    # Pixel of the point; truncation is floor here because values are clipped to >= 0 first.
+    col = (ax * inv + 1.0) * np.float32(w / 2.0)
+    np.clip(col, 0, w - 1, out=col)
+    row = (ay * inv + 1.0) * np.float32(h / 2.0)
+    np.clip(row, 0, h - 1, out=row)
+    idx = row.astype(np.int64) * w + col.astype(np.int64)
+    idx += (np.arange(b, dtype=np.int64) * (h * w))[:, None]
+    surface = img.reshape(-1).take(idx)
+    collide = ~in_fov | (az >= surface)
+    r2 = (ax * np.float32(sx)) ** 2 + (ay * np.float32(sy)) ** 2 + (az * np.float32(sz)) ** 2
+    collide &= r2 >= r2_max
+    return collide.view(np.uint8)
+
+
+def _label_torch(img, a, h, w, sx, sy, sz, r2_max):
+    import torch
+
+    b = img.shape[0]
+    ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
+    in_fov = (az > 0) & (az <= 1.0) & (ax.abs() <= az) & (ay.abs() <= az)
+    inv = 1.0 / az.clamp_min(1e-12)
+    col = ((ax * inv + 1.0) * (w / 2.0)).clamp_(0, w - 1).long()
+    row = ((ay * inv + 1.0) * (h / 2.0)).clamp_(0, h - 1).long()
+    idx = row * w + col
+    surface = torch.gather(img.reshape(b, h * w), 1, idx).to(a.dtype)
+    collide = ~in_fov | (az >= surface)
+    r2 = (ax * sx) ** 2 + (ay * sy) ** 2 + (az * sz) ** 2
+    collide &= r2 >= r2_max
+    return collide.to(torch.uint8)
 
 
 def _uniform(gen: Any, shape: tuple[int, ...], lo: Any, hi: Any) -> Any:

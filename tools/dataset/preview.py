@@ -29,8 +29,7 @@ def write_preview(path: str | Path, out: str | Path, count: int = 6, start: int 
             raise ValueError(f"{p}: no finished images from index {start} on")
         pairs = [(i, h5io.from_uint16(f["depth"][i]) * d_max, h5io.from_uint16(f["collision"][i]) * d_max,
                   np.asarray(f["pose"][i])) for i in idx]
-    cmap = matplotlib.colormaps["turbo_r"].copy()
-    cmap.set_over("white")  # no return within d_max
+    cmap = matplotlib.colormaps["turbo_r"].with_extremes(over="white")  # white = no return
     n = len(pairs)
     h, w = pairs[0][1].shape
     fig, axes = plt.subplots(n, 2, figsize=(2 * 4.2, n * 4.2 * h / w + 0.9), squeeze=False,
