@@ -20,6 +20,7 @@ import contextlib
 import ctypes
 import dataclasses
 import fcntl
+import functools
 import hashlib
 import io
 import json
@@ -156,32 +157,40 @@ def _make_acados_ocp(ocp: OcpDescription, name: str, export_dir: Path):
     return aocp
 
 
-def _gn_nls_cost_codegen(model, cost_name: str, stage_type: str, opts: dict) -> None:
+def _gn_nls_cost_codegen(model, cost_name: str, stage_type: str, opts: dict, *,
+                         ocp: OcpDescription) -> None:
     """Drop-in for the template's ``generate_c_code_nls_cost`` for Gauss-Newton solvers.
 
-    The template always also generates the exact Hessian of the residuals (``*_hess.c``); for
-    the network head that is the second derivative of a 3-layer tanh network, a C file gcc needs
-    minutes and ~5 GB of memory for, and Gauss-Newton never calls it. We emit the same function
-    (name and inputs) returning a zero matrix instead; residual and Jacobian are unchanged.
+    * The template always also generates the exact Hessian of the residuals (``*_hess.c``); for
+      the network head that is the second derivative of a 3-layer tanh network, a C file gcc
+      needs minutes and ~5 GB of memory for, and Gauss-Newton never calls it. We emit the same
+      function (name and inputs) returning a zero matrix instead.
+    * The Jacobian is assembled by the chain rule through the scalar logit,
+      J = dy/dux|_logit + dy/dlogit * dlogit/dux, so the network is differentiated in reverse
+      mode once (one adjoint sweep) instead of once per residual row or per (u, x) direction.
     """
     import casadi as ca
 
     x, z, p, u = model.x, model.z, model.p, model.u
     if stage_type == "terminal":
-        middle, u, y_expr = "_cost_y_e", ca.SX.sym("u", 0, 0), model.cost_y_expr_e
-    elif stage_type == "initial":
-        middle, y_expr = "_cost_y_0", model.cost_y_expr_0
+        middle, u, y_l = "_cost_y_e", ca.SX.sym("u", 0, 0), ocp.y_e_l
+    elif stage_type == "path":
+        middle, y_l = "_cost_y", ocp.y_l
     else:
-        middle, y_expr = "_cost_y", model.cost_y_expr
+        raise ValueError(f"unexpected NLS cost stage {stage_type!r} (stage 0 is LINEAR_LS)")
     cost_dir = Path(opts["code_export_directory"]) / f"{model.name}_cost"
     cost_dir.mkdir(parents=True, exist_ok=True)
     cg = dict(mex=False, casadi_int="int", casadi_real="double")
     ux = ca.vertcat(u, x)
+    lsym, logit = ocp.logit_sym, ocp.logit
+    jac_l = ca.jacobian(y_l, ux) + ca.mtimes(ca.jacobian(y_l, lsym), ca.jacobian(logit, ux))
+    y_expr = ca.substitute(y_l, lsym, logit)
+    jac = ca.substitute(jac_l, lsym, logit)
     y = ca.SX.sym("y", y_expr.numel(), 1)
     funs = [
         ca.Function(cost_name + middle + "_fun", [x, u, z, p], [y_expr]),
         ca.Function(cost_name + middle + "_fun_jac_ut_xt", [x, u, z, p],
-                    [y_expr, ca.jacobian(y_expr, ux).T, ca.jacobian(y_expr, z)]),
+                    [y_expr, jac.T, ca.jacobian(y_expr, z)]),
         ca.Function(cost_name + middle + "_hess", [x, u, z, y, p],
                     [ca.SX.zeros(ux.numel(), ux.numel())]),
     ]
@@ -200,7 +209,7 @@ def _build(ocp: OcpDescription, name: str, json_file: Path, export_dir: Path) ->
 
     aocp = _make_acados_ocp(ocp, name, export_dir)
     original = aos.generate_c_code_nls_cost
-    aos.generate_c_code_nls_cost = _gn_nls_cost_codegen
+    aos.generate_c_code_nls_cost = functools.partial(_gn_nls_cost_codegen, ocp=ocp)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             AcadosOcpSolver.generate(aocp, json_file=str(json_file))

@@ -105,6 +105,9 @@ class OcpDescription:
     w_diag: np.ndarray     # stage weights (diagonal)
     w_e_diag: np.ndarray   # terminal weights
     logit: ca.SX           # head logit at the camera position of x, in C0
+    logit_sym: ca.SX       # placeholder symbol: y_l / y_e_l are y / y_e with logit -> logit_sym
+    y_l: ca.SX
+    y_e_l: ca.SX
     h: ca.SX               # avoid * exp(logit) / 2 <= collision_bound
     u_min: np.ndarray
     u_max: np.ndarray
@@ -140,10 +143,13 @@ def build_ocp(cfg: NMPCConfig, head: CollisionHead, mount: CameraMount) -> OcpDe
     p_c0 = camera_in_c0(x, np.asarray(mount.position, dtype=float), c0_pos, c0_rot)
     logit = head.logit(p_c0, c0_pos, c0_rot, p[layout.theta])
     avoid = p[layout.avoid]
-    score_res = avoid * ca.exp(logit / 2)
+    logit_sym = ca.SX.sym("logit")
+    score_res = avoid * ca.exp(logit_sym / 2)
     track = ca.vertcat(ca_world_velocity(x) - p[layout.v_ref], x[P][2] - p[layout.z_ref])
-    y = ca.vertcat(track, u, score_res)
-    y_e = ca.vertcat(track, score_res)
+    y_l = ca.vertcat(track, u, score_res)
+    y_e_l = ca.vertcat(track, score_res)
+    y = ca.substitute(y_l, logit_sym, logit)
+    y_e = ca.substitute(y_e_l, logit_sym, logit)
     w_track = np.array([*cfg.w_velocity, cfg.w_altitude])
     w_diag = np.concatenate([w_track, cfg.w_input, [cfg.w_collision]])
     w_e_diag = cfg.dt * np.concatenate([w_track, [cfg.w_collision]])
@@ -151,6 +157,7 @@ def build_ocp(cfg: NMPCConfig, head: CollisionHead, mount: CameraMount) -> OcpDe
         cfg=cfg, head=head, mount=mount, layout=layout, x=x, u=u, p=p,
         f_expl=ca_dynamics(x, u), f_disc=ca_rk4(x, u, cfg.dt, cfg.integrator_steps),
         y=y, y_e=y_e, w_diag=w_diag, w_e_diag=w_e_diag, logit=logit,
+        logit_sym=logit_sym, y_l=y_l, y_e_l=y_e_l,
         h=avoid * ca.exp(logit) / 2,
         u_min=np.array([cfg.accel_min, -cfg.pitch_rate_max, -cfg.yaw_rate_max]),
         u_max=np.array([cfg.accel_max, cfg.pitch_rate_max, cfg.yaw_rate_max]),
