@@ -1,0 +1,94 @@
+"""Depth preprocessing: IP-Basic hole filling, clipping/normalization, resampling, bad frames."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from colpred_daemon.geometry import CameraModel, CameraMount, Pose
+from colpred_daemon.perception.filling import DepthPreprocessor, check_depth, fill_holes
+from colpred_daemon.sources.base import Intrinsics
+from colpred_daemon.sources.mock import Cylinder, render_depth
+
+CAM = CameraModel()
+
+
+def _scene(cam=CAM):
+    return render_depth(cam, CameraMount().camera_pose(Pose.identity()),
+                        [Cylinder(3.0, 0.5, 0.4), Cylinder(2.0, -1.0, 0.3)], ground_z=-1.0)
+
+
+def test_small_holes_filled_with_nearby_depth_and_no_return_is_one():
+    d = _scene()
+    rng = np.random.default_rng(0)
+    holed = d.copy()
+    holed[rng.random(d.shape) < 0.1] = 0.0
+    out = DepthPreprocessor(CAM).process_array(holed)
+    assert out.dtype == np.float32 and out.shape == CAM.shape
+    assert out.min() >= 0.0 and out.max() <= 1.0
+    valid = d > 0
+    err = np.abs(out[valid] - d[valid] / CAM.d_max)
+    assert np.median(err) < 0.005 and np.percentile(err, 95) < 0.03
+    # far from any surface: still "no return" (only a band next to surfaces gets filled)
+    import cv2
+    far = cv2.distanceTransform((d == 0).astype(np.uint8), cv2.DIST_L2, 5) > 30
+    assert far.sum() > 1000 and (out[far] == 1.0).all()
+
+
+def test_filling_never_makes_obstacles_farther():
+    d = _scene()
+    holed = d.copy()
+    holed[100:120, 150:200] = 0.0  # a large hole in front of surfaces
+    out = DepthPreprocessor(CAM).process_array(holed)
+    truth = np.where(d > 0, d / CAM.d_max, 1.0)
+    # dilation of inverted depth spreads the nearer surface: conservative for avoidance
+    assert (out <= truth + 0.02).mean() > 0.99
+
+
+def test_clipping_beyond_dmax_and_min_depth():
+    d = np.full(CAM.shape, 9.0, np.float32)  # beyond 5 m
+    d[:, :10] = 0.05  # under the stereo minimum range: a hole
+    d[:, 10:20] = 2.5
+    out = DepthPreprocessor(CAM).process_array(d)
+    assert np.allclose(out[:, 40:], 1.0)
+    assert np.allclose(out[:, 12:18], 0.5)
+    assert (out[:, :5] >= 0.49).all()  # hole filled from the 2.5 m neighbour, not 0.05 m
+
+
+def test_resampling_other_intrinsics_keeps_z_depth():
+    # a device with a wider FOV and another resolution, looking at a fronto-parallel wall at 3 m
+    dev = CameraModel(640, 360, 0.9, 0.55, 5.0)
+    wall = np.full(dev.shape, 3.0, np.float32)
+    out = DepthPreprocessor(CAM).process_array(wall, Intrinsics.from_camera(dev))
+    assert out.shape == CAM.shape and np.allclose(out, 0.6, atol=1e-6)
+    # a cylinder renders to the same normalized image through either camera (up to pixels)
+    a = DepthPreprocessor(CAM).process_array(_scene(dev), Intrinsics.from_camera(dev))
+    b = DepthPreprocessor(CAM).process_array(_scene(CAM))
+    assert np.mean(np.abs(a - b) < 0.02) > 0.97
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.full(CAM.shape, np.nan, np.float32), "NaN"),
+    (np.full((10, 10), 1.0, np.float32), "does not match"),
+    (np.full(CAM.shape + (1,), 1.0, np.float32), "2-D"),
+    (-np.ones(CAM.shape, np.float32), "negative"),
+])
+def test_bad_frames_raise_one_line(bad, match):
+    with pytest.raises(ValueError, match=match):
+        DepthPreprocessor(CAM).process_array(bad)
+
+
+def test_fill_time_budget():
+    d = _scene()
+    d[np.random.default_rng(1).random(d.shape) < 0.05] = 0.0
+    pre = DepthPreprocessor(CAM)
+    for _ in range(5):
+        pre.process_array(d)
+    ts = []
+    for _ in range(30):
+        t = time.perf_counter()
+        pre.process_array(d)
+        ts.append(time.perf_counter() - t)
+    # target 3 ms (docs/benchmarks.md); generous here because the test CPU is shared
+    assert np.median(ts) < 0.010

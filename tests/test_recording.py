@@ -1,0 +1,119 @@
+"""MCAP flight recordings: round trip, Foxglove schemas, truncated/foreign files, replay pacing."""
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+
+from colpred_daemon.geometry import CameraModel, quat_from_euler
+from colpred_daemon.recording import Recorder, RecordingError, RecordingReader, decode_depth
+from colpred_daemon.recording import schemas as S
+from colpred_daemon.runtime.clock import SimClock
+from colpred_daemon.sources.base import Intrinsics
+from colpred_daemon.sources.replay import Replay
+
+CAM = CameraModel(64, 36, 0.785, 0.442, 5.0)
+
+
+def _write(path, n=10):
+    r = Recorder(path, metadata={"run": {"mode": "test"}})
+    intr = Intrinsics.from_camera(CAM)
+    rng = np.random.default_rng(0)
+    frames = []
+    for i in range(n):
+        d = rng.uniform(0.2, 4.0, CAM.shape).astype(np.float32)
+        d[0, 0] = np.nan  # recorded as 0 = no data
+        frames.append(d)
+        r.depth(d, 10.0 + i / 30, i + 1, intr)
+        r.pose(10.0 + i / 30 + 0.001, np.array([i, 0.0, 1.0]), quat_from_euler(0, 0, 0.1 * i),
+               np.array([1.0, 0, 0]))
+        r.setpoint(10.0 + i / 30 + 0.002, 1.0, 0.0, 0.0, 0.1, True, "ok")
+    r.event(11.0, "test", "detail")
+    r.close()
+    return frames
+
+
+def test_round_trip_depth_mm_poses_and_metadata(tmp_path):
+    p = tmp_path / "f.mcap"
+    frames = _write(p)
+    with RecordingReader(p) as rec:
+        assert rec.counts[S.TOPIC_DEPTH] == 10 and rec.counts[S.TOPIC_POSE] == 10
+        assert rec.counts[S.TOPIC_CAMERA_INFO] == 1
+        assert rec.metadata["run"]["mode"] == "test"
+        msgs = list(rec.messages([S.TOPIC_DEPTH]))
+        d0 = decode_depth(msgs[3].data)
+        assert msgs[3].data["encoding"] == "16UC1" and msgs[3].data["seq"] == 4
+        assert np.abs(d0 - frames[3])[1:].max() <= 0.0005 + 1e-6  # 1 mm quantization
+        assert d0[0, 0] == 0.0
+        assert msgs[3].stamp == pytest.approx(10.1, abs=1e-9)
+        ev = [m for m in rec.messages([S.TOPIC_EVENT])]
+        assert ev[0].data["kind"] == "test"
+
+
+def test_schemas_are_json_schema_with_foxglove_names(tmp_path):
+    from mcap.reader import make_reader
+
+    p = tmp_path / "f.mcap"
+    _write(p, 2)
+    with open(p, "rb") as f:
+        summ = make_reader(f).get_summary()
+    names = {s.name: s for s in summ.schemas.values()}
+    assert {"foxglove.RawImage", "foxglove.PoseInFrame", "colpred.Setpoint"} <= set(names)
+    assert all(s.encoding == "jsonschema" for s in names.values())
+    json.loads(names["foxglove.RawImage"].data)
+    assert all(c.message_encoding == "json" for c in summ.channels.values())
+
+
+def test_truncated_and_foreign_files_are_one_line_errors(tmp_path):
+    p = tmp_path / "f.mcap"
+    _write(p, 5)
+    data = p.read_bytes()
+    trunc = tmp_path / "t.mcap"
+    trunc.write_bytes(data[: len(data) // 2])
+    with pytest.raises(RecordingError, match="t.mcap") as e:
+        RecordingReader(trunc)
+    assert "\n" not in str(e.value)
+    junk = tmp_path / "j.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    with pytest.raises(RecordingError, match="not a valid MCAP"):
+        RecordingReader(junk)
+    with pytest.raises(RecordingError, match="cannot read"):
+        RecordingReader(tmp_path / "missing.mcap")
+
+
+def test_recorder_never_blocks_and_counts_drops(tmp_path):
+    r = Recorder(tmp_path / "d.mcap", max_queue=4)
+    import threading
+    gate = threading.Event()
+    r._write_orig, r._write = r._write, lambda *a: (gate.wait(), r._write_orig(*a))
+    for i in range(50):
+        r.event(float(i), "e")
+    assert r.dropped >= 40
+    gate.set()
+    r.close()
+
+
+def test_replay_paces_on_the_clock(tmp_path):
+    p = tmp_path / "f.mcap"
+    _write(p, 10)
+
+    async def main():
+        clock = SimClock(start=100.0)
+        rp = Replay(p)
+        stamps = []
+
+        async def consume():
+            async for fr in rp.depth_source().frames(clock):
+                stamps.append((fr.stamp, clock.now(), fr.seq, fr.depth_m.shape))
+
+        t = asyncio.create_task(consume())
+        await clock.advance_to(101.0)
+        await t
+        return stamps
+
+    st = asyncio.run(main())
+    assert len(st) == 10 and st[0][2] == 1 and st[0][3] == CAM.shape
+    assert np.allclose(np.diff([s[0] for s in st]), 1 / 30)  # recorded pace kept
+    assert st[0][0] == pytest.approx(100.0)  # re-based onto the daemon clock
