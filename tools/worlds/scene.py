@@ -25,6 +25,7 @@ renderer and clearance; the array layout is defined here once.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -296,10 +297,15 @@ def _obstacle_from_dict(o: Any, i: int) -> Obstacle:
     extra = set(args) - allowed
     if extra:
         raise ValueError(f"{where}: unknown key(s) for {kind}: {', '.join(sorted(extra))}")
+    required = {f.name for f in dataclasses.fields(cls)
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING}
+    missing = sorted(required - set(args))
+    if missing:
+        raise ValueError(f"{where}: {kind} is missing {', '.join(missing)}")
     try:
         return cls(**args)
     except TypeError as e:
-        raise ValueError(f"{where}: {kind} is missing a field ({e})") from None
+        raise ValueError(f"{where}: {kind}: {e}") from None
     except ValueError as e:
         raise ValueError(f"{where}: {e}") from None
 
