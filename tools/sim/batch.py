@@ -44,10 +44,10 @@ def _init_worker() -> None:
 
 def _run_one(args: tuple[EpisodeSpec, str | None]) -> dict[str, Any]:
     spec, plots_dir = args
-    from .episode import run_episode
+    from .episode import simulate
 
     try:
-        res = run_episode(spec)
+        res = simulate(spec)
     except (ValueError, OSError) as e:  # a bad world/model: reported per episode, batch goes on
         return {"scenario": spec.scenario, "seed": spec.seed, "controller": spec.controller,
                 "speed": spec.speed, "outcome": "error", "detail": str(e).splitlines()[0]}
@@ -141,7 +141,10 @@ def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _fmt(x: Any, spec: str = ".2f") -> str:
-    return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+    width = spec.split(".")[0]
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-".rjust(int(width)) if width.isdigit() else "-"
+    return format(x, spec)
 
 
 def table(groups: list[dict[str, Any]]) -> str:

@@ -27,6 +27,9 @@ from .outcome import (COLLISION, FAILSAFE_STOP, LMF_RADIUS, SOLVER_FAILURE, SUCC
 from .vehicle import Odometry, OdometryParams, Quadrotor, QuadrotorParams, VelocitySetpoint
 
 CONTROLLERS = ("nmpc", "no-avoidance", "oracle")
+# "daemon": the real daemon on SimClock (tools.sim.lockstep, the default); "direct": the same
+# chain (preprocessing, encoder, NMPC, stale-depth rule) driven without the daemon's task graph.
+ENGINES = ("daemon", "direct")
 SCORE_BOUND = 0.5  # the paper's constraint g <= 0.5 (eq. 7)
 
 
@@ -53,8 +56,11 @@ class EpisodeSpec:
     camera_model: CameraModel = field(default_factory=CameraModel)
     mount: CameraMount = field(default_factory=CameraMount)
     log: bool = True
+    engine: str = "daemon"
 
     def validate(self) -> None:
+        if self.engine not in ENGINES:
+            raise ValueError(f"unknown engine {self.engine!r} (choose {', '.join(ENGINES)})")
         if self.controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {self.controller!r} (choose {', '.join(CONTROLLERS)})")
         for name in ("speed", "goal_radius", "drone_radius", "control_rate_hz", "stop_timeout_s",
@@ -270,6 +276,15 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
         wall_s=time.perf_counter() - wall0, start=start.p.tolist(), goal=goal.tolist(),
         log=log if spec.log else None, obstacles=scene,
     )
+
+
+def simulate(spec: EpisodeSpec, scene: Any | None = None) -> EpisodeResult:
+    """One episode with the spec's engine."""
+    if spec.engine == "daemon":
+        from .lockstep import run_daemon_episode
+
+        return run_daemon_episode(spec, scene)
+    return run_episode(spec, scene=scene)
 
 
 def _spec_dict(spec: EpisodeSpec) -> dict[str, Any]:

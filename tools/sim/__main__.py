@@ -1,0 +1,146 @@
+"""``python -m tools.sim``: fly seeded closed-loop episodes and report outcome rates.
+
+    python -m tools.sim --scenario corridor --episodes 100 --seed 0 --workers 2 --json out.json
+    python -m tools.sim --scenario forest --controller nmpc,oracle,no-avoidance --episodes 20
+    python -m tools.sim --scene my_world.yaml --controller oracle --plots out/plots
+    python -m tools.sim --scenario corridor --episodes 1 --realtime   # real daemon over UDP
+
+Bad input (unknown scenario or controller, invalid scene file, goal inside an obstacle, start in
+collision, missing model): one line on stderr, exit code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from .episode import CONTROLLERS, EpisodeSpec
+from .scenarios import SCENARIOS
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m tools.sim", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="corridor", help=f"one of {', '.join(SCENARIOS)}")
+    ap.add_argument("--scene", default=None, help="a scene YAML file (with start and goal) instead")
+    ap.add_argument("--controller", default="nmpc",
+                    help=f"{', '.join(CONTROLLERS)}, a comma list, or 'all' (same seeds for each)")
+    ap.add_argument("--episodes", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
+    ap.add_argument("--speed", type=float, default=1.5, help="reference speed (m/s)")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--model", default="models/default", help="model directory for nmpc")
+    ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
+    ap.add_argument("--goal-radius", type=float, default=0.5)
+    ap.add_argument("--depth-noise", type=float, default=0.0, help="depth noise std per m^2 of range")
+    ap.add_argument("--holes", type=float, default=0.0, help="fraction of invalid depth pixels")
+    ap.add_argument("--dropout", type=float, default=0.0, help="probability a frame is lost")
+    ap.add_argument("--odom-noise", type=float, default=0.0, help="odometry position noise std (m)")
+    ap.add_argument("--json", default=None, help="write per-episode rows and aggregates here")
+    ap.add_argument("--csv", default=None, help="write per-episode rows here")
+    ap.add_argument("--plots", default=None, help="directory for Fig. 3/4 per episode + summary chart")
+    ap.add_argument("--realtime", action="store_true",
+                    help="integration mode: the real daemon over MAVLink/UDP to the fake PX4, wall clock")
+    ap.add_argument("--engine", default="daemon", choices=("daemon", "direct"),
+                    help="lockstep engine: the real daemon on simulated time (default) or the same "
+                         "chain without the daemon's task graph")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap.parse_args(argv)
+
+
+def controllers_of(arg: str) -> list[str]:
+    names = list(CONTROLLERS) if arg == "all" else [c.strip() for c in arg.split(",") if c.strip()]
+    for c in names:
+        if c not in CONTROLLERS:
+            raise ValueError(f"unknown controller {c!r} (choose {', '.join(CONTROLLERS)} or all)")
+    if not names:
+        raise ValueError("no controller given")
+    return names
+
+
+def build_base_spec(a: argparse.Namespace) -> EpisodeSpec:
+    from .camera import SimCameraParams
+    from .vehicle import OdometryParams
+
+    if a.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
+    if a.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {a.workers}")
+    if a.scene is None and a.scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {a.scenario!r} (choose {', '.join(SCENARIOS)}, or --scene FILE)")
+    base = EpisodeSpec(
+        scenario="scene" if a.scene else a.scenario, scene_file=a.scene, speed=a.speed,
+        model_dir=a.model, max_time=a.max_time, goal_radius=a.goal_radius,
+        camera=SimCameraParams(noise_std=a.depth_noise, hole_fraction=a.holes, dropout_prob=a.dropout),
+        odometry=OdometryParams(pos_std=a.odom_noise), engine=a.engine,
+    )
+    base.validate()
+    return base
+
+
+def preflight(base: EpisodeSpec, controllers: list[str], seed: int) -> None:
+    """Fail fast, before any worker starts: the world of the first seed and the model must load."""
+    from .scenarios import build_scene, check_scene_task
+
+    scene = build_scene(base.scenario, seed, scene_file=base.scene_file)
+    check_scene_task(scene, base.drone_radius, base.goal_radius)
+    if "nmpc" in controllers:
+        from colpred_daemon.perception.model_file import load_model
+
+        load_model(base.model_dir, expected_camera=base.camera_model)
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        a = parse_args(argv)
+        ctrls = controllers_of(a.controller)
+        base = build_base_spec(a)
+        preflight(base, ctrls, a.seed)
+        if a.scene is not None and a.episodes > 1:
+            print(f"note: a scene file is one world; its {a.episodes} episodes differ only in sensor noise",
+                  file=sys.stderr)
+    except (ValueError, OSError) as e:
+        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
+
+    from .batch import aggregate, episode_specs, run_batch, table, write_csv
+
+    if a.realtime:
+        from .realtime import run_realtime_episode
+
+        rows = []
+        for spec in episode_specs(base, ctrls, a.episodes, a.seed):
+            try:
+                res = run_realtime_episode(spec)
+            except (ValueError, OSError) as e:
+                print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+                return 2
+            row = res.summary()
+            row["solve_times_ms"] = [t * 1e3 for t in res.solve_times_s]
+            rows.append(row)
+    else:
+        specs = episode_specs(base, ctrls, a.episodes, a.seed)
+        plots = Path(a.plots) if a.plots else None
+        rows = run_batch(specs, workers=a.workers, plots_dir=plots, progress=not a.no_progress)
+    groups = aggregate(rows)
+    print(table(groups))
+    errors = [r for r in rows if r["outcome"] == "error"]
+    for r in errors[:5]:
+        print(f"episode seed {r['seed']} {r['controller']}: error: {r['detail']}", file=sys.stderr)
+    cmd = "python -m tools.sim " + " ".join(sys.argv[1:] if argv is None else argv)
+    if a.json:
+        slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
+        Path(a.json).write_text(json.dumps({"command": cmd, "aggregates": groups, "episodes": slim}, indent=1))
+    if a.csv:
+        write_csv(rows, a.csv)
+    if a.plots:
+        from .plots import batch_chart
+
+        chart = batch_chart(groups, Path(a.plots) / "summary.png")
+        print(f"pictures: {a.plots}/ (per-episode Fig. 3/4, summary chart {chart})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
