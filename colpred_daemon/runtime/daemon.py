@@ -219,7 +219,11 @@ class Daemon:
         self.ready = True
         if self.parts.notifier is not None:
             self.parts.notifier.ready("controller built; connecting")
-        await self.link.connect(self.clock)
+        pet = asyncio.get_running_loop().create_task(self._pet_watchdog())
+        try:  # connecting may take up to connect_timeout_s: keep the watchdog fed meanwhile
+            await self.link.connect(self.clock)
+        finally:
+            pet.cancel()
         self.event("link_connected", "sends_to_vehicle=%s" % self.link.sends_to_vehicle,
                    logging.INFO)
         failure: BaseException | None = None
@@ -246,6 +250,11 @@ class Daemon:
         if failure is not None:
             raise failure
         return 0
+
+    async def _pet_watchdog(self) -> None:
+        while self.parts.notifier is not None:
+            self.parts.notifier.watchdog(self.clock.now())
+            await asyncio.sleep(0.2)
 
     async def _wait_stop(self) -> None:
         await self._stop.wait()
