@@ -6,7 +6,7 @@ nmpc:
   rate_hz: 100.0
   integrator_steps: 2          # RK4 sub-steps per 0.4 s interval
   backend: acados              # acados (SQP-RTI + HPIPM) | casadi (ipopt to convergence)
-  casadi_solver: ipopt
+  casadi_solver: ipopt          # the only CasADi solver supported (fatrop rejects the slack structure)
   casadi_max_iter: 100
   rti_iterations: 1
   qp_max_iter: 50

@@ -306,3 +306,19 @@ def test_setpoint_mapping_signs(casadi_ctrl):
     ctrl.set_goal([10.0, 0.0, 0.0])
     cmd = ctrl.step()
     assert cmd.u_horizon[0][1] > 0 and cmd.down > 0
+
+
+def test_state_from_odometry_uses_motion_frame():
+    from colpred_daemon.control.dynamics import state_from_odometry
+
+    # a multirotor tilted forward (pitch 0.2) while climbing at 1 m/s vertical, 1 m/s forward
+    q_att = quat_from_euler(0.1, 0.2, 0.5)
+    v = np.array([math.cos(0.5), math.sin(0.5), 1.0])
+    x = state_from_odometry(np.zeros(3), q_att, v)
+    roll, pitch, yaw = quat_to_euler(x[3:7])
+    assert yaw == pytest.approx(0.5) and roll == pytest.approx(0.0, abs=1e-12)
+    assert pitch == pytest.approx(-math.pi / 4)  # climbing: nose up = negative FLU pitch
+    assert x[7] == pytest.approx(math.sqrt(2.0))
+    # hovering: level, zero speed
+    x = state_from_odometry(np.zeros(3), q_att, np.zeros(3))
+    assert quat_to_euler(x[3:7])[1] == 0.0 and x[7] == 0.0

@@ -1,10 +1,11 @@
-"""CasADi-native backend: the same NLP (``ocp.py``) solved to convergence by ipopt (or fatrop).
+"""CasADi-native backend: the same NLP (``ocp.py``) solved to convergence by ipopt.
 
 Pure PyPI, no code generation: the reference the RTI solution is tested against, and a fallback
 where acados is unavailable. Slower than acados (see docs/benchmarks.md): one full solve per step.
 
 Decision variables are ordered stage-wise (x_0, u_0, x_1, s_1, u_1, ..., x_N, s_N) and constraints
-likewise, the layout fatrop's structure detection expects.
+likewise (sparse KKT blocks for ipopt's MUMPS). ipopt is warm-started from the previous primal
+and dual solution.
 """
 from __future__ import annotations
 
@@ -94,13 +95,9 @@ class CasadiBackend:
 
         nlp = {"x": ca.vertcat(*var), "p": ca.vertcat(x_init, ca.vec(pars)), "f": cost,
                "g": ca.vertcat(*g)}
-        if cfg.casadi_solver == "ipopt":
-            opts = {"print_time": False, "ipopt": {
-                "print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": cfg.casadi_max_iter,
-                "warm_start_init_point": "yes", "mu_init": 1e-3}}
-        else:
-            opts = {"print_time": False, "structure_detection": "auto", "expand": True,
-                    "fatrop": {"print_level": 0, "max_iter": cfg.casadi_max_iter, "tol": 1e-9}}
+        opts = {"print_time": False, "ipopt": {
+            "print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": cfg.casadi_max_iter,
+            "warm_start_init_point": "yes", "mu_init": 1e-3}}
         self.solver = ca.nlpsol("nmpc", cfg.casadi_solver, nlp, opts)
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)

@@ -9,7 +9,8 @@ import math
 from dataclasses import dataclass
 
 BACKENDS = ("acados", "casadi")
-CASADI_SOLVERS = ("ipopt", "fatrop")
+# fatrop (in casadi 3.8) rejects this NLP's stage structure (slacks); ipopt is the reference.
+CASADI_SOLVERS = ("ipopt",)
 ALTITUDE_REFERENCES = ("goal", "start")
 
 
@@ -21,7 +22,7 @@ class NMPCConfig:
     rate_hz: float = 100.0
     # RK4 sub-steps per shooting interval (same discretisation in both backends).
     integrator_steps: int = 2
-    # "acados" (SQP-RTI + HPIPM, generated C, the paper's choice) or "casadi" (ipopt/fatrop to
+    # "acados" (SQP-RTI + HPIPM, generated C, the paper's choice) or "casadi" (ipopt to
     # convergence: the reference and a pure-PyPI fallback).
     backend: str = "acados"
     casadi_solver: str = "ipopt"
