@@ -87,7 +87,7 @@ def test_resume_completes_to_identical_file(tmp_path, camera_file, capsys):
 
 def test_interrupted_run_is_readable_and_resumes(tmp_path, camera_file):
     out = tmp_path / "int.h5"
-    cmd = [sys.executable, "-m", "tools.dataset", "generate", "--out", str(out), "--images", "3000",
+    cmd = [sys.executable, "-m", "tools.dataset", "generate", "--out", str(out), "--images", "20000",
            "--seed", "1", "--camera", str(camera_file), "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -107,7 +107,7 @@ def test_interrupted_run_is_readable_and_resumes(tmp_path, camera_file):
     r = subprocess.run([sys.executable, "-m", "tools.dataset", "info", str(out), "--json"],
                        cwd=REPO, capture_output=True, text=True)
     info = json.loads(r.stdout)
-    assert r.returncode == 0 and not info["complete"] and 5 <= info["n_done"] < 3000
+    assert r.returncode == 0 and not info["complete"] and 5 <= info["n_done"] < 20000
     with h5py.File(out, "r") as f:
         done = f["done"][:]
         assert np.all(f["depth"][np.nonzero(done)[0][:3]].max(axis=(1, 2)) > 0)

@@ -110,21 +110,32 @@ def test_camera_inside_obstacle_is_zero(renderer):
     assert np.all(coll == 0.0) and depth.min() > 0.0
 
 
+def _first_within(scene, pose, ray, rad) -> float:
+    """First depth z (normalized) where the ray gets within rad: 5 mm scan, then 0.05 mm refine."""
+    zs = np.linspace(0.0, CAM.d_max, 1001)
+    cl = clearance(scene, pose.transform(zs[:, None] * ray))
+    hit = np.nonzero(cl <= rad)[0]
+    if not hit.size:
+        return 1.0
+    if hit[0] == 0:
+        return 0.0
+    fine = np.linspace(zs[hit[0] - 1], zs[hit[0]], 101)
+    cl = clearance(scene, pose.transform(fine[:, None] * ray))
+    return fine[np.nonzero(cl <= rad)[0][0]] / CAM.d_max
+
+
 def test_collision_image_matches_brute_force_on_clutter(renderer):
-    """Random clutter scenes: first depth where a ray gets within r, by fine marching + clearance."""
+    """Random clutter scenes: first depth where a ray gets within r, by marching + exact clearance."""
     rng = np.random.default_rng(5)
-    zs = np.linspace(0.0, CAM.d_max, 20001)  # 0.25 mm steps along z_C
     rays = CAM.pixel_rays().reshape(-1, 3)
     for s in range(3):
         scene, pose = clutter_sample(np.random.default_rng(s), ClutterParams(), R)
         depth, coll = renderer.render_pair(scene, pose, R)
         assert np.all(coll <= depth + 1e-7)
         for i in rng.integers(0, rays.shape[0], 40):
-            cl = clearance(scene, pose.transform(zs[:, None] * rays[i]))
             for img, rad in ((coll, R), (depth, 0.0)):
-                hit = np.nonzero(cl <= rad)[0]
-                ref = zs[hit[0]] / CAM.d_max if hit.size else 1.0
-                assert abs(img.reshape(-1)[i] - ref) < 1e-4, (s, i, rad)
+                ref = _first_within(scene, pose, rays[i], rad)
+                assert abs(img.reshape(-1)[i] - ref) < 2e-5, (s, i, rad)
 
 
 def test_tilted_box_face_depth(renderer):
