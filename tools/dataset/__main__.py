@@ -34,6 +34,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--config", type=Path, default=None, help="dataset config (default config/dataset.yaml)")
     g.add_argument("--camera", type=Path, default=None, help="camera config (default config/camera.yaml)")
     g.add_argument("--generator", default=None, help="override the config's generator (e.g. clutter)")
+    g.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="warp device for rendering (auto = CUDA if present; bytes are reproducible per device type)")
     g.add_argument("--force", action="store_true", help="overwrite an existing file made with other parameters")
     g.add_argument("--json", action="store_true", help="print figures as JSON on stdout")
     g.add_argument("--no-progress", action="store_true")
@@ -63,7 +65,8 @@ def _cmd_generate(a: argparse.Namespace) -> int:
 
     cfg = load_dataset_config(a.config, a.generator)
     res = generate(a.out, a.images, a.seed, cfg, _camera(a.camera), workers=a.workers,
-                   force=a.force, progress=not a.no_progress)
+                   force=a.force, progress=not a.no_progress,
+                   device=None if a.device == "auto" else ("cuda:0" if a.device == "cuda" else "cpu"))
     if a.json:
         print(json.dumps(res, sort_keys=True))
     else:

@@ -1,5 +1,8 @@
 """Dataset generation: image i is a pure function of (seed, i), so it shards and resumes.
 
+Bytes are reproducible for a given seed and device type (the CPU and CUDA builds of the kernel
+may round differently); ``--device cpu`` is the reference.
+
 Workers render images by index and send uint16 arrays back; the main process is the only writer
 and sets ``done[i]`` after image i is stored, flushing regularly, so an interrupted run leaves a
 file that ``info`` reads and a rerun completes.
@@ -62,6 +65,7 @@ class PairSpec:
     camera: CameraModel
     cfg: DatasetConfig
     seed: int
+    device: str | None = None  # warp device; None = CUDA if present, else CPU
 
 
 class PairMaker:
@@ -69,7 +73,7 @@ class PairMaker:
         from tools.worlds.render import DepthRenderer
 
         self.spec = spec
-        self.renderer = DepthRenderer(spec.camera)
+        self.renderer = DepthRenderer(spec.camera, device=spec.device)
         self.sample = DATASET_GENERATORS[spec.cfg.generator][1]
 
     def make(self, i: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
@@ -137,6 +141,7 @@ def generate(
     workers: int = 1,
     force: bool = False,
     progress: bool = True,
+    device: str | None = None,
 ) -> dict[str, Any]:
     """Create or resume ``out``; returns figures for the CLI (``interrupted`` True if stopped)."""
     if n_images < 0:
@@ -145,6 +150,13 @@ def generate(
         raise ValueError(f"--workers must be >= 1, got {workers}")
     if seed < 0:
         raise ValueError(f"--seed must be >= 0, got {seed}")
+    if device is not None and device.startswith("cuda"):
+        import warp as wp
+
+        wp.config.log_level = wp.LOG_WARNING
+        wp.init()
+        if not wp.is_cuda_available():
+            raise ValueError("--device cuda: warp finds no CUDA driver/GPU")
     meta = build_meta(cfg, camera, seed, n_images)
     out = Path(out)
     if out.exists() and out.is_dir():
@@ -170,7 +182,7 @@ def generate(
     try:
         done = np.asarray(f["done"][:], dtype=bool)
         todo = [int(i) for i in np.nonzero(~done)[0]]
-        spec = PairSpec(camera, cfg, seed)
+        spec = PairSpec(camera, cfg, seed, device)
         bar = tqdm(total=n_images, initial=n_images - len(todo), unit="img", desc=out.name,
                    disable=not progress, mininterval=2.0, smoothing=0.05)
         last_flush = time.perf_counter()

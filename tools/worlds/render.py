@@ -251,6 +251,8 @@ class DepthRenderer:
         wp.init()
         self.camera = camera or CameraModel()
         self.device = device or ("cuda:0" if wp.is_cuda_available() else "cpu")
+        if self.device.startswith("cuda") and not wp.is_cuda_available():
+            raise ValueError("CUDA device requested but warp finds no CUDA driver/GPU")
         n = self.camera.width * self.camera.height
         self._depth = wp.zeros(n, dtype=float, device=self.device)
         self._coll = wp.zeros(n, dtype=float, device=self.device)
