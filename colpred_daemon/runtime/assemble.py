@@ -40,16 +40,20 @@ def _load_model(cfg: MissionConfig) -> Any:
     return load_model(cfg.model.path, expected_camera=cfg.camera.model())
 
 
-def default_dry_run_output(recording: Path) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path("out") / "dry-run" / f"{recording.stem}-dryrun-{stamp}.mcap"
+@dataclass
+class Core:
+    """The model-dependent parts shared by flight, dry-run and simulation."""
+
+    model: Any
+    encoder: Any
+    controller_factory: Any
+    preprocessor: DepthPreprocessor
 
 
-def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool = False,
-             out: str | Path | None = None, notifier: Notifier | None = None) -> Assembled:
+def build_core(cfg: MissionConfig) -> Core:
+    """Model, encoder, NMPC factory (built later by the daemon, off the loop), preprocessing."""
     from ..control.controller import NeuralNMPC
     from ..perception.encoder import Encoder
-    from ..sources.replay import Replay
 
     model = _load_model(cfg)  # ModelError (ValueError) on a missing/broken model
     encoder = Encoder.from_model(model, cfg.model.device)
@@ -59,7 +63,22 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
     def controller_factory() -> Any:
         return NeuralNMPC.from_config(nmpc_cfg, model, mount)
 
-    pre = DepthPreprocessor(model.camera)
+    return Core(model, encoder, controller_factory, DepthPreprocessor(model.camera))
+
+
+def default_dry_run_output(recording: Path) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("out") / "dry-run" / f"{recording.stem}-dryrun-{stamp}.mcap"
+
+
+def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool = False,
+             out: str | Path | None = None, notifier: Notifier | None = None) -> Assembled:
+    from ..sources.replay import Replay
+
+    core = build_core(cfg)
+    model, encoder, controller_factory, pre = (core.model, core.encoder, core.controller_factory,
+                                               core.preprocessor)
+    mount = cfg.camera.mount()
     pose_source = None
     if dry_run is not None:
         replay = Replay(dry_run)  # RecordingError (ValueError) if unreadable/truncated
@@ -123,5 +142,5 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
     return Assembled(daemon, clock, rec_path, fast)
 
 
-__all__ = ["Assembled", "LinkError", "SourceError", "StartupError", "assemble",
+__all__ = ["Assembled", "Core", "LinkError", "build_core", "SourceError", "StartupError", "assemble",
            "default_dry_run_output"]
