@@ -147,3 +147,18 @@ def test_cli_scene_file_batch_json_csv_plots(tmp_path, capsys):
     pngs = sorted(p.name for p in (tmp_path / "p").iterdir())
     assert "summary.png" in pngs and sum(n.endswith("_fig3_topview.png") for n in pngs) == 2
     assert all((tmp_path / "p" / n).stat().st_size > 10_000 for n in pngs)
+
+
+@pytest.mark.slow
+def test_realtime_udp_mode_gives_the_same_outcome_as_lockstep(oracle_and_blind):
+    """Integration mode: the daemon over MAVLink/UDP (MAVSDK) to the fake PX4 with the quadrotor,
+    wall clock. On this easy world the outcome class matches the lockstep run of the same seed."""
+    from dataclasses import replace
+
+    from tools.sim.realtime import run_realtime_episode
+
+    oracle, _ = oracle_and_blind
+    rt = run_realtime_episode(replace(SPEC, controller="oracle"), short_corridor())
+    assert rt.outcome == oracle.outcome == "success", rt.detail
+    assert rt.n_steps > 200  # the daemon's 100 Hz loop really ran against the stub
+    assert abs(rt.t_end - oracle.t_end) < 3.0  # same flight, give or take link start-up
