@@ -32,7 +32,7 @@ def write_preview(path: str | Path, out: str | Path, count: int = 6, start: int 
     cmap = matplotlib.colormaps["turbo_r"].with_extremes(over="white")  # white = no return
     n = len(pairs)
     h, w = pairs[0][1].shape
-    fig, axes = plt.subplots(n, 2, figsize=(2 * 4.2, n * 4.2 * h / w + 0.9), squeeze=False,
+    fig, axes = plt.subplots(n, 2, figsize=(2 * 4.2, n * 4.2 * h / w + 1.4), squeeze=False,
                              constrained_layout=True)
     im = None
     for row, (i, depth, coll, pose) in enumerate(pairs):
