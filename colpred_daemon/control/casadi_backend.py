@@ -37,11 +37,15 @@ class CasadiBackend:
         h_fn = ca.Function("h", [ocp.x, ocp.p], [ocp.h])
         w, we = ca.DM(ocp.w_diag), ca.DM(ocp.w_e_diag)
 
-        x_init = ca.SX.sym("x_init", NX)
-        pars = ca.SX.sym("pars", npar, n + 1)
-        xs = [ca.SX.sym(f"x{k}", NX) for k in range(n + 1)]
-        us = [ca.SX.sym(f"u{k}", NU) for k in range(n)]
-        ss = [ca.SX.sym(f"s{k}", 1) for k in range(n + 1)] if soft else [None] * (n + 1)
+        # MX graph of calls to the SX stage functions (not expanded): derivatives then come from
+        # each stage function's own Jacobian, i.e. one reverse sweep through the network per
+        # node, instead of forward sweeps over the whole expanded NLP (~20x slower here).
+        sym = ca.MX.sym
+        x_init = sym("x_init", NX)
+        pars = sym("pars", npar, n + 1)
+        xs = [sym(f"x{k}", NX) for k in range(n + 1)]
+        us = [sym(f"u{k}", NU) for k in range(n)]
+        ss = [sym(f"s{k}", 1) for k in range(n + 1)] if soft else [None] * (n + 1)
 
         var, lbw, ubw = [], [], []
         big = np.inf
@@ -97,7 +101,8 @@ class CasadiBackend:
                "g": ca.vertcat(*g)}
         opts = {"print_time": False, "ipopt": {
             "print_level": 0, "sb": "yes", "tol": 1e-9, "max_iter": cfg.casadi_max_iter,
-            "warm_start_init_point": "yes", "mu_init": 1e-3}}
+            "warm_start_init_point": "yes", "mu_init": 1e-3,
+            "hessian_approximation": cfg.casadi_hessian}}
         self.solver = ca.nlpsol("nmpc", cfg.casadi_solver, nlp, opts)
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)

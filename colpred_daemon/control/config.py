@@ -27,6 +27,9 @@ class NMPCConfig:
     backend: str = "acados"
     casadi_solver: str = "ipopt"
     casadi_max_iter: int = 100
+    # ipopt Hessian: "exact" (second derivatives of the network, slow to evaluate interpreted)
+    # or "limited-memory" (L-BFGS).
+    casadi_hessian: str = "exact"
     # SQP iterations per control step for acados (1 = real-time iteration).
     rti_iterations: int = 1
     qp_max_iter: int = 50
@@ -74,6 +77,8 @@ class NMPCConfig:
         if self.casadi_solver not in CASADI_SOLVERS:
             raise ValueError(
                 f"casadi_solver must be one of {', '.join(CASADI_SOLVERS)}, got {self.casadi_solver!r}")
+        if self.casadi_hessian not in ("exact", "limited-memory"):
+            raise ValueError(f"casadi_hessian must be exact or limited-memory, got {self.casadi_hessian!r}")
         if self.altitude_reference not in ALTITUDE_REFERENCES:
             raise ValueError(f"altitude_reference must be one of {', '.join(ALTITUDE_REFERENCES)}, "
                              f"got {self.altitude_reference!r}")

@@ -100,6 +100,11 @@ class Encoder(nn.Module):
         self.bn_out = nn.BatchNorm2d(c)
         self.fc_mu = nn.Linear(c, cfg.n_z)
         self.fc_logvar = nn.Linear(c, cfg.n_z)
+        # Start with a small posterior spread (sigma ~ 0.05): with sigma = 1 at init the sampled z
+        # is mostly noise, the head learns to ignore it and the posterior collapses to the prior.
+        with torch.no_grad():
+            self.fc_logvar.weight.mul_(0.1)
+            self.fc_logvar.bias.fill_(-6.0)
 
     def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.input_pool > 1:  # min-pool = -maxpool(-x); ceil_mode keeps odd borders

@@ -100,6 +100,12 @@ class Recorder:
         return json.dumps(payload).encode()
 
     def _run(self) -> None:
+        try:  # the recorder must never compete with the control loop for the CPU
+            import os
+
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+        except (AttributeError, OSError):
+            pass
         last_intr = None
         while True:
             item = self._q.get()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import heapq
 import itertools
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Callable, Protocol, TypeVar, runtime_checkable
@@ -32,15 +33,33 @@ class Clock(Protocol):
 
     async def sleep(self, dt: float) -> None: ...
 
-    async def run_blocking(self, fn: Callable[..., T], *args: Any) -> T:
-        """Run CPU-bound ``fn(*args)`` without stalling the time base's other tasks."""
+    async def run_blocking(self, fn: Callable[..., T], *args: Any, lane: str = "control") -> T:
+        """Run CPU-bound ``fn(*args)`` without stalling the time base's other tasks.
+
+        ``lane`` = "control" (the NMPC step: latency-critical) or "background" (decoding,
+        preprocessing, encoding: lower CPU priority so it never delays the control loop)."""
+
+
+def _lower_priority(nice: int) -> None:
+    """Thread initializer: raise this worker thread's nice value (Linux: per thread)."""
+    try:
+        import threading
+
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except (AttributeError, OSError, PermissionError):
+        pass
 
 
 class WallClock:
-    """Monotonic wall time. ``workers`` threads carry the blocking work (encoder, NMPC, recorder)."""
+    """Monotonic wall time. Blocking work runs on two thread pools: ``control`` (NMPC steps) at
+    normal priority and ``background`` (replay decoding, hole filling, encoding) at
+    ``background_nice``, so under CPU contention the event loop and the NMPC step win."""
 
-    def __init__(self, workers: int = 3, spin_s: float = 0.0) -> None:
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="colpred-work")
+    def __init__(self, workers: int = 2, spin_s: float = 0.0, background_nice: int = 5) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="colpred-ctl")
+        # +1: a camera driver may park one background worker in a blocking frame wait
+        self._bg = ThreadPoolExecutor(max_workers=workers + 1, thread_name_prefix="colpred-bg",
+                                      initializer=_lower_priority, initargs=(background_nice,))
         # A short final busy-wait sharpens wake-ups (selector timeouts are ~0.1-1 ms late). Off
         # by default; 2-core companion computers pay for it in CPU.
         self._spin_s = spin_s
@@ -60,12 +79,14 @@ class WallClock:
     async def sleep(self, dt: float) -> None:
         await self.sleep_until(time.monotonic() + max(0.0, dt))
 
-    async def run_blocking(self, fn: Callable[..., T], *args: Any) -> T:
+    async def run_blocking(self, fn: Callable[..., T], *args: Any, lane: str = "control") -> T:
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._pool, fn, *args)
+        return await loop.run_in_executor(self._bg if lane == "background" else self._pool,
+                                          fn, *args)
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
+        self._bg.shutdown(wait=False, cancel_futures=True)
 
 
 class SimClock:
@@ -100,7 +121,7 @@ class SimClock:
     async def sleep(self, dt: float) -> None:
         await self.sleep_until(self._t + max(0.0, dt))
 
-    async def run_blocking(self, fn: Callable[..., T], *args: Any) -> T:
+    async def run_blocking(self, fn: Callable[..., T], *args: Any, lane: str = "control") -> T:
         await asyncio.sleep(0)  # still a scheduling point, like the executor hop on wall time
         return fn(*args)
 

@@ -335,7 +335,8 @@ class Daemon:
             item = await self.depth_slot.wait_newer(seq)
             seq = item.seq
             try:
-                lat = await self.clock.run_blocking(self._perceive, item.value)
+                lat = await self.clock.run_blocking(self._perceive, item.value,
+                                                    lane="background")
             except ValueError as e:  # bad frame: counted, logged, never reaches the NMPC
                 self.stats.frames_rejected += 1
                 if self.stats.frames_rejected <= 10 or self.stats.frames_rejected % 100 == 0:

@@ -86,8 +86,9 @@ class MockDepthSource:
             body = self.body_pose_fn() if self.body_pose_fn is not None else Pose.identity()
             if body is None:
                 continue
-            depth = render_depth(self.camera, self.mount.camera_pose(body), self.cylinders,
-                                 self.ground_z, rays)
+            depth = await clock.run_blocking(render_depth, self.camera,
+                                             self.mount.camera_pose(body), self.cylinders,
+                                             self.ground_z, rays, lane="background")
             if self.noise_m > 0:
                 depth = np.where(depth > 0, depth + rng.normal(0, self.noise_m, depth.shape),
                                  0).astype(np.float32)

@@ -69,7 +69,7 @@ class RealSenseDepthSource:
         seq = 0
         try:
             while True:
-                depth = await clock.run_blocking(self._read)
+                depth = await clock.run_blocking(self._read, lane="background")
                 if depth is None:
                     continue
                 seq += 1
@@ -113,7 +113,7 @@ class T265PoseSource:
 
         try:
             while True:
-                frames = await clock.run_blocking(pipe.wait_for_frames, 1000)
+                frames = await clock.run_blocking(pipe.wait_for_frames, 1000, lane="background")
                 pf = frames.get_pose_frame()
                 if not pf:
                     continue

@@ -9,7 +9,7 @@ ages and latencies are measured exactly as in flight. Under a :class:`SimClock` 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import AsyncIterator
+from typing import Any, AsyncIterator
 
 from ..recording import reader as R
 from ..recording import schemas as S
@@ -54,14 +54,22 @@ class ReplayDepthSource:
     async def _gen(self, clock: Clock) -> AsyncIterator[DepthFrame]:
         intr: Intrinsics | None = None
         with R.RecordingReader(self.replay.path) as rec:
-            for msg in rec.messages([S.TOPIC_DEPTH]):
-                d = msg.data
+            it = rec.messages([S.TOPIC_DEPTH])
+
+            def next_frame() -> tuple[float, dict, Any] | None:
+                # JSON + base64 decoding of a frame takes milliseconds: off the event loop.
+                msg = next(it, None)
+                if msg is None:
+                    return None
+                return msg.stamp, msg.data, R.decode_depth(msg.data)
+
+            while (item := await clock.run_blocking(next_frame, lane="background")) is not None:
+                stamp, d, depth = item
                 if "intrinsics" in d:
                     intr = Intrinsics.from_dict(d["intrinsics"])
                 if intr is None:
                     raise R.RecordingError(f"{self.replay.path}: depth frame without intrinsics")
-                depth = R.decode_depth(d)
-                t = self.replay._clock_time(clock, msg.stamp)
+                t = self.replay._clock_time(clock, stamp)
                 await clock.sleep_until(t)
                 yield DepthFrame(depth, t, int(d.get("seq", 0)), intr)
         self.replay.finished["depth"] = True

@@ -1,0 +1,182 @@
+"""Pipeline benchmark: dry-run of a recording through the whole daemon, on the CPU.
+
+``python -m tools.bench pipeline [--recording samples/flight_sample.mcap]
+[--config config/mission_dryrun.yaml] [--model DIR] [--backend acados|casadi] [--fill-samples 300]
+[--repeat 1] [--json out.json]``
+
+Measures, after warm-up:
+
+* hole filling (+ clipping/normalization) per 480x270 frame of the recording, alone;
+* a dry-run at the recorded pace (wall clock, the production task graph: capture, pose, perception
+  off the loop, 100 Hz control with the NMPC step off the loop, recorder thread): control-loop
+  period jitter |dT - T|, tick lateness, depth frame -> first setpoint computed with its latent,
+  encoder and NMPC step times.
+
+Targets (issue 5): jitter p99 <= 1 ms while encoding runs; depth -> setpoint p99 <= 20 ms; hole
+filling <= 3 ms. The 1 s after the first tick (solver warm-up, offboard engagement) is excluded.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+WARMUP_S = 1.0
+
+
+def _pct(x: Any) -> dict[str, float | int | None]:
+    a = np.asarray(list(x), float)
+    if a.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def bench_fill(recording: Path, camera: Any, samples: int) -> dict[str, Any]:
+    from colpred_daemon.perception.filling import DepthPreprocessor
+    from colpred_daemon.recording import RecordingReader, decode_depth
+    from colpred_daemon.recording import schemas as S
+    from colpred_daemon.sources.base import Intrinsics
+
+    frames = []
+    with RecordingReader(recording) as rec:
+        for m in rec.messages([S.TOPIC_DEPTH]):
+            frames.append((decode_depth(m.data), Intrinsics.from_dict(m.data["intrinsics"])))
+            if len(frames) >= samples:
+                break
+    pre = DepthPreprocessor(camera)
+    holes = float(np.mean([np.mean(d == 0) for d, _ in frames]))
+    for d, i in frames[:10]:
+        pre.process_array(d, i)
+    ts = []
+    k = 0
+    while len(ts) < samples:
+        d, i = frames[k % len(frames)]
+        t0 = time.perf_counter()
+        pre.process_array(d, i)
+        ts.append((time.perf_counter() - t0) * 1e3)
+        k += 1
+    return {"fill_ms": _pct(ts), "frames": len(frames), "hole_fraction": holes,
+            "shape": list(frames[0][0].shape)}
+
+
+async def _dry_run(asm: Any) -> int:
+    return await asm.daemon.run()
+
+
+def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
+    from colpred_daemon.runtime.assemble import assemble
+
+    asm = assemble(cfg, dry_run=recording, fast=False, out=out)
+    t0 = time.perf_counter()
+    code = asyncio.run(_dry_run(asm))
+    wall = time.perf_counter() - t0
+    st = asm.daemon.stats
+    s = st.summary()
+    # Exclude the warm-up second: first ticks carry solver warm-up and engagement.
+    n_skip = int(WARMUP_S / st.nominal_period)
+    jit = list(st.jitter_ms)[n_skip:]
+    late = list(st.late_ms)[n_skip:]
+    lat = list(st.frame_latency_ms)[3:]
+    solve = list(st.solve_ms)[20:]
+    return {
+        "exit_code": code, "wall_s": wall, "ticks": s["ticks"], "loop_rate_hz": s["loop_rate_hz"],
+        "overruns": s["overruns"], "jitter_ms": _pct(jit), "late_ms": _pct(late),
+        "frame_to_setpoint_ms": _pct(lat), "encode_ms": _pct(list(st.encode_ms)[3:]),
+        "fill_in_pipeline_ms": _pct(list(st.fill_ms)[3:]), "solve_ms": _pct(solve),
+        "frames": s["frames"], "frames_rejected": s["frames_rejected"],
+        "motion_setpoints": s["motion_setpoints"], "setpoints": s["setpoints_sent"],
+        "zero_setpoint_reasons": s["zero_setpoint_reasons"],
+        "encoder_backend": asm.daemon.parts.encoder.backend,
+        "nmpc_backend": getattr(cfg.nmpc, "backend", "?"),
+    }
+
+
+def _row(name: str, d: dict[str, Any], target: str = "") -> str:
+    if not d.get("n"):
+        return f"| {name} | - | - | - | 0 | {target} |"
+    return (f"| {name} | {d['p50']:.3f} | {d['p99']:.3f} | {d['max']:.3f} | {d['n']} | "
+            f"{target} |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench pipeline", description=__doc__)
+    ap.add_argument("--recording", type=Path, default=ROOT / "samples" / "flight_sample.mcap")
+    ap.add_argument("--config", type=Path, default=ROOT / "config" / "mission_dryrun.yaml")
+    ap.add_argument("--model", help="model directory (default: the config's)")
+    ap.add_argument("--backend", choices=("acados", "casadi"), help="override nmpc.backend")
+    ap.add_argument("--fill-samples", type=int, default=300)
+    ap.add_argument("--repeat", type=int, default=1, help="dry-runs (the worst p99 is reported)")
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args(argv)
+    from colpred_daemon.config.mission import load_mission
+
+    over: dict[str, Any] = {"log_level": "warning", "control": {"enabled": False}}
+    if a.model:
+        over["model"] = {"path": a.model}
+    if a.backend:
+        over["nmpc"] = {"backend": a.backend}
+    try:
+        cfg = load_mission(a.config, overrides=over)
+        from colpred_daemon.perception.model_file import load_model
+        from colpred_daemon.sources.replay import Replay
+
+        cam = load_model(cfg.model.path).camera
+        Replay(a.recording)  # validates the recording
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from colpred_daemon.cli import setup_logging
+
+    setup_logging("warning")
+    load0 = os.getloadavg()
+    fill = bench_fill(a.recording, cam, a.fill_samples)
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(a.repeat):
+            runs.append(bench_dry_run(cfg, a.recording, Path(tmp) / f"dry{k}.mcap"))
+    load1 = os.getloadavg()
+    worst = max(runs, key=lambda r: r["jitter_ms"]["p99"] or 0.0)
+    res = {
+        "benchmark": "pipeline", "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "machine": {"cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
+                    "platform": platform.platform(), "python": platform.python_version(),
+                    "loadavg_before": load0, "loadavg_after": load1},
+        "recording": str(a.recording), "model": cfg.model.path, "fill": fill, "dry_run": worst,
+        "runs": runs,
+        "targets": {"jitter_p99_ms": 1.0, "frame_to_setpoint_p99_ms": 20.0, "fill_ms": 3.0},
+    }
+    d = worst
+    print(f"pipeline benchmark: {a.recording.name}, {d['ticks']} ticks at "
+          f"{d['loop_rate_hz'] or 0:.2f} Hz, encoder {d['encoder_backend']}, NMPC "
+          f"{d['nmpc_backend']}, {res['machine']['affinity']} CPUs, load "
+          f"{load0[0]:.1f} -> {load1[0]:.1f}")
+    print("| metric (ms) | p50 | p99 | max | n | target |")
+    print("|---|---|---|---|---|---|")
+    print(_row("hole filling (alone)", fill["fill_ms"], "<= 3"))
+    print(_row("control period jitter", d["jitter_ms"], "p99 <= 1"))
+    print(_row("control tick lateness", d["late_ms"]))
+    print(_row("depth -> first setpoint", d["frame_to_setpoint_ms"], "p99 <= 20"))
+    print(_row("fill in pipeline", d["fill_in_pipeline_ms"]))
+    print(_row("encoder", d["encode_ms"]))
+    print(_row("NMPC step", d["solve_ms"]))
+    print(f"overruns {d['overruns']}, frames {d['frames']} (rejected {d['frames_rejected']}), "
+          f"motion setpoints {d['motion_setpoints']}/{d['setpoints']}")
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(res, indent=1))
+    return 0 if all(r["exit_code"] == 0 for r in runs) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
