@@ -8,6 +8,7 @@ nmpc:
   backend: acados              # acados (SQP-RTI + HPIPM) | casadi (ipopt to convergence)
   casadi_solver: ipopt          # the only CasADi solver supported (fatrop rejects the slack structure)
   casadi_max_iter: 100
+  casadi_hessian: exact        # exact | limited-memory (ipopt)
   rti_iterations: 1
   qp_max_iter: 50
   # Bounds: 0 <= v_x <= v_max (m/s); a_x (m/s^2); body pitch / yaw rates (rad/s)

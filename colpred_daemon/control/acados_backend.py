@@ -22,6 +22,7 @@ import dataclasses
 import fcntl
 import functools
 import hashlib
+import inspect
 import io
 import json
 import math
@@ -43,7 +44,7 @@ CODE_VERSION = "colpred-acados-1"
 # Config fields that do not reach the generated code (changing them must not rebuild).
 _RUNTIME_FIELDS = {"rate_hz", "speed", "arrival_radius", "altitude_reference", "avoidance",
                    "setpoint_lookahead_s", "cache_dir", "backend", "casadi_solver",
-                   "casadi_max_iter", "rti_iterations", "drone_radius"}
+                   "casadi_max_iter", "casadi_hessian", "rti_iterations", "drone_radius"}
 
 _c_void_p, _c_int, _c_char_p = ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p
 _dbl_p = ctypes.POINTER(ctypes.c_double)
@@ -62,11 +63,14 @@ def _version(pkg: str) -> str:
 
 
 def _source_digest() -> str:
-    """Digest of the modules whose code shapes the generated C (edits invalidate the cache)."""
+    """Digest of the code that shapes the generated C (edits invalidate the cache): the model,
+    head and OCP modules and the two functions here that write the acados problem."""
     here = Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for mod in ("acados_backend.py", "ocp.py", "dynamics.py", "heads.py"):
+    for mod in ("ocp.py", "dynamics.py", "heads.py"):
         h.update((here / mod).read_bytes())
+    for fn in (_make_acados_ocp, _gn_nls_cost_codegen):
+        h.update(inspect.getsource(fn).encode())
     return h.hexdigest()
 
 
@@ -215,8 +219,9 @@ def _build(ocp: OcpDescription, name: str, json_file: Path, export_dir: Path) ->
             AcadosOcpSolver.generate(aocp, json_file=str(json_file))
     finally:
         aos.generate_c_code_nls_cost = original
+    jobs = str(max(1, min(4, os.cpu_count() or 1)))  # the network files compile independently
     for target in ("clean_ocp_shared_lib", "ocp_shared_lib"):
-        r = subprocess.run(["make", target], cwd=export_dir, capture_output=True, text=True)
+        r = subprocess.run(["make", "-j", jobs, target], cwd=export_dir, capture_output=True, text=True)
         if r.returncode != 0:
             tail = (r.stderr or r.stdout).strip().splitlines()[-5:]
             raise RuntimeError(f"acados solver compilation failed in {export_dir}: " + " | ".join(tail))
