@@ -1,0 +1,86 @@
+"""`make demo` wiring: the Makefile target, the demo's outputs, its bad-input exit code, and the
+nmpc path (camera -> daemon perception with a model -> NMPC) on a tiny untrained model."""
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_make_demo_runs_tools_demo():
+    mk = (ROOT / "Makefile").read_text()
+    m = re.search(r"^demo:.*\n((?:\t.*\n)+)", mk, re.M)
+    assert m is not None, "no demo target"
+    assert "-m tools.demo" in m.group(1)
+
+
+def test_demo_bad_model_exit_2(capsys, tmp_path):
+    from tools.demo import main
+
+    assert main(["--model", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "model directory not found" in err
+
+
+def _check_outputs(out: Path, controller: str) -> dict:
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["controller"] == controller and summary["scenario"] == "corridor"
+    assert summary["outcome"] in ("success", "collision", "timeout", "solver_failure", "failsafe_stop")
+    for f in ("corridor_fig3_topview.png", "corridor_fig4_scores.png"):
+        assert (out / f).stat().st_size > 10_000
+    return summary
+
+
+def test_demo_tiny_oracle(tmp_path, capsys):
+    from tools.demo import main
+
+    assert main(["--tiny", "--controller", "oracle", "--out", str(tmp_path)]) == 0
+    text = capsys.readouterr().out
+    assert "outcome: timeout" in text and "pictures:" in text and str(tmp_path) in text
+    s = _check_outputs(tmp_path, "oracle")
+    assert s["n_steps"] > 150  # the daemon's 100 Hz loop flew ~2 s of the 3 s slice
+
+
+MAKE_TINY = """
+import sys, torch
+torch.manual_seed(0)
+torch.set_num_threads(1)
+from colpred_daemon.geometry import CameraModel
+from colpred_daemon.perception.model_file import save_model
+from colpred_daemon.perception.network import CollisionNet, NetworkConfig
+net = CollisionNet(NetworkConfig(n_z=8, n_lift=8, hidden=(8, 8, 8), channels=(4, 8, 8),
+                                 stem_channels=4)).eval()
+save_model(net, sys.argv[1], CameraModel(), drone_radius=0.25, safe_radius=0.05,
+           training={"note": "untrained, demo wiring test"})
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    # In a fresh process: torch's ONNX export segfaults in a process that already loaded
+    # warp + an acados solver (seen with torch 2.13 CPU), as earlier tests here do.
+    import subprocess
+    import sys
+
+    path = tmp_path_factory.mktemp("demo_model") / "tiny"
+    subprocess.run([sys.executable, "-c", MAKE_TINY, str(path)], check=True, cwd=ROOT,
+                   env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True)
+    return path
+
+
+@pytest.mark.slow
+def test_demo_tiny_nmpc_with_a_model(tmp_path, tiny_model, capsys):
+    from tools.demo import main
+
+    assert main(["--tiny", "--model", str(tiny_model), "--out", str(tmp_path)]) == 0
+    s = _check_outputs(tmp_path, "nmpc")
+    # the camera rendered and the daemon encoded at ~30 Hz, and the NMPC stepped on those latents
+    assert 80 <= s["frames"] <= 95
+    assert s["n_steps"] > 100 and s["nmpc_p50_ms"] is not None
