@@ -8,7 +8,9 @@
 * labeller: :func:`tools.dataset.labels.label_points` on (batch, points) normalized training points,
   numpy and torch (CPU, 1 thread).
 
-Timings with ``time.perf_counter`` after warm-up; p50/p99/max per call. Targets (issue 2): >= 10
+Timings with ``time.perf_counter`` after warm-up; p50/p99/max per call; the CPU time of the process
+(``time.process_time``) is reported too, since on a shared machine wall-clock rates understate what
+one free core does. Targets (issue 2): >= 10
 pairs/s (aim 20) at 480x270 on a 2-core CPU, labeller >= 20 M points/s.
 """
 from __future__ import annotations
@@ -25,21 +27,29 @@ from typing import Any, Callable
 import numpy as np
 
 
-def _stats(times: list[float]) -> dict[str, float]:
-    t = np.asarray(times)
+def _stats(times: list[tuple[float, float]]) -> dict[str, float]:
+    """Wall-clock p50/p99/max/mean (ms) and mean CPU time (ms) of (wall, cpu) samples."""
+    t = np.asarray([w for w, _ in times])
+    c = np.asarray([c for _, c in times])
     return {"p50_ms": float(np.percentile(t, 50) * 1e3), "p99_ms": float(np.percentile(t, 99) * 1e3),
-            "max_ms": float(t.max() * 1e3), "mean_ms": float(t.mean() * 1e3), "n": int(t.size)}
+            "max_ms": float(t.max() * 1e3), "mean_ms": float(t.mean() * 1e3),
+            "cpu_mean_ms": float(c.mean() * 1e3), "n": int(t.size)}
 
 
-def _time(fn: Callable[[int], Any], n: int, warmup: int) -> list[float]:
+def _time(fn: Callable[[int], Any], n: int, warmup: int) -> list[tuple[float, float]]:
     for k in range(warmup):
         fn(k)
     out = []
     for k in range(n):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn(warmup + k)
-        out.append(time.perf_counter() - t0)
+        out.append((time.perf_counter() - t0, time.process_time() - c0))
     return out
+
+
+def _rate(stats: dict[str, float], per_call: float = 1.0) -> tuple[float, float]:
+    """(per second of wall clock, per second of CPU time) for per_call items per call."""
+    return per_call / (stats["mean_ms"] / 1e3), per_call / (stats["cpu_mean_ms"] / 1e3)
 
 
 def run(pairs: int, warmup: int, batch: int, points: int, seed: int = 0) -> dict[str, Any]:
@@ -71,31 +81,40 @@ def run(pairs: int, warmup: int, batch: int, points: int, seed: int = 0) -> dict
     ti, tp = torch.from_numpy(imgs), torch.from_numpy(pts)
     torch_t = _time(lambda k: label_points(ti, tp, cam, cfg.safe_radius), reps, 2)
     n_pts = batch * points
+    pair, render = _stats(pair_t), _stats(render_t)
+    lab_np, lab_t = _stats(np_t), _stats(torch_t)
+    for st, k in ((pair, 1.0), (render, 1.0)):
+        st["pairs_per_s"], st["pairs_per_cpu_s"] = _rate(st, k)
+    for st in (lab_np, lab_t):
+        w, c = _rate(st, n_pts / 1e6)
+        st["mpoints_per_s"], st["mpoints_per_cpu_s"] = w, c
     return {
-        "machine": f"{platform.machine()} {os.cpu_count()} CPUs, no GPU" if not torch.cuda.is_available() else platform.machine(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, no GPU",
         "resolution": f"{cam.width}x{cam.height}",
         "objects_per_scene": len(scenes[0][0].obstacles),
-        "pair": {**_stats(pair_t), "pairs_per_s": 1.0 / float(np.mean(pair_t))},
-        "render_pair": {**_stats(render_t), "pairs_per_s": 1.0 / float(np.mean(render_t))},
-        "labeller_numpy": {**_stats(np_t), "mpoints_per_s": n_pts / float(np.mean(np_t)) / 1e6},
-        "labeller_torch_cpu_1thread": {**_stats(torch_t), "mpoints_per_s": n_pts / float(np.mean(torch_t)) / 1e6},
+        "pair": pair,
+        "render_pair": render,
+        "labeller_numpy": lab_np,
+        "labeller_torch_cpu_1thread": lab_t,
         "batch": batch, "points": points,
         "load_average_1min": os.getloadavg()[0],
     }
 
 
 def table(r: dict[str, Any]) -> str:
-    rows = [("pair (draw + render + uint16)", r["pair"], f"{r['pair']['pairs_per_s']:.1f} pairs/s"),
-            ("render_pair (one warp launch)", r["render_pair"], f"{r['render_pair']['pairs_per_s']:.1f} pairs/s"),
-            (f"labeller numpy {r['batch']}x{r['points']}", r["labeller_numpy"],
-             f"{r['labeller_numpy']['mpoints_per_s']:.1f} M points/s"),
-            (f"labeller torch {r['batch']}x{r['points']}", r["labeller_torch_cpu_1thread"],
-             f"{r['labeller_torch_cpu_1thread']['mpoints_per_s']:.1f} M points/s")]
+    rows = [("pair (draw + render + uint16)", r["pair"], "pairs/s", "pairs_per_s", "pairs_per_cpu_s"),
+            ("render_pair (one warp launch)", r["render_pair"], "pairs/s", "pairs_per_s", "pairs_per_cpu_s"),
+            (f"labeller numpy {r['batch']}x{r['points']}", r["labeller_numpy"], "M points/s",
+             "mpoints_per_s", "mpoints_per_cpu_s"),
+            (f"labeller torch {r['batch']}x{r['points']}", r["labeller_torch_cpu_1thread"], "M points/s",
+             "mpoints_per_s", "mpoints_per_cpu_s")]
     lines = [f"dataset benchmark, {r['resolution']}, {r['objects_per_scene']} obstacles/scene, "
-             f"load avg {r['load_average_1min']:.1f} ({r['machine']})",
-             f"{'what':34s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}  throughput"]
-    for name, s, thr in rows:
-        lines.append(f"{name:34s} {s['p50_ms']:8.2f} {s['p99_ms']:8.2f} {s['max_ms']:8.2f}  {thr}")
+             f"load avg {r['load_average_1min']:.1f} ({r['machine']}); single process",
+             f"{'what':34s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'cpu ms':>8s}  "
+             f"throughput (wall clock | per CPU second)"]
+    for name, s, unit, kw, kc in rows:
+        lines.append(f"{name:34s} {s['p50_ms']:8.2f} {s['p99_ms']:8.2f} {s['max_ms']:8.2f} "
+                     f"{s['cpu_mean_ms']:8.2f}  {s[kw]:.1f} | {s[kc]:.1f} {unit}")
     return "\n".join(lines)
 
 
