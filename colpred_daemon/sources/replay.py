@@ -84,9 +84,20 @@ class ReplayPoseSource:
 
     async def _gen(self, clock: Clock) -> AsyncIterator[PoseSample]:
         with R.RecordingReader(self.replay.path) as rec:
-            for msg in rec.messages([S.TOPIC_POSE]):
-                s = R.decode_pose(msg)
-                t = self.replay._clock_time(clock, msg.stamp)
-                await clock.sleep_until(t)
-                yield PoseSample(t, s.p, s.q, s.v)
+            it = rec.messages([S.TOPIC_POSE])
+
+            def batch(n: int = 64) -> list[PoseSample]:
+                # chunk decompression and JSON decoding happen here, off the event loop
+                out = []
+                for msg in it:
+                    out.append(R.decode_pose(msg))
+                    if len(out) >= n:
+                        break
+                return out
+
+            while poses := await clock.run_blocking(batch, lane="background"):
+                for s in poses:
+                    t = self.replay._clock_time(clock, s.stamp)
+                    await clock.sleep_until(t)
+                    yield PoseSample(t, s.p, s.q, s.v)
         self.replay.finished["pose"] = True
