@@ -76,3 +76,8 @@ nmpc:
   speed: 1.5
   v_max: 2.0
   drone_radius: 0.25
+
+runtime:
+  spin_s: 0.0                      # busy-wait before each tick (sharper 100 Hz; costs CPU)
+  background_nice: 5               # decoding/filling/encoding threads yield to the control loop
+  workers: 2

@@ -147,6 +147,27 @@ class ControlSocketConfig:
 
 
 @dataclass(frozen=True)
+class RuntimeConfig:
+    """Scheduling knobs of the wall clock (see runtime/clock.py)."""
+
+    # Busy-wait the last spin_s before each control tick: sharper wake-ups (selector timeouts
+    # are rounded to 1 ms) at the cost of spin_s * rate of one core (0.001 s -> 10 % at 100 Hz).
+    spin_s: float = 0.0
+    # Nice value of the background workers (decoding, hole filling, encoding) relative to the
+    # event loop and the NMPC step.
+    background_nice: int = 5
+    workers: int = 2
+
+    def validate(self) -> None:
+        if not 0.0 <= self.spin_s <= 0.005:
+            raise ValueError(f"spin_s must be in [0, 0.005] s, got {self.spin_s}")
+        if not 0 <= self.background_nice <= 19:
+            raise ValueError("background_nice must be in 0..19")
+        if self.workers < 1:
+            raise ValueError("workers must be >= 1")
+
+
+@dataclass(frozen=True)
 class MissionConfig:
     connection: ConnectionConfig = field(default_factory=ConnectionConfig)
     source: SourceConfig = field(default_factory=SourceConfig)
@@ -158,6 +179,7 @@ class MissionConfig:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     control: ControlSocketConfig = field(default_factory=ControlSocketConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
     nmpc: Any = None  # NMPCConfig, loaded separately (see load_mission)
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 

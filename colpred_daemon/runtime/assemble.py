@@ -80,9 +80,10 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
                                                core.preprocessor)
     mount = cfg.camera.mount()
     pose_source = None
+    rt = cfg.runtime
     if dry_run is not None:
         replay = Replay(dry_run)  # RecordingError (ValueError) if unreadable/truncated
-        clock: Any = SimClock() if fast else WallClock()
+        clock: Any = SimClock() if fast else WallClock(rt.workers, rt.spin_s, rt.background_nice)
         depth_source: Any = replay.depth_source()
         pose_source = replay.pose_source()
         link: Any = NullLink()
@@ -93,7 +94,7 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
             cfg, vehicle=dataclasses.replace(cfg.vehicle, auto_start=True, allow_arm=False),
             control=dataclasses.replace(cfg.control, enabled=False))
     else:
-        clock = WallClock()
+        clock = WallClock(rt.workers, rt.spin_s, rt.background_nice)
         src = cfg.source
         if src.camera == "realsense":
             from ..sources.realsense import RealSenseDepthSource
