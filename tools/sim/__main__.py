@@ -91,6 +91,21 @@ def preflight(base: EpisodeSpec, controllers: list[str], seed: int) -> None:
         load_model(base.model_dir, expected_camera=base.camera_model)
 
 
+def _code_version() -> str:
+    """git commit of the tree the batch ran on (+ "-dirty"), for the benchmark record."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
+                             text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return (rev or "unknown") + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         a = parse_args(argv)
@@ -131,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     cmd = "python -m tools.sim " + " ".join(sys.argv[1:] if argv is None else argv)
     if a.json:
         slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
-        Path(a.json).write_text(json.dumps({"command": cmd, "aggregates": groups, "episodes": slim}, indent=1))
+        Path(a.json).write_text(json.dumps({"command": cmd, "code": _code_version(),
+                                            "aggregates": groups, "episodes": slim}, indent=1))
     if a.csv:
         write_csv(rows, a.csv)
     if a.plots:
