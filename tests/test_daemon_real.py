@@ -163,3 +163,19 @@ def test_sigterm_zero_leave_offboard_exit_0_within_2s(tmp_path, tiny_model):
     with RecordingReader(tmp_path / "flight.mcap") as r:  # the flight was recorded and closed
         assert r.counts[S.TOPIC_DEPTH] > 5 and r.counts[S.TOPIC_POSE] > 50
     assert "event=shutdown" in err
+
+
+@pytest.mark.slow
+def test_url_that_never_answers_is_one_line_exit_2(tmp_path, tiny_model):
+    cfg = tmp_path / "m.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "connection": {"url": f"udpin://127.0.0.1:{free_udp_port()}", "connect_timeout_s": 1.0},
+        "source": {"camera": "mock"}, "model": {"path": str(tiny_model), "device": "cpu"},
+        "nmpc": NMPC, "control": {"enabled": False}, "recording": {"enabled": False},
+        "log_level": "error"}))
+    res = subprocess.run([sys.executable, "-m", "colpred_daemon.cli", "--config", str(cfg)],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT, env=_env())
+    assert res.returncode == 2
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.startswith("colpred-daemon:")]
+    assert lines == [lines[0]] and "no autopilot answered" in lines[0]
+    assert "Traceback" not in res.stderr
