@@ -1,0 +1,1 @@
+"""Benchmarks, `python -m tools.bench <name>` (see __main__.py)."""
