@@ -97,7 +97,7 @@ def _make_acados_ocp(ocp: OcpDescription, name: str, export_dir: Path):
     model.x, model.u, model.p = ocp.x, ocp.u, ocp.p
     import casadi as ca
 
-    model.xdot = ca.SX.sym("xdot", NX)
+    model.xdot = type(ocp.x).sym("xdot", NX)
     model.f_expl_expr = ocp.f_expl
     model.f_impl_expr = model.xdot - ocp.f_expl
     model.cost_y_expr = ocp.y
@@ -176,8 +176,9 @@ def _gn_nls_cost_codegen(model, cost_name: str, stage_type: str, opts: dict, *,
     import casadi as ca
 
     x, z, p, u = model.x, model.z, model.p, model.u
+    sym = type(x)  # ca.SX or ca.MX, as built by ocp.py
     if stage_type == "terminal":
-        middle, u, y_l = "_cost_y_e", ca.SX.sym("u", 0, 0), ocp.y_e_l
+        middle, u, y_l = "_cost_y_e", sym.sym("u", 0, 0), ocp.y_e_l
     elif stage_type == "path":
         middle, y_l = "_cost_y", ocp.y_l
     else:
@@ -190,13 +191,13 @@ def _gn_nls_cost_codegen(model, cost_name: str, stage_type: str, opts: dict, *,
     jac_l = ca.jacobian(y_l, ux) + ca.mtimes(ca.jacobian(y_l, lsym), ca.jacobian(logit, ux))
     y_expr = ca.substitute(y_l, lsym, logit)
     jac = ca.substitute(jac_l, lsym, logit)
-    y = ca.SX.sym("y", y_expr.numel(), 1)
+    y = sym.sym("y", y_expr.numel(), 1)
     funs = [
         ca.Function(cost_name + middle + "_fun", [x, u, z, p], [y_expr]),
         ca.Function(cost_name + middle + "_fun_jac_ut_xt", [x, u, z, p],
                     [y_expr, jac.T, ca.jacobian(y_expr, z)]),
         ca.Function(cost_name + middle + "_hess", [x, u, z, y, p],
-                    [ca.SX.zeros(ux.numel(), ux.numel())]),
+                    [sym(ux.numel(), ux.numel())]),  # structurally zero
     ]
     cwd = os.getcwd()
     try:

@@ -30,6 +30,9 @@ class NMPCConfig:
     # ipopt Hessian: "exact" (second derivatives of the network, slow to evaluate interpreted)
     # or "limited-memory" (L-BFGS).
     casadi_hessian: str = "exact"
+    # CasADi graphs the OCP is written in: "SX" (scalar, fastest generated code for small heads)
+    # or "MX" (matrix; the network's layers stay mat-vec loops: far smaller C, fast compile).
+    symbolics: str = "SX"
     # SQP iterations per control step for acados (1 = real-time iteration).
     rti_iterations: int = 1
     qp_max_iter: int = 50
@@ -77,6 +80,8 @@ class NMPCConfig:
         if self.casadi_solver not in CASADI_SOLVERS:
             raise ValueError(
                 f"casadi_solver must be one of {', '.join(CASADI_SOLVERS)}, got {self.casadi_solver!r}")
+        if self.symbolics not in ("SX", "MX"):
+            raise ValueError(f"symbolics must be SX or MX, got {self.symbolics!r}")
         if self.casadi_hessian not in ("exact", "limited-memory"):
             raise ValueError(f"casadi_hessian must be exact or limited-memory, got {self.casadi_hessian!r}")
         if self.altitude_reference not in ALTITUDE_REFERENCES:

@@ -135,15 +135,18 @@ def camera_in_c0(x: ca.SX, b_p_c: np.ndarray, c0_pos: ca.SX, c0_rot: ca.SX) -> c
 def build_ocp(cfg: NMPCConfig, head: CollisionHead, mount: CameraMount) -> OcpDescription:
     cfg.validate()
     layout = ParamLayout(head.n_params)
-    x = ca.SX.sym("x", NX)
-    u = ca.SX.sym("u", NU)
-    p = ca.SX.sym("p", layout.n)
+    # SX: scalar expression graphs (straight-line C); MX: matrix graphs, where the network's
+    # layers stay dense mat-vec products (compact C that compiles in seconds, not minutes).
+    sym = ca.MX.sym if cfg.symbolics == "MX" else ca.SX.sym
+    x = sym("x", NX)
+    u = sym("u", NU)
+    p = sym("p", layout.n)
     c0_pos = p[layout.c0_pos]
     c0_rot = ca.reshape(p[layout.c0_rot], 3, 3)
     p_c0 = camera_in_c0(x, np.asarray(mount.position, dtype=float), c0_pos, c0_rot)
     logit = head.logit(p_c0, c0_pos, c0_rot, p[layout.theta])
     avoid = p[layout.avoid]
-    logit_sym = ca.SX.sym("logit")
+    logit_sym = sym("logit")
     score_res = avoid * ca.exp(logit_sym / 2)
     track = ca.vertcat(ca_world_velocity(x) - p[layout.v_ref], x[P][2] - p[layout.z_ref])
     y_l = ca.vertcat(track, u, score_res)
