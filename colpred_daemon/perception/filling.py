@@ -52,10 +52,10 @@ def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray
 
 def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1) -> np.ndarray:
     """IP-Basic-style hole filling of a metric depth image (0 = hole). Returns metres, 0 = empty."""
-    valid = (depth_m > min_depth_m) & (depth_m <= max_depth_m)
     # Inverted depth: 0 marks a hole, larger = nearer; offset so valid pixels are >= 0.1.
-    big = max_depth_m + 0.1
-    inv = np.where(valid, big - depth_m, 0.0).astype(np.float32)
+    big = np.float32(max_depth_m + 0.1)
+    inv = big - depth_m  # float32, new array
+    inv[(depth_m <= min_depth_m) | (depth_m > max_depth_m)] = 0.0
     inv = cv2.dilate(inv, _DIAMOND_5)
     inv = cv2.morphologyEx(inv, cv2.MORPH_CLOSE, _FULL_5)
     empty = inv < 0.05
@@ -66,7 +66,9 @@ def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1
         dil = cv2.dilate(inv, _FULL_31)
         inv[empty] = dil[empty]
     inv = cv2.medianBlur(inv, 5)
-    return np.where(inv >= 0.05, big - inv, 0.0).astype(np.float32)
+    out = big - inv
+    out[inv < 0.05] = 0.0
+    return out
 
 
 def resample_map(src: Intrinsics, dst: CameraModel) -> tuple[np.ndarray, np.ndarray]:
