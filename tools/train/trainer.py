@@ -211,7 +211,8 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     weights = LossWeights(cfg.lambda0, cfg.lambda1, beta_norm(cfg.beta, cfg.net.n_z, camera.height, camera.width))
     history: dict[str, Any] = {"step_loss": [], "epochs": []}
-    start_epoch, step, train_seconds = 0, 0, 0.0
+    start_epoch, step, train_seconds, p0 = 0, 0, 0.0, 0.0
+    progress = 0.0
     ckpt_path = out / CHECKPOINT
     if cfg.resume:
         if not ckpt_path.is_file():
@@ -223,6 +224,7 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
         opt.load_state_dict(ck["optimizer"])
         history = ck["history"]
         start_epoch, step, train_seconds = int(ck["epoch"]) + 1, int(ck["step"]), float(ck["train_seconds"])
+        p0 = float(ck.get("progress", 0.0)) if cfg.time_budget_min else 0.0
         log(f"resumed from {ckpt_path} after epoch {start_epoch} (step {step})")
     history.setdefault("commands", []).append(command or "(api) " + json.dumps(cfg.to_dict()))
     if start_epoch >= cfg.epochs:
@@ -265,9 +267,11 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
             rng = np.random.default_rng([cfg.seed, epoch, bi])
             a = sample_points("training", rng, depth.shape[0], cfg.points_per_image, camera, safe_r)
             y = label(col, a, camera, safe_r)
+            # Schedule position: by steps, or by the time budget when that comes first; a resumed
+            # run continues from the position it stopped at (p0) towards 1 within its new budget.
             progress = step / total_steps
             if budget_s:
-                progress = max(progress, (time.time() - t_start) / budget_s)
+                progress = max(progress, p0 + (1.0 - p0) * (time.time() - t_start) / budget_s)
             for g in opt.param_groups:
                 g["lr"] = lr_at(cfg, progress)
             logits, mu, logvar = net(depth.to(device), a.to(device), sample=True, generator=eps_gen)
@@ -315,6 +319,7 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
                 "step": step,
                 "history": history,
                 "train_seconds": train_seconds,
+                "progress": progress,
                 "net": cfg.net.to_dict(),
                 "config": cfg.to_dict(),
             },
