@@ -85,7 +85,8 @@ def test_resume_completes_to_identical_file(tmp_path, camera_file, capsys):
     assert same(arrays(full), arrays(part))
 
 
-def test_interrupted_run_is_readable_and_resumes(tmp_path, camera_file):
+@pytest.mark.parametrize("sig, rc", [(signal.SIGTERM, 130), (signal.SIGKILL, -9)])
+def test_interrupted_run_is_readable_and_resumes(tmp_path, camera_file, sig, rc):
     out = tmp_path / "int.h5"
     cmd = [sys.executable, "-m", "tools.dataset", "generate", "--out", str(out), "--images", "20000",
            "--seed", "1", "--camera", str(camera_file), "--no-progress"]
@@ -101,16 +102,34 @@ def test_interrupted_run_is_readable_and_resumes(tmp_path, camera_file):
                 n_done = json.loads(r.stdout)["n_done"]
         assert n_done >= 5, "generation did not progress"
     finally:
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130
+        proc.send_signal(sig)
+        proc.communicate(timeout=60)
+    assert proc.returncode == rc
     r = subprocess.run([sys.executable, "-m", "tools.dataset", "info", str(out), "--json"],
                        cwd=REPO, capture_output=True, text=True)
     info = json.loads(r.stdout)
     assert r.returncode == 0 and not info["complete"] and 5 <= info["n_done"] < 20000
+    # Reopening for writing works (a killed SWMR writer's status flags are cleared under the lock).
+    from colpred_daemon.config import CameraConfig, load_file
+    from tools.dataset import h5io
+    from tools.dataset.config import load_dataset_config
+    from tools.dataset.generate import PairMaker, PairSpec, _writer_lock, build_meta
+
+    cam = load_file(CameraConfig, camera_file).model()
+    with _writer_lock(out):
+        h5io.open_resume(out, build_meta(load_dataset_config(), cam, 1, 20000)).close()
+    # Every image flagged done is really there: equal to a fresh render of (seed, i).
+    maker = PairMaker(PairSpec(cam, load_dataset_config(), 1))
     with h5py.File(out, "r") as f:
-        done = f["done"][:]
-        assert np.all(f["depth"][np.nonzero(done)[0][:3]].max(axis=(1, 2)) > 0)
+        done = np.nonzero(f["done"][:])[0]
+        for i in (done[0], done[len(done) // 2], done[-1]):
+            _, depth, coll, pose = maker.make(int(i))
+            assert np.array_equal(f["depth"][i], depth) and np.array_equal(f["collision"][i], coll)
+            assert np.array_equal(f["pose"][i], pose)
+    # And the same command completes it (resume), here after shrinking the job: a new count is a
+    # different dataset, so resuming must be refused rather than mixing.
+    r = subprocess.run(cmd[:7] + ["10"] + cmd[8:], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 2 and "n_images" in r.stderr
 
 
 def test_info_json_and_text(tmp_path, camera_file, capsys):
@@ -188,3 +207,28 @@ def test_force_overwrites(tmp_path, camera_file):
     assert gen(out, 3, 2, camera_file, "--force") == 0
     with h5py.File(out, "r") as f:
         assert json.loads(f.attrs["meta"])["seed"] == 2 and f["done"].shape == (3,)
+
+
+def test_h5clear_checksum_and_flags(tmp_path):
+    from tools.dataset.h5clear import clear_status_flags, lookup3
+
+    assert lookup3(b"") == 0xDEADBEEF  # lookup3.c driver test vectors
+    assert lookup3(b"Four score and seven years ago") == 0x17770551
+    p = tmp_path / "x.h5"
+    with h5py.File(p, "w", libver="latest") as f:
+        f["a"] = np.arange(3)
+    assert clear_status_flags(p) is False  # a cleanly closed file: flags clear, checksum verified
+    raw = bytearray(p.read_bytes())
+    raw[20] ^= 0xFF  # corrupt a superblock address byte
+    p.write_bytes(bytes(raw))
+    with pytest.raises(ValueError, match="checksum"):
+        clear_status_flags(p)
+
+
+def test_second_writer_refused(tmp_path, camera_file, capsys):
+    from tools.dataset.generate import _writer_lock
+
+    out = tmp_path / "busy.h5"
+    with _writer_lock(out):
+        assert "another generate" in _bad(capsys, ["generate", "--out", str(out), "--images", "2",
+                                                   "--camera", str(camera_file)])

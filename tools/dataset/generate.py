@@ -4,13 +4,17 @@ Bytes are reproducible for a given seed and device type (the CPU and CUDA builds
 may round differently); ``--device cpu`` is the reference.
 
 Workers render images by index and send uint16 arrays back; the main process is the only writer
-and sets ``done[i]`` after image i is stored, flushing regularly, so an interrupted run leaves a
+and sets ``done[i]`` once image i is flushed to the file (every couple of seconds), so an interrupted
+(even killed) run leaves a
 file that ``info`` reads and a rerun completes.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import multiprocessing as mp
+import os
 import signal
 import subprocess
 import time
@@ -124,6 +128,18 @@ def _pairs(spec: PairSpec, todo: list[int], workers: int) -> Iterator[tuple[int,
                 fut.cancel()
 
 
+def _commit(f: Any, done: np.ndarray, pending: list[int]) -> None:
+    """Flush the images first, then mark them done and flush again: a done flag on disk always
+    means the image is on disk too (even if the process is killed right after)."""
+    if not pending:
+        return
+    f.flush()
+    done[pending] = True
+    f["done"][:] = done
+    f.flush()
+    pending.clear()
+
+
 class _Terminated(Exception):
     pass
 
@@ -161,18 +177,49 @@ def generate(
     out = Path(out)
     if out.exists() and out.is_dir():
         raise ValueError(f"{out}: is a directory")
-    if out.exists() and not force:
-        f = h5io.open_resume(out, meta)
-        resumed = True
-    else:
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+    with _writer_lock(out):
+        if out.exists() and not force:
+            f = h5io.open_resume(out, meta)
+            resumed = True
+        else:
+            try:
+                if out.exists():
+                    out.unlink()
+                f = h5io.create(out, meta)
+            except OSError as e:
+                raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+            resumed = False
+        return _fill(f, out, n_images, seed, cfg, camera, workers, progress, device, resumed)
+
+
+@contextlib.contextmanager
+def _writer_lock(out: Path) -> Iterator[None]:
+    """Exclusive advisory lock on a sidecar file for the whole run: one writer per dataset file.
+
+    (HDF5 drops its own file lock once SWMR writing starts, so it cannot tell a live writer from a
+    killed one; this lock can, which makes clearing a killed writer's flags safe.)
+    """
+    lock_path = out.with_name(f".{out.name}.lock")
+    try:
+        fd = os.open(lock_path, os.O_CREAT | os.O_RDWR, 0o644)
+    except OSError as e:
+        raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+    try:
         try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            if out.exists():
-                out.unlink()
-            f = h5io.create(out, meta)
-        except OSError as e:
-            raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
-        resumed = False
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise ValueError(f"{out}: another generate is writing this file") from None
+        yield
+    finally:
+        os.close(fd)  # releases the lock; the empty sidecar stays (removing it would race)
+
+
+def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camera: CameraModel,
+          workers: int, progress: bool, device: str | None, resumed: bool) -> dict[str, Any]:
     from tqdm import tqdm
 
     old_term = signal.signal(signal.SIGTERM, _on_term)
@@ -186,22 +233,23 @@ def generate(
         bar = tqdm(total=n_images, initial=n_images - len(todo), unit="img", desc=out.name,
                    disable=not progress, mininterval=2.0, smoothing=0.05)
         last_flush = time.perf_counter()
+        pending: list[int] = []
         try:
             for i, depth, coll, pose in _pairs(spec, todo, workers):
                 f["depth"][i] = depth
                 f["collision"][i] = coll
                 f["pose"][i] = pose
-                f["done"][i] = True
+                pending.append(i)
                 made += 1
                 bar.update(1)
                 if time.perf_counter() - last_flush > FLUSH_EVERY_S:
-                    f.flush()
+                    _commit(f, done, pending)
                     last_flush = time.perf_counter()
         except (KeyboardInterrupt, _Terminated):
             interrupted = True
         finally:
             bar.close()
-        f.flush()
+            _commit(f, done, pending)
         n_done = int(np.asarray(f["done"][:], dtype=bool).sum())
     finally:
         f.close()

@@ -122,7 +122,17 @@ def open_resume(path: Path, meta: dict[str, Any]) -> h5py.File:
     try:
         f = h5py.File(path, "r+", libver="latest")
     except OSError as e:
-        raise _bad(path, f"cannot open for writing ({e})") from None
+        if "already open for write" not in str(e):
+            raise _bad(path, f"cannot open for writing ({e})") from None
+        # A killed writer left the SWMR status flags set; the caller holds the writer lock, so
+        # nobody is writing it now (see generate._writer_lock). Clear them like `h5clear -s`.
+        from .h5clear import clear_status_flags
+
+        clear_status_flags(path)
+        try:
+            f = h5py.File(path, "r+", libver="latest")
+        except OSError as e2:
+            raise _bad(path, f"cannot open for writing ({e2})") from None
     f.swmr_mode = True
     return f
 
