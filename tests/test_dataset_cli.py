@@ -232,3 +232,23 @@ def test_second_writer_refused(tmp_path, camera_file, capsys):
     with _writer_lock(out):
         assert "another generate" in _bad(capsys, ["generate", "--out", str(out), "--images", "2",
                                                    "--camera", str(camera_file)])
+
+
+def test_shards_merge_to_the_full_file(tmp_path, camera_file, capsys):
+    full, a, b, m = (tmp_path / n for n in ("full.h5", "s0.h5", "s1.h5", "m.h5"))
+    assert gen(full, 7, 4, camera_file) == 0
+    assert gen(a, 7, 4, camera_file, "--shard", "0/2") == 0
+    assert gen(b, 7, 4, camera_file, "--shard", "1/2") == 0
+    assert arrays(a)["done"].tolist() == [True, False, True, False, True, False, True]
+    capsys.readouterr()
+    assert main(["merge", str(a), str(b), "--out", str(m), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["complete"] is True
+    assert same(arrays(full), arrays(m))
+    other = tmp_path / "other.h5"
+    assert gen(other, 7, 5, camera_file) == 0
+    assert "seed" in _bad(capsys, ["merge", str(a), str(other), "--out", str(tmp_path / "x.h5")])
+    assert "exists" in _bad(capsys, ["merge", str(a), str(b), "--out", str(m)])
+    assert "shard" in _bad(capsys, ["generate", "--out", str(tmp_path / "y.h5"), "--images", "2", "--shard", "2/2",
+                                    "--camera", str(camera_file)])
+    assert "shard" in _bad(capsys, ["generate", "--out", str(tmp_path / "y.h5"), "--images", "2", "--shard", "x",
+                                    "--camera", str(camera_file)])

@@ -2,6 +2,8 @@
 
     python -m tools.dataset generate --out data/train.h5 --images 10000 --seed 1 --workers 2
     python -m tools.dataset info data/train.h5 [--json]
+    python -m tools.dataset generate ... --shard 0/2   (other machine: --shard 1/2), then
+    python -m tools.dataset merge a.h5 b.h5 --out data/train.h5
     python -m tools.dataset preview data/train.h5 --out preview.png
 
 Bad input (unknown generator, negative counts, unwritable path, corrupt or foreign file, invalid
@@ -36,12 +38,19 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--generator", default=None, help="override the config's generator (e.g. clutter)")
     g.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
                    help="warp device for rendering (auto = CUDA if present; bytes are reproducible per device type)")
+    g.add_argument("--shard", default="0/1", metavar="K/N",
+                   help="render only images i with i mod N == K (other machines do the rest; see merge)")
     g.add_argument("--force", action="store_true", help="overwrite an existing file made with other parameters")
     g.add_argument("--json", action="store_true", help="print figures as JSON on stdout")
     g.add_argument("--no-progress", action="store_true")
     i = sub.add_parser("info", help="metadata and completion of a dataset file")
     i.add_argument("path", type=Path)
     i.add_argument("--json", action="store_true")
+    mg = sub.add_parser("merge", help="combine shard files of one dataset into one file")
+    mg.add_argument("inputs", type=Path, nargs="+")
+    mg.add_argument("--out", type=Path, required=True)
+    mg.add_argument("--force", action="store_true")
+    mg.add_argument("--json", action="store_true")
     p = sub.add_parser("preview", help="PNG grid of depth and collision images")
     p.add_argument("path", type=Path)
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
@@ -63,17 +72,41 @@ def _cmd_generate(a: argparse.Namespace) -> int:
     from .config import load_dataset_config
     from .generate import generate
 
+    try:
+        k, n = (int(v) for v in a.shard.split("/"))
+    except ValueError:
+        raise ValueError(f"--shard must be K/N (e.g. 0/2), got {a.shard!r}") from None
     cfg = load_dataset_config(a.config, a.generator)
     res = generate(a.out, a.images, a.seed, cfg, _camera(a.camera), workers=a.workers,
                    force=a.force, progress=not a.no_progress,
-                   device=None if a.device == "auto" else ("cuda:0" if a.device == "cuda" else "cpu"))
+                   device=None if a.device == "auto" else ("cuda:0" if a.device == "cuda" else "cpu"),
+                   shard=(k, n))
     if a.json:
         print(json.dumps(res, sort_keys=True))
     else:
-        state = "complete" if res["complete"] else ("interrupted; rerun the same command to resume" if res["interrupted"] else "incomplete")
+        if res["complete"]:
+            state = "complete"
+        elif res["interrupted"]:
+            state = "interrupted; rerun the same command to resume"
+        elif res["shard_complete"]:
+            state = f"shard {res['shard']} complete; merge the shard files"
+        else:
+            state = "incomplete"
         print(f"{res['path']}: {res['n_done']}/{res['n_images']} images ({state}); "
               f"generated {res['generated']} in {res['seconds']:.1f} s = {res['pairs_per_s']:.1f} pairs/s")
     return 130 if res["interrupted"] else 0
+
+
+def _cmd_merge(a: argparse.Namespace) -> int:
+    from .generate import merge
+
+    res = merge(a.out, a.inputs, force=a.force)
+    if a.json:
+        print(json.dumps(res, sort_keys=True))
+    else:
+        print(f"{res['path']}: {res['n_done']}/{res['n_images']} images from {len(a.inputs)} files"
+              f"{'' if res['complete'] else ' (incomplete)'}")
+    return 0
 
 
 def _cmd_info(a: argparse.Namespace) -> int:
@@ -106,7 +139,8 @@ def _cmd_preview(a: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
-        return {"generate": _cmd_generate, "info": _cmd_info, "preview": _cmd_preview}[a.cmd](a)
+        return {"generate": _cmd_generate, "info": _cmd_info, "merge": _cmd_merge,
+                "preview": _cmd_preview}[a.cmd](a)
     except (ConfigError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -158,6 +158,7 @@ def generate(
     force: bool = False,
     progress: bool = True,
     device: str | None = None,
+    shard: tuple[int, int] = (0, 1),
 ) -> dict[str, Any]:
     """Create or resume ``out``; returns figures for the CLI (``interrupted`` True if stopped)."""
     if n_images < 0:
@@ -166,6 +167,9 @@ def generate(
         raise ValueError(f"--workers must be >= 1, got {workers}")
     if seed < 0:
         raise ValueError(f"--seed must be >= 0, got {seed}")
+    k, n_shards = shard
+    if not (n_shards >= 1 and 0 <= k < n_shards):
+        raise ValueError(f"--shard must be K/N with 0 <= K < N, got {k}/{n_shards}")
     if device is not None and device.startswith("cuda"):
         import warp as wp
 
@@ -193,7 +197,7 @@ def generate(
             except OSError as e:
                 raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
             resumed = False
-        return _fill(f, out, n_images, seed, cfg, camera, workers, progress, device, resumed)
+        return _fill(f, out, n_images, seed, cfg, camera, workers, progress, device, resumed, shard)
 
 
 @contextlib.contextmanager
@@ -219,7 +223,8 @@ def _writer_lock(out: Path) -> Iterator[None]:
 
 
 def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camera: CameraModel,
-          workers: int, progress: bool, device: str | None, resumed: bool) -> dict[str, Any]:
+          workers: int, progress: bool, device: str | None, resumed: bool,
+          shard: tuple[int, int]) -> dict[str, Any]:
     from tqdm import tqdm
 
     old_term = signal.signal(signal.SIGTERM, _on_term)
@@ -228,9 +233,11 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
     interrupted = False
     try:
         done = np.asarray(f["done"][:], dtype=bool)
-        todo = [int(i) for i in np.nonzero(~done)[0]]
+        # This shard's indices (i = K mod N); the file keeps the full layout so shards merge.
+        mine = np.arange(n_images) % shard[1] == shard[0]
+        todo = [int(i) for i in np.nonzero(~done & mine)[0]]
         spec = PairSpec(camera, cfg, seed, device)
-        bar = tqdm(total=n_images, initial=n_images - len(todo), unit="img", desc=out.name,
+        bar = tqdm(total=int(mine.sum()), initial=int(mine.sum()) - len(todo), unit="img", desc=out.name,
                    disable=not progress, mininterval=2.0, smoothing=0.05)
         last_flush = time.perf_counter()
         pending: list[int] = []
@@ -250,7 +257,9 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
         finally:
             bar.close()
             _commit(f, done, pending)
-        n_done = int(np.asarray(f["done"][:], dtype=bool).sum())
+        all_done = np.asarray(f["done"][:], dtype=bool)
+        n_done = int(all_done.sum())
+        shard_done = bool(all_done[mine].all())
     finally:
         f.close()
         signal.signal(signal.SIGTERM, old_term)
@@ -260,6 +269,8 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
         "n_images": n_images,
         "n_done": n_done,
         "complete": n_done == n_images,
+        "shard": f"{shard[0]}/{shard[1]}",
+        "shard_complete": shard_done,
         "generated": made,
         "resumed": resumed,
         "interrupted": interrupted,
@@ -272,3 +283,49 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
 
 def summary_json(d: dict[str, Any]) -> str:
     return json.dumps(d, sort_keys=True)
+
+
+def merge(out: Path, inputs: list[Path], force: bool = False) -> dict[str, Any]:
+    """Combine shard files of one dataset (same meta) into ``out``; images are copied, not re-rendered."""
+    if not inputs:
+        raise ValueError("merge needs at least one input file")
+    out = Path(out)
+    if out.exists() and not force:
+        raise ValueError(f"{out}: exists; pass --force to overwrite")
+    if any(Path(p).resolve() == out.resolve() for p in inputs):
+        raise ValueError(f"{out}: is also an input")
+    metas = []
+    for p in inputs:
+        with h5io.open_read(p) as f:
+            metas.append(h5io.read_meta(f, Path(p)))
+    for p, m in zip(inputs[1:], metas[1:]):
+        diff = [k for k in h5io.RESUME_KEYS if json.dumps(m.get(k), sort_keys=True) != json.dumps(metas[0].get(k), sort_keys=True)]
+        if diff:
+            raise ValueError(f"{p}: differs from {inputs[0]} in {', '.join(diff)}; not shards of one dataset")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if out.exists():
+            out.unlink()
+    except OSError as e:
+        raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+    with _writer_lock(out):
+        try:
+            g = h5io.create(out, metas[0])
+        except OSError as e:
+            raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+        try:
+            done = np.zeros(int(metas[0]["n_images"]), dtype=bool)
+            for p in inputs:
+                with h5io.open_read(p) as f:
+                    src = np.asarray(f["done"][:], dtype=bool) & ~done
+                    for i in np.nonzero(src)[0]:
+                        for key in ("depth", "collision", "pose"):
+                            g[key][i] = f[key][i]
+                    done |= src
+            g.flush()
+            g["done"][:] = done
+            g.flush()
+        finally:
+            g.close()
+    return {"path": str(out), "n_images": int(done.size), "n_done": int(done.sum()),
+            "complete": bool(done.all()), "inputs": [str(p) for p in inputs]}
