@@ -322,3 +322,22 @@ def test_state_from_odometry_uses_motion_frame():
     # hovering: level, zero speed
     x = state_from_odometry(np.zeros(3), q_att, np.zeros(3))
     assert quat_to_euler(x[3:7])[1] == 0.0 and x[7] == 0.0
+
+
+def test_sx_and_mx_descriptions_agree():
+    from colpred_daemon.control.ocp import build_ocp
+
+    head = NetworkHead(_torch_head(3).head_weights(), CameraModel())
+    z = np.random.default_rng(4).normal(size=128)
+    x = np.concatenate([[0.3, -0.2, 1.1], quat_from_euler(0.05, -0.1, 0.4), [1.2]])
+    u = np.array([0.2, -0.1, 0.3])
+    c0 = Pose(np.array([-0.5, 0.1, 1.0]), quat_from_euler(0.0, 0.1, 0.2))
+    vals = []
+    for symbolics in ("SX", "MX"):
+        ocp = build_ocp(NMPCConfig(symbolics=symbolics), head, CameraMount())
+        par = ocp.layout.pack(head.params(z), c0, np.array([1.0, 0.5, 0.0]), 1.0, 1.0)
+        f = ca.Function("f", [ocp.x, ocp.u, ocp.p],
+                        [ocp.y, ocp.h, ocp.f_disc, ca.jacobian(ocp.h, ocp.x)])
+        vals.append([np.asarray(v) for v in f(x, u, par)])
+    for a, b in zip(*vals):
+        np.testing.assert_allclose(a, b, atol=1e-10)

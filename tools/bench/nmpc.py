@@ -38,7 +38,7 @@ def _network_head(model_dir: str | None):
     from colpred_daemon.control import NetworkHead
     from colpred_daemon.geometry import CameraModel
 
-    if model_dir and Path(model_dir).is_dir():
+    if model_dir not in ("", "none", "random") and Path(model_dir).is_dir():
         from colpred_daemon.perception.model_file import load_model
 
         model = load_model(model_dir)
@@ -52,7 +52,7 @@ def _network_head(model_dir: str | None):
     cfg = NetworkConfig(n_z=128, n_lift=32, hidden=(64, 64, 64))
     head = NetworkHead(CoordinateHead(cfg).head_weights(), CameraModel())
     z = np.random.default_rng(0).normal(size=cfg.n_z)
-    return head, z, "random-init head (n_z 128, lift 32, hidden 64x3): models/default absent"
+    return head, z, "random-init head (n_z 128, lift 32, hidden 64x3), not the shipped model"
 
 
 def _latent(model) -> np.ndarray:
@@ -116,17 +116,21 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> d
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.bench nmpc", description=__doc__.splitlines()[0])
-    p.add_argument("--model", default="models/default")
+    p.add_argument("--model", default="models/default",
+                   help="model directory; 'random' (or a missing directory) = random-init head")
     p.add_argument("--steps", type=int, default=2000)
-    p.add_argument("--casadi-steps", type=int, default=None, help="steps for casadi (default --steps)")
+    p.add_argument("--casadi-steps", type=int, default=None,
+                   help="steps for casadi (default --steps; it solves to convergence, ~100x slower)")
     p.add_argument("--warmup", type=int, default=100)
     p.add_argument("--backends", nargs="+", default=["acados", "casadi"], choices=["acados", "casadi"])
     p.add_argument("--head", choices=["network", "sphere"], default="network")
+    p.add_argument("--symbolics", nargs="+", default=["SX"], choices=["SX", "MX"],
+                   help="acados code flavour(s) to compare (casadi always runs once, SX)")
     p.add_argument("--cache-dir", default=None, help="acados code cache (default: a fresh temp dir)")
     p.add_argument("--json", dest="json_path", default=None)
     args = p.parse_args(argv)
-    if args.steps < 200 or args.warmup < 1:
-        print("error: --steps must be >= 200 and --warmup >= 1", file=sys.stderr)
+    if args.steps < 200 or args.warmup < 1 or (args.casadi_steps is not None and args.casadi_steps < 100):
+        print("error: --steps must be >= 200, --casadi-steps >= 100 and --warmup >= 1", file=sys.stderr)
         return 2
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from colpred_daemon.control import NMPCConfig, SphereHead
@@ -145,8 +149,10 @@ def main(argv: list[str] | None = None) -> int:
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         cache = args.cache_dir or tmp
-        for backend in args.backends:
-            cfg = NMPCConfig(backend=backend)
+        variants = [(b, sy) for b in args.backends
+                    for sy in (args.symbolics if b == "acados" else ["SX"])]
+        for backend, symbolics in variants:
+            cfg = NMPCConfig(backend=backend, symbolics=symbolics)
             try:
                 ctrl, first_s = _build(cfg, head, mount, cache)
                 _, second_s = _build(cfg, head, mount, cache)
@@ -155,9 +161,12 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
             be = ctrl.backend
             steps = args.steps if backend == "acados" else (args.casadi_steps or args.steps)
-            print(f"{backend}: built in {first_s:.1f} s, running {steps} steps ...", file=sys.stderr)
-            r = closed_loop(ctrl, z, steps, args.warmup, args.head == "sphere")
-            row = {"backend": backend, "solver": "SQP-RTI + HPIPM (GN)" if backend == "acados"
+            warmup = args.warmup if backend == "acados" else min(args.warmup, 10)
+            print(f"{backend} ({symbolics}): built in {first_s:.1f} s, running {steps} steps ...",
+                  file=sys.stderr)
+            r = closed_loop(ctrl, z, steps, warmup, args.head == "sphere")
+            row = {"backend": backend, "symbolics": symbolics,
+                   "solver": f"SQP-RTI+HPIPM GN, {symbolics}" if backend == "acados"
                    else f"{cfg.casadi_solver} to convergence",
                    "first_start_s": first_s, "cached_start_s": second_s,
                    "compiled": bool(backend == "acados" and not be.cached), **r}
