@@ -131,3 +131,33 @@ def test_udp_stub_with_mavsdk_telemetry_offboard_and_faults():
         asyncio.run(main())
         assert fake.error is None
         assert fake.messages_in.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 40
+
+
+def test_udp_stub_raw_messages_rates_and_odometry():
+    """A plain pymavlink listener sees PX4-like traffic: heartbeat (PX4, quadrotor, custom mode),
+    LOCAL_POSITION_NED / ATTITUDE_QUATERNION at ~50 Hz and ODOMETRY when enabled."""
+    import os
+
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    port = free_udp_port()
+    rx = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    with FakePX4(port, odometry_hz=30.0) as fake:
+        counts: dict[str, int] = {}
+        hb = None
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            m = rx.recv_match(blocking=True, timeout=0.1)
+            if m is None:
+                continue
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+            if m.get_type() == "HEARTBEAT":
+                hb = m
+        assert fake.error is None
+    rx.close()
+    assert hb is not None and hb.autopilot == 12 and hb.type == 2
+    assert mode_name(hb.custom_mode) == "POSCTL" and hb.base_mode & 128  # armed
+    assert 55 <= counts["LOCAL_POSITION_NED"] <= 85  # 1.5 s at 50 Hz
+    assert counts["ATTITUDE_QUATERNION"] == pytest.approx(counts["LOCAL_POSITION_NED"], abs=3)
+    assert 30 <= counts["ODOMETRY"] <= 50
