@@ -32,6 +32,7 @@ camera:
 model:
   path: models/default
   device: auto                     # auto (CUDA if present, else onnxruntime CPU) | cpu | cuda | torch
+  threads: 1                       # CPU encoder threads (0 = library default)
 
 # Goal relative to the pose when offboard is engaged: x forward / y left / z up along the start
 # heading (the paper's experiment: 15 m ahead, behind a wall, at 1.5 m/s).
@@ -78,6 +79,6 @@ nmpc:
   drone_radius: 0.25
 
 runtime:
-  spin_s: 0.0                      # busy-wait before each tick (sharper 100 Hz; costs CPU)
+  spin_s: 0.002                    # last 2 ms before each tick: precise blocking sleep (sharper 100 Hz)
   background_nice: 5               # decoding/filling/encoding threads yield to the control loop
   workers: 2

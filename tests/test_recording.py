@@ -117,3 +117,28 @@ def test_replay_paces_on_the_clock(tmp_path):
     assert len(st) == 10 and st[0][2] == 1 and st[0][3] == CAM.shape
     assert np.allclose(np.diff([s[0] for s in st]), 1 / 30)  # recorded pace kept
     assert st[0][0] == pytest.approx(100.0)  # re-based onto the daemon clock
+
+
+def test_depth_message_is_plain_json_and_fast_path_matches(tmp_path):
+    from mcap.reader import make_reader
+
+    from colpred_daemon.recording.reader import loads
+
+    p = tmp_path / "f.mcap"
+    frames = _write(p, 3)
+    with open(p, "rb") as f:
+        raw = [m.data for _, ch, m in make_reader(f).iter_messages(topics=[S.TOPIC_DEPTH])]
+    slow = json.loads(raw[1])  # any JSON reader (Foxglove) sees a normal RawImage
+    assert slow["encoding"] == "16UC1" and isinstance(slow["data"], str)
+    big = CameraModel(480, 270, 0.785, 0.442, 5.0)
+    r = Recorder(tmp_path / "big.mcap")
+    d = np.random.default_rng(1).uniform(0.3, 4.5, big.shape).astype(np.float32)
+    r.depth(d, 1.0, 1, Intrinsics.from_camera(big))
+    r.close()
+    with open(tmp_path / "big.mcap", "rb") as f:
+        (msg,) = [m.data for _, _, m in make_reader(f).iter_messages()
+                  if len(m.data) > 65536]
+    fast = loads(msg)
+    assert isinstance(fast["data"], bytes)  # fast path taken
+    assert np.array_equal(decode_depth(fast), decode_depth(json.loads(msg)))
+    assert np.abs(decode_depth(fast) - d).max() <= 0.0005 + 1e-6

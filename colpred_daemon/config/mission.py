@@ -72,6 +72,13 @@ class SourceConfig:
 class ModelConfig:
     path: str = "models/default"
     device: str = "auto"
+    # CPU encoder threads (onnxruntime intra-op / torch); 1 runs it in the calling background
+    # worker, so it never competes with the control loop at the loop's priority. 0 = library default.
+    threads: int = 1
+
+    def validate(self) -> None:
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0, got {self.threads}")
 
 
 @dataclass(frozen=True)
@@ -150,9 +157,10 @@ class ControlSocketConfig:
 class RuntimeConfig:
     """Scheduling knobs of the wall clock (see runtime/clock.py)."""
 
-    # Busy-wait the last spin_s before each control tick: sharper wake-ups (selector timeouts
-    # are rounded to 1 ms) at the cost of spin_s * rate of one core (0.001 s -> 10 % at 100 Hz).
-    spin_s: float = 0.0
+    # Wake spin_s before each control tick and sleep the rest with a high-resolution blocking
+    # sleep (selector timeouts are rounded up to 1 ms, so > 1 ms): jitter p99 ~1 ms -> ~0.1 ms; the
+    # event loop is blocked for at most spin_s per tick. No CPU cost.
+    spin_s: float = 0.002
     # Nice value of the background workers (decoding, hole filling, encoding) relative to the
     # event loop and the NMPC step.
     background_nice: int = 5

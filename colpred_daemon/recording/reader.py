@@ -61,7 +61,7 @@ class RecordingReader:
     def messages(self, topics: list[str] | None = None) -> Iterator[Message]:
         try:
             for _schema, channel, msg in self._reader.iter_messages(topics=topics):
-                yield Message(channel.topic, msg.log_time * 1e-9, json.loads(msg.data))
+                yield Message(channel.topic, msg.log_time * 1e-9, loads(msg.data))
         except (ValueError, KeyError, OSError) as e:
             raise RecordingError(f"{self.path}: corrupt recording ({e})") from None
         except Exception as e:  # decompression / record errors from mcap
@@ -78,11 +78,36 @@ class RecordingReader:
         self.close()
 
 
+def loads(data: bytes) -> dict[str, Any]:
+    """JSON message -> dict. Large messages written by our recorder end with the base64 image;
+    it is cut off unparsed (bytes) instead of being scanned by json.loads while holding the GIL."""
+    if len(data) > 65536 and data.endswith(b'"}'):
+        i = data.rfind(S.DATA_KEY)
+        if i > 0:
+            try:
+                head = json.loads(data[:i] + b"}")
+            except ValueError:
+                head = None
+            if isinstance(head, dict):
+                head["data"] = data[i + len(S.DATA_KEY):-2]
+                return head
+    return json.loads(data)
+
+
+def chunked_b64decode(b64: bytes | str, chunk: int = 4 * 8192) -> bytes:
+    if isinstance(b64, str):
+        b64 = b64.encode("ascii")
+    return b"".join(base64.b64decode(b64[i:i + chunk]) for i in range(0, len(b64), chunk))
+
+
 def decode_depth(data: dict[str, Any]) -> np.ndarray:
     """RawImage 16UC1 (mm) -> float32 metres (0 = no data)."""
     if data.get("encoding") != "16UC1":
         raise RecordingError(f"depth encoding {data.get('encoding')!r} is not 16UC1")
-    raw = base64.b64decode(data["data"])
+    try:
+        raw = chunked_b64decode(data["data"])
+    except (ValueError, TypeError, KeyError) as e:
+        raise RecordingError(f"depth image data is not base64 ({e})") from None
     h, w = int(data["height"]), int(data["width"])
     if len(raw) != 2 * h * w:
         raise RecordingError(f"depth image has {len(raw)} bytes, expected {2 * h * w}")

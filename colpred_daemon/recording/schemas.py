@@ -16,6 +16,8 @@ TOPIC_SETPOINT = "/control/setpoint"
 TOPIC_STATUS = "/control/status"
 TOPIC_EVENT = "/events"
 
+# Depth messages end with this key and the base64 image (lets readers skip JSON-scanning it).
+DATA_KEY = b', "data": "'
 DEPTH_UNIT_M = 0.001  # 16UC1 depth: 1 count = 1 mm, 0 = no data (RealSense z16 convention)
 
 _TIME = {

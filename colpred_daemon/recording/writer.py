@@ -92,20 +92,19 @@ class Recorder:
             _, depth_m, seq, intr = payload
             mm = to_mm(depth_m)
             h, w = mm.shape
-            return json.dumps({
+            head = json.dumps({
                 "timestamp": S.time_msg(stamp), "frame_id": "camera_optical", "width": w,
                 "height": h, "encoding": "16UC1", "step": 2 * w, "seq": int(seq),
-                "data": base64.b64encode(mm.tobytes()).decode("ascii"),
                 "intrinsics": intr.to_dict()}).encode()
+            # The image goes last, base64 in short chunks spliced in by hand: one big
+            # b64encode/json.dumps would hold the GIL for a millisecond and delay the control loop.
+            return head[:-1] + S.DATA_KEY + chunked_b64encode(mm.tobytes()) + b'"}'
         return json.dumps(payload).encode()
 
     def _run(self) -> None:
-        try:  # the recorder must never compete with the control loop for the CPU
-            import os
+        from ..runtime.clock import lower_thread_priority
 
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
-        except (AttributeError, OSError):
-            pass
+        lower_thread_priority(10)  # the recorder must never compete with the control loop
         last_intr = None
         while True:
             item = self._q.get()
@@ -135,6 +134,11 @@ class Recorder:
         self._thread.join()
         self._writer.finish()
         self._file.close()
+
+
+def chunked_b64encode(raw: bytes, chunk: int = 3 * 8192) -> bytes:
+    """base64 of ``raw`` in GIL-friendly pieces (chunk is a multiple of 3: no padding inside)."""
+    return b"".join(base64.b64encode(raw[i:i + chunk]) for i in range(0, len(raw), chunk))
 
 
 def to_mm(depth_m: np.ndarray) -> np.ndarray:

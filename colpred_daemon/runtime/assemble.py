@@ -56,7 +56,7 @@ def build_core(cfg: MissionConfig) -> Core:
     from ..perception.encoder import Encoder
 
     model = _load_model(cfg)  # ModelError (ValueError) on a missing/broken model
-    encoder = Encoder.from_model(model, cfg.model.device)
+    encoder = Encoder.from_model(model, cfg.model.device, threads=cfg.model.threads or None)
     mount = cfg.camera.mount()
     nmpc_cfg = cfg.nmpc
 

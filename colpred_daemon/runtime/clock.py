@@ -40,14 +40,32 @@ class Clock(Protocol):
         preprocessing, encoding: lower CPU priority so it never delays the control loop)."""
 
 
-def _lower_priority(nice: int) -> None:
-    """Thread initializer: raise this worker thread's nice value (Linux: per thread)."""
-    try:
-        import threading
+def lower_thread_priority(nice: int) -> None:
+    """Make the calling thread a background thread, below the event loop and the NMPC step.
 
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (AttributeError, OSError, PermissionError):
+    Normal (SCHED_OTHER) process: raise the thread's nice value by ``nice``. Real-time process
+    (systemd ``CPUSchedulingPolicy=fifo``): stay real-time but ``1 + nice // 2`` priority levels
+    lower. Not SCHED_OTHER: a background thread holding the GIL and preempted by other
+    processes' threads would stall the real-time loop (priority inversion through the GIL);
+    as a lower real-time thread it only yields to the loop and drops the GIL within the switch
+    interval. Lowering needs no privileges; failures are ignored."""
+    import threading
+
+    try:
+        pol = os.sched_getscheduler(0)
+        if pol in (os.SCHED_FIFO, os.SCHED_RR):
+            prio = os.sched_getparam(0).sched_priority
+            os.sched_setscheduler(0, pol, os.sched_param(max(1, prio - 1 - nice // 2)))
+            return
+    except (AttributeError, OSError):
         pass
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except (AttributeError, OSError):
+        pass
+
+
+_lower_priority = lower_thread_priority
 
 
 class WallClock:
@@ -60,8 +78,10 @@ class WallClock:
         # +1: a camera driver may park one background worker in a blocking frame wait
         self._bg = ThreadPoolExecutor(max_workers=workers + 1, thread_name_prefix="colpred-bg",
                                       initializer=_lower_priority, initargs=(background_nice,))
-        # A short final busy-wait sharpens wake-ups (selector timeouts are ~0.1-1 ms late). Off
-        # by default; 2-core companion computers pay for it in CPU.
+        # Precise wake-ups: the event loop's selector timeout is rounded up to whole
+        # milliseconds, so a tick wakes 0-1 ms late. With spin_s > 0 the loop wakes spin_s early
+        # and sleeps the rest in time.sleep (high-resolution, GIL released): the loop is blocked
+        # for at most spin_s before a tick, which costs no CPU, unlike a busy-wait.
         self._spin_s = spin_s
 
     def now(self) -> float:
@@ -73,7 +93,14 @@ class WallClock:
             await asyncio.sleep(dt - self._spin_s)
         else:
             await asyncio.sleep(0)
-        while time.monotonic() < t:  # only reached within spin_s of t (or if the loop woke early)
+        if self._spin_s > 0:
+            rest = t - time.monotonic()
+            if 0 < rest <= self._spin_s:
+                time.sleep(rest)
+                # let work that completed meanwhile (e.g. a new latent) land before the tick
+                await asyncio.sleep(0)
+                await asyncio.sleep(0)
+        while time.monotonic() < t:  # the loop woke early (timer resolution)
             await asyncio.sleep(0)
 
     async def sleep(self, dt: float) -> None:

@@ -63,6 +63,8 @@ class ReplayDepthSource:
                     return None
                 return msg.stamp, msg.data, R.decode_depth(msg.data)
 
+            t_prev: float | None = None
+            gap = 0.0
             while (item := await clock.run_blocking(next_frame, lane="background")) is not None:
                 stamp, d, depth = item
                 if "intrinsics" in d:
@@ -72,6 +74,14 @@ class ReplayDepthSource:
                 t = self.replay._clock_time(clock, stamp)
                 await clock.sleep_until(t)
                 yield DepthFrame(depth, t, int(d.get("seq", 0)), intr)
+                if t_prev is not None:
+                    gap = t - t_prev
+                t_prev = t
+                # Decode the next frame a little later, not while this one is being filled and
+                # encoded: a camera driver delivers frames without such a CPU burst, and the
+                # dry-run should measure the pipeline, not the replay (40 % of the frame gap).
+                if gap > 0:
+                    await clock.sleep_until(t + 0.4 * gap)
         self.replay.finished["depth"] = True
 
 

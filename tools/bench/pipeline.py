@@ -102,6 +102,13 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
     }
 
 
+def _policy() -> str:
+    pol = os.sched_getscheduler(0)
+    name = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO",
+            os.SCHED_RR: "SCHED_RR"}.get(pol, str(pol))
+    return f"{name} {os.sched_getparam(0).sched_priority}" if name != "SCHED_OTHER" else name
+
+
 def _row(name: str, d: dict[str, Any], target: str = "") -> str:
     if not d.get("n"):
         return f"| {name} | - | - | - | 0 | {target} |"
@@ -115,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "mission_dryrun.yaml")
     ap.add_argument("--model", help="model directory (default: the config's)")
     ap.add_argument("--backend", choices=("acados", "casadi"), help="override nmpc.backend")
+    ap.add_argument("--spin-ms", type=float, help="override runtime.spin_s (ms)")
     ap.add_argument("--fill-samples", type=int, default=300)
     ap.add_argument("--repeat", type=int, default=1, help="dry-runs (the worst p99 is reported)")
     ap.add_argument("--json", type=Path)
@@ -126,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
         over["model"] = {"path": a.model}
     if a.backend:
         over["nmpc"] = {"backend": a.backend}
+    if a.spin_ms is not None:
+        over["runtime"] = {"spin_s": a.spin_ms / 1e3}
     try:
         cfg = load_mission(a.config, overrides=over)
         from colpred_daemon.perception.model_file import load_model
@@ -150,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     res = {
         "benchmark": "pipeline", "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": {"cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
+                    "sched_policy": _policy(), "spin_s": cfg.runtime.spin_s,
                     "platform": platform.platform(), "python": platform.python_version(),
                     "loadavg_before": load0, "loadavg_after": load1},
         "recording": str(a.recording), "model": cfg.model.path, "fill": fill, "dry_run": worst,
@@ -159,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     d = worst
     print(f"pipeline benchmark: {a.recording.name}, {d['ticks']} ticks at "
           f"{d['loop_rate_hz'] or 0:.2f} Hz, encoder {d['encoder_backend']}, NMPC "
-          f"{d['nmpc_backend']}, {res['machine']['affinity']} CPUs, load "
+          f"{d['nmpc_backend']}, {res['machine']['affinity']} CPUs, {_policy()}, spin "
+          f"{cfg.runtime.spin_s * 1e3:g} ms, load "
           f"{load0[0]:.1f} -> {load1[0]:.1f}")
     print("| metric (ms) | p50 | p99 | max | n | target |")
     print("|---|---|---|---|---|---|")
