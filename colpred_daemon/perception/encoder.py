@@ -78,9 +78,11 @@ def _onnx_runner(model: LoadedModel, threads: int | None):
 
     opts = ort.SessionOptions()
     opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    if threads:
-        opts.intra_op_num_threads = int(threads)
+    # One thread by default: on the shared 2-core CPU a second thread gave no p50 gain and a
+    # worse p99 (docs/benchmarks.md), and the NMPC needs the other core. No busy-wait spinning.
+    opts.intra_op_num_threads = int(threads) if threads else 1
     opts.inter_op_num_threads = 1
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         sess = ort.InferenceSession(str(model.onnx_path), opts, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime raises its own exception types for bad files
