@@ -27,6 +27,7 @@ import io
 import json
 import math
 import os
+import platform
 import subprocess
 import time
 from importlib import metadata
@@ -74,6 +75,16 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
+def _cpu_id() -> str:
+    """CPU model + instruction-set flags: the library is built with -march=native."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or platform.machine()
+    keep = [ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))][:2]
+    return hashlib.sha256("\n".join([platform.machine(), *keep]).encode()).hexdigest()[:16]
+
+
 def solver_hash(ocp: OcpDescription) -> str:
     cfg_code = {k: v for k, v in dataclasses.asdict(ocp.cfg).items() if k not in _RUNTIME_FIELDS}
     key = {
@@ -84,6 +95,7 @@ def solver_hash(ocp: OcpDescription) -> str:
         "cfg": cfg_code,
         "acados": _version("comma-deps-acados"),
         "casadi": _version("casadi"),
+        "cpu": _cpu_id(),
     }
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
@@ -157,6 +169,9 @@ def _make_acados_ocp(ocp: OcpDescription, name: str, export_dir: Path):
     o.qp_solver_cond_N = cfg.nodes
     o.hpipm_mode = "SPEED"
     o.print_level = 0
+    # -march=native: FMA/AVX on the straight-line network code (~12% faster than plain -O2;
+    # -O1 is slower, -O3 no better). The CPU is part of the cache key.
+    o.ext_fun_compile_flags = "-O2 -march=native"
     aocp.code_export_directory = str(export_dir)
     return aocp
 

@@ -88,6 +88,7 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> d
     ctrl.set_goal(goal)
     statuses: dict[str, int] = {}
     times = np.empty(steps + warmup)
+    cpu = np.empty(steps + warmup)  # process CPU time: what a free core does (no preemption)
     worst_score = 0.0
     for k in range(steps + warmup):
         if k % 3 == 0:
@@ -96,9 +97,10 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> d
             else:
                 ctrl.set_image(z, ctrl.mount.camera_pose(Pose(x[:3], x[3:7])))
         ctrl.set_state(x)
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         cmd = ctrl.step()
         times[k] = time.perf_counter() - t0
+        cpu[k] = time.process_time() - c0
         statuses[cmd.status] = statuses.get(cmd.status, 0) + 1
         if cmd.ok:
             if k >= warmup:
@@ -109,7 +111,9 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> d
             x = np.array([0.0, 0.0, 1.5, 1.0, 0.0, 0.0, 0.0, x[7]])
             ctrl.reset()
     ms = times[warmup:] * 1e3
-    return {"steps": steps, "warmup": warmup, "p50_ms": float(np.percentile(ms, 50)),
+    cms = cpu[warmup:] * 1e3
+    return {"steps": steps, "warmup": warmup, "cpu_p50_ms": float(np.percentile(cms, 50)),
+            "cpu_p99_ms": float(np.percentile(cms, 99)), "p50_ms": float(np.percentile(ms, 50)),
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
             "mean_ms": float(ms.mean()), "statuses": statuses, "max_planned_score": worst_score}
 
@@ -176,11 +180,12 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
     load_after = os.getloadavg()[0]
     print(f"NMPC step latency (closed loop, {STEP_DT * 1e3:.0f} ms model steps), head: {source}")
-    print(f"{'backend':8s} {'solver':24s} {'steps':>6s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}"
-          f" {'1st start s':>11s} {'cached s':>9s}")
+    print(f"{'backend':8s} {'solver':26s} {'steps':>6s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}"
+          f" {'cpu p50':>8s} {'cpu p99':>8s} {'1st start s':>11s} {'cached s':>9s}")
     for r in rows:
-        print(f"{r['backend']:8s} {r['solver']:24s} {r['steps']:6d} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f}"
-              f" {r['max_ms']:8.2f} {r['first_start_s']:11.2f} {r['cached_start_s']:9.3f}")
+        print(f"{r['backend']:8s} {r['solver']:26s} {r['steps']:6d} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f}"
+              f" {r['max_ms']:8.2f} {r['cpu_p50_ms']:8.3f} {r['cpu_p99_ms']:8.3f}"
+              f" {r['first_start_s']:11.2f} {r['cached_start_s']:9.3f}")
     for r in rows:
         print(f"  {r['backend']}: statuses {r['statuses']}, max planned score (nodes 1..N) "
               f"{r['max_planned_score']:.3f}" + (" (fresh compile)" if r.get("compiled") else ""))
