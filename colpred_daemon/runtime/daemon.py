@@ -319,6 +319,7 @@ class Daemon:
             self._on_pose(s)
 
     def _perceive(self, frame: DepthFrame) -> Latent:
+        self.stats.perception_start_ms.append((self.clock.now() - frame.stamp) * 1e3)
         t0 = time.perf_counter()
         img = self.parts.preprocessor.process(frame)
         t1 = time.perf_counter()
@@ -347,6 +348,7 @@ class Daemon:
             self.stats.fill_ms.append(lat.fill_ms)
             self.stats.encode_ms.append(lat.encode_ms)
             self.latent_slot.put(lat, item.stamp)
+            self.stats.latent_ready_ms.append((self.clock.now() - item.stamp) * 1e3)
             if rec is not None:
                 rec.latent(item.stamp, lat.frame_seq, lat.z, lat.fill_ms, lat.encode_ms)
 

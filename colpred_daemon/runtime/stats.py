@@ -30,6 +30,8 @@ class RunStats:
     late_ms: deque = field(default_factory=_buf)  # wake time - scheduled time
     solve_ms: deque = field(default_factory=_buf)
     frame_latency_ms: deque = field(default_factory=_buf)  # capture -> first setpoint using it
+    perception_start_ms: deque = field(default_factory=_buf)  # capture -> filling starts
+    latent_ready_ms: deque = field(default_factory=_buf)  # capture -> latent in its slot
     fill_ms: deque = field(default_factory=_buf)
     encode_ms: deque = field(default_factory=_buf)
     ticks: int = 0
@@ -74,6 +76,8 @@ class RunStats:
             "late_ms": pct(self.late_ms),
             "solve_ms": pct(self.solve_ms),
             "frame_to_setpoint_ms": pct(self.frame_latency_ms),
+            "perception_start_ms": pct(self.perception_start_ms),
+            "latent_ready_ms": pct(self.latent_ready_ms),
             "fill_ms": pct(self.fill_ms),
             "encode_ms": pct(self.encode_ms),
             "frames": self.frames, "frames_rejected": self.frames_rejected,

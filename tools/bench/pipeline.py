@@ -94,6 +94,8 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
         "overruns": s["overruns"], "jitter_ms": _pct(jit), "late_ms": _pct(late),
         "frame_to_setpoint_ms": _pct(lat), "encode_ms": _pct(list(st.encode_ms)[3:]),
         "fill_in_pipeline_ms": _pct(list(st.fill_ms)[3:]), "solve_ms": _pct(solve),
+        "perception_start_ms": _pct(list(st.perception_start_ms)[3:]),
+        "latent_ready_ms": _pct(list(st.latent_ready_ms)[3:]),
         "frames": s["frames"], "frames_rejected": s["frames_rejected"],
         "motion_setpoints": s["motion_setpoints"], "setpoints": s["setpoints_sent"],
         "zero_setpoint_reasons": s["zero_setpoint_reasons"],
@@ -179,8 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     print(_row("control period jitter", d["jitter_ms"], "p99 <= 1"))
     print(_row("control tick lateness", d["late_ms"]))
     print(_row("depth -> first setpoint", d["frame_to_setpoint_ms"], "p99 <= 20"))
+    print(_row("capture -> filling starts", d["perception_start_ms"]))
     print(_row("fill in pipeline", d["fill_in_pipeline_ms"]))
     print(_row("encoder", d["encode_ms"]))
+    print(_row("capture -> latent ready", d["latent_ready_ms"]))
     print(_row("NMPC step", d["solve_ms"]))
     print(f"overruns {d['overruns']}, frames {d['frames']} (rejected {d['frames_rejected']}), "
           f"motion setpoints {d['motion_setpoints']}/{d['setpoints']}")
