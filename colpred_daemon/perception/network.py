@@ -100,9 +100,13 @@ class Encoder(nn.Module):
         self.bn_out = nn.BatchNorm2d(c)
         self.fc_mu = nn.Linear(c, cfg.n_z)
         self.fc_logvar = nn.Linear(c, cfg.n_z)
-        # Start with a small posterior spread (sigma ~ 0.05): with sigma = 1 at init the sampled z
-        # is mostly noise, the head learns to ignore it and the posterior collapses to the prior.
+        self.reset_logvar()
+
+    def reset_logvar(self) -> None:
+        """Small posterior spread (sigma ~ 0.05): with sigma = 1 at init the sampled z is mostly
+        noise, the head learns to ignore it and the posterior collapses to the prior."""
         with torch.no_grad():
+            nn.init.kaiming_uniform_(self.fc_logvar.weight, a=5**0.5)
             self.fc_logvar.weight.mul_(0.1)
             self.fc_logvar.bias.fill_(-6.0)
 

@@ -31,6 +31,7 @@ def parse(argv: list[str] | None) -> TrainConfig:
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--no-augment", action="store_true")
+    p.add_argument("--reset-logvar", action="store_true", help="with --resume: re-initialize the log sigma^2 layer")
     p.add_argument("--n-z", type=int, default=128)
     p.add_argument("--n-lift", type=int, default=32)
     p.add_argument("--hidden", type=int, nargs="+", default=[64, 64, 64], help="head hidden widths (<= 128)")
@@ -58,6 +59,7 @@ def parse(argv: list[str] | None) -> TrainConfig:
         threads=a.threads,
         device=a.device,
         augment=not a.no_augment,
+        reset_logvar=a.reset_logvar,
         net=NetworkConfig(n_z=a.n_z, n_lift=a.n_lift, hidden=tuple(a.hidden), dropout=a.dropout, input_pool=a.input_pool),
     )
 

@@ -55,6 +55,7 @@ class TrainConfig:
     threads: int = 2
     max_images: int | None = None  # use only the first N finished images (throughput tests)
     augment: bool = True
+    reset_logvar: bool = False  # on --resume: re-initialize the log sigma^2 layer (after a posterior collapse)
     net: NetworkConfig = field(default_factory=NetworkConfig)
 
     def validate(self) -> None:
@@ -225,6 +226,9 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
         history = ck["history"]
         start_epoch, step, train_seconds = int(ck["epoch"]) + 1, int(ck["step"]), float(ck["train_seconds"])
         p0 = float(ck.get("progress", 0.0)) if cfg.time_budget_min else 0.0
+        if cfg.reset_logvar:
+            net.encoder.reset_logvar()
+            log("log sigma^2 layer re-initialized (sigma ~ 0.05)")
         log(f"resumed from {ckpt_path} after epoch {start_epoch} (step {step})")
     history.setdefault("commands", []).append(command or "(api) " + json.dumps(cfg.to_dict()))
     if start_epoch >= cfg.epochs:
