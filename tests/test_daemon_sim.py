@@ -376,3 +376,34 @@ def test_same_inputs_same_setpoints():
         return [(round(t, 6), sp) for t, sp in h.link.log]
 
     assert once() == once()
+
+
+def test_shutdown_during_slow_controller_build_or_connect():
+    import threading
+
+    gate = threading.Event()
+
+    class SlowLink(RecordingLink):
+        async def connect(self, clock):
+            await asyncio.sleep(30)  # an autopilot that never answers
+
+    async def main(h, build_blocks: bool):
+        task = asyncio.create_task(h.daemon.run())
+        await asyncio.sleep(0.2)
+        h.daemon.request_shutdown("SIGTERM")
+        return await asyncio.wait_for(task, 2.0)
+
+    # 1) during connect (real event loop time: the link sleeps on asyncio directly)
+    h = make()
+    h.daemon.link = SlowLink(h.core)
+    h.daemon.parts.link = h.daemon.link
+    assert asyncio.run(main(h, False)) == 0
+    assert h.daemon.state == "stopped" and not h.link.log
+    # 2) during the solver build (runs in a worker thread on a wall clock)
+    from colpred_daemon.runtime.clock import WallClock
+    h2 = make()
+    h2.daemon.clock = h2.daemon.parts.clock = WallClock()
+    h2.daemon.parts.controller_factory = lambda: (gate.wait(5), GoalSeeker())[1]
+    assert asyncio.run(main(h2, True)) == 0
+    assert not h2.daemon.ready
+    gate.set()

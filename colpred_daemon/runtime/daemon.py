@@ -213,17 +213,23 @@ class Daemon:
         except (AttributeError, ValueError):
             pass
         t0 = time.perf_counter()
-        self.controller = await self.clock.run_blocking(self.parts.controller_factory)
-        self.controller.set_avoidance(self.avoidance)
-        self.event("controller_built", f"{time.perf_counter() - t0:.2f} s wall", logging.INFO)
-        self.ready = True
-        if self.parts.notifier is not None:
-            self.parts.notifier.ready("controller built; connecting")
-        pet = asyncio.get_running_loop().create_task(self._pet_watchdog())
-        try:  # connecting may take up to connect_timeout_s: keep the watchdog fed meanwhile
-            await self.link.connect(self.clock)
-        finally:
-            pet.cancel()
+        try:  # a signal during the (possibly minutes long) build or the connect ends the run
+            self.controller = await self._unless_stopped(
+                self.clock.run_blocking(self.parts.controller_factory))
+            self.controller.set_avoidance(self.avoidance)
+            self.event("controller_built", f"{time.perf_counter() - t0:.2f} s wall",
+                       logging.INFO)
+            self.ready = True
+            if self.parts.notifier is not None:
+                self.parts.notifier.ready("controller built; connecting")
+            pet = asyncio.get_running_loop().create_task(self._pet_watchdog())
+            try:  # connecting may take up to connect_timeout_s: keep the watchdog fed meanwhile
+                await self._unless_stopped(self.link.connect(self.clock))
+            finally:
+                pet.cancel()
+        except _StopRequested:
+            await self._shutdown()
+            return 0
         self.event("link_connected", "sends_to_vehicle=%s" % self.link.sends_to_vehicle,
                    logging.INFO)
         failure: BaseException | None = None
@@ -250,6 +256,19 @@ class Daemon:
         if failure is not None:
             raise failure
         return 0
+
+    async def _unless_stopped(self, aw: Any) -> Any:
+        """Await ``aw`` unless a shutdown is requested first (then cancel it, _StopRequested)."""
+        task = asyncio.ensure_future(aw)
+        stop = asyncio.ensure_future(self._stop.wait())
+        try:
+            await asyncio.wait({task, stop}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            stop.cancel()
+        if task.done():
+            return task.result()
+        task.cancel()
+        raise _StopRequested()
 
     async def _pet_watchdog(self) -> None:
         while self.parts.notifier is not None:
