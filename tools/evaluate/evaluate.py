@@ -142,6 +142,16 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _training_volume(camera) -> tuple[float, float]:
+    """Azimuth half-range and radius of the training (P1) point volume, from the sampler defaults."""
+    import inspect
+
+    from tools.dataset import labels as L
+
+    prm = inspect.signature(L.sample_training_points).parameters
+    return camera.alpha_h + float(prm["margin_h"].default), float(prm["radius_factor"].default) * camera.d_max
+
+
 def slice_plots(net, data: str, indices: np.ndarray, camera, safe_r: float, out: Path, n: int = 220) -> list[Path]:
     """Predicted vs. true collision over the horizontal slice y_C = 0 of the frustum, per image."""
     import matplotlib
@@ -184,11 +194,17 @@ def slice_plots(net, data: str, indices: np.ndarray, camera, safe_r: float, out:
         err[~pred & (true > 0.5)] = (1.0, 0.0, 0.0)  # false negative (unsafe): red
         err[~pred & (true < 0.5)] = (1.0, 1.0, 1.0)
         axes[3].imshow(err, origin="lower", extent=ext, aspect="auto")
-        axes[3].set_title("grey TP, white TN, orange FP, red FN")
+        axes[3].set_title("TP grey, TN white, FP orange, FN red")
+        fig.text(0.5, 0.01, "cyan dashed: FOV; green dotted: P1 (training) point volume", ha="center", fontsize=8)
+        az_max, r_max = _training_volume(camera)
         for axx in axes[1:]:
             zz = np.array([0, camera.d_max])
             for sgn in (-1, 1):
-                axx.plot(sgn * zz * np.tan(camera.alpha_h), zz, "c--", lw=0.8)
+                axx.plot(sgn * zz * np.tan(camera.alpha_h), zz, "c--", lw=0.8)  # FOV
+            th = np.linspace(-az_max, az_max, 60)  # P1 sampling volume (slice y = 0)
+            axx.plot(np.r_[0, r_max * np.sin(th), 0], np.r_[0, r_max * np.cos(th), 0], "g:", lw=0.8)
+            axx.set_xlim(ext[0], ext[1])
+            axx.set_ylim(ext[2], ext[3])
             axx.set_xlabel("x_C (m)")
             axx.set_ylabel("z_C (m)")
         fig.tight_layout()
