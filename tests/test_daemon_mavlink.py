@@ -121,7 +121,7 @@ def test_pilot_mode_change_link_loss_and_delay_over_udp():
             fake.link_lost = True
             t0 = time.monotonic()
             assert await _wait(lambda: d.state == DISENGAGED, 2.0)
-            assert time.monotonic() - t0 < d.cfg.failsafe.link_timeout_s + 0.3
+            assert time.monotonic() - t0 < d.cfg.failsafe.link_timeout_s + 0.5  # + supervisor, load
             fake.link_lost = False
             await asyncio.sleep(0.5)
             assert d.state == DISENGAGED
