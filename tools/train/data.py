@@ -94,7 +94,7 @@ def split_indices(done: np.ndarray, n_total: int, val_fraction: float, max_val: 
     done = np.asarray(done, dtype=np.int64)
     if val_fraction <= 0:
         return done, done[:0]
-    stride = max(2, int(round(1.0 / val_fraction)))
+    stride = min(max(2, int(round(1.0 / val_fraction))), max(2, int(n_total)))  # >= 1 val image in small files
     cand = np.arange(stride - 1, n_total, stride)[: max(0, int(max_val))]
     is_val = np.isin(done, cand)
     train, val = done[~is_val], done[is_val]
