@@ -11,6 +11,9 @@ nmpc:
   casadi_hessian: exact        # exact | limited-memory (ipopt)
   rti_iterations: 1
   qp_max_iter: 50
+  qp_solver: PARTIAL_CONDENSING_HPIPM   # or FULL_CONDENSING_HPIPM
+  qp_cond_nodes: 2             # partial-condensing horizon (blocks of the 10 intervals)
+  symbolics: SX                # SX: fastest code, minutes to compile a network; MX: seconds, ~1.5x slower
   # Bounds: 0 <= v_x <= v_max (m/s); a_x (m/s^2); body pitch / yaw rates (rad/s)
   v_max: 2.0
   accel_min: -2.0

@@ -158,7 +158,7 @@ def _make_acados_ocp(ocp: OcpDescription, name: str, export_dir: Path):
 
     o = aocp.solver_options
     o.tf = cfg.horizon_s
-    o.qp_solver = "PARTIAL_CONDENSING_HPIPM"
+    o.qp_solver = cfg.qp_solver
     o.hessian_approx = "GAUSS_NEWTON"
     o.integrator_type = "ERK"
     o.sim_method_num_stages = 4  # classic RK4, identical to dynamics.ca_rk4
@@ -166,7 +166,7 @@ def _make_acados_ocp(ocp: OcpDescription, name: str, export_dir: Path):
     o.nlp_solver_type = "SQP_RTI"
     o.qp_solver_iter_max = cfg.qp_max_iter
     o.qp_solver_warm_start = 0  # cold IPM start: robust when the active set jumps (new image)
-    o.qp_solver_cond_N = cfg.nodes
+    o.qp_solver_cond_N = cfg.qp_cond_nodes
     o.hpipm_mode = "SPEED"
     o.print_level = 0
     # -march=native: FMA/AVX on the straight-line network code (~12% faster than plain -O2;

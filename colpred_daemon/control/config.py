@@ -36,6 +36,10 @@ class NMPCConfig:
     # SQP iterations per control step for acados (1 = real-time iteration).
     rti_iterations: int = 1
     qp_max_iter: int = 50
+    # HPIPM on the partially condensed QP: the 10 intervals condensed into `qp_cond_nodes` blocks
+    # (2 measured ~1.8x faster per QP than no condensing; FULL_CONDENSING_HPIPM is similar).
+    qp_solver: str = "PARTIAL_CONDENSING_HPIPM"
+    qp_cond_nodes: int = 2
     # Bounds: 0 <= v_x <= v_max; a_x in [accel_min, accel_max]; |omega_y|, |omega_z| bounded.
     v_max: float = 2.0
     accel_min: float = -2.0
@@ -80,6 +84,11 @@ class NMPCConfig:
         if self.casadi_solver not in CASADI_SOLVERS:
             raise ValueError(
                 f"casadi_solver must be one of {', '.join(CASADI_SOLVERS)}, got {self.casadi_solver!r}")
+        if self.qp_solver not in ("PARTIAL_CONDENSING_HPIPM", "FULL_CONDENSING_HPIPM"):
+            raise ValueError(f"qp_solver must be PARTIAL_CONDENSING_HPIPM or FULL_CONDENSING_HPIPM, "
+                             f"got {self.qp_solver!r}")
+        if not 1 <= self.qp_cond_nodes <= self.nodes:
+            raise ValueError(f"qp_cond_nodes must be in [1, nodes = {self.nodes}], got {self.qp_cond_nodes}")
         if self.symbolics not in ("SX", "MX"):
             raise ValueError(f"symbolics must be SX or MX, got {self.symbolics!r}")
         if self.casadi_hessian not in ("exact", "limited-memory"):
