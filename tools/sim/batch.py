@@ -178,3 +178,33 @@ def write_csv(rows: list[dict[str, Any]], path: str | Path) -> None:
         w.writeheader()
         for r in rows:
             w.writerow(r)
+
+
+def markdown_table(groups: list[dict[str, Any]]) -> str:
+    """The aggregates as a Markdown table (docs/benchmarks.md)."""
+    lines = ["| scenario | controller | speed m/s | episodes | success [95 % CI] | collision | timeout | "
+             "other | time to goal s | path m | min gap m (min / mean) | mean speed m/s | "
+             "NMPC step p50 / p99 ms | horizon above bound |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for g in groups:
+        s, st = g[SUCCESS], g["nmpc_step_ms"]
+        other = g[SOLVER_FAILURE]["count"] + g[FAILSAFE_STOP]["count"] + g["error"]["count"]
+        gap = g["min_clearance_m"]
+        lines.append(
+            f"| {g['scenario']} | {g['controller']} | {g['speed']:.1f} | {g['episodes']} | "
+            f"{100 * s['rate']:.0f} % [{100 * s['ci95'][0]:.0f}, {100 * s['ci95'][1]:.0f}] | "
+            f"{100 * g[COLLISION]['rate']:.0f} % | {100 * g[TIMEOUT]['rate']:.0f} % | {other} | "
+            f"{_fmt(g['time_to_goal_s']['mean'], '.1f')} | {_fmt(g['path_length_m'], '.1f')} | "
+            f"{_fmt(gap['min'], '.3f')} / {_fmt(gap['mean'], '.3f')} | {_fmt(g['mean_speed_mps'], '.2f')} | "
+            f"{_fmt(st['p50'], '.2f')} / {_fmt(st['p99'], '.2f')} | "
+            f"{_fmt(100 * g['horizon_violations']['fraction'], '.1f')} % of steps |")
+    return "\n".join(lines)
+
+
+def load_groups(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
+    import json
+
+    out: list[dict[str, Any]] = []
+    for p in paths:
+        out.extend(json.loads(Path(p).read_text())["aggregates"])
+    return out

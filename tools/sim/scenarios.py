@@ -51,7 +51,9 @@ class CorridorParams:
     height: float = 3.0
     n_pillars: int = 7
     pillar_radius: tuple[float, float] = (0.15, 0.3)
-    min_gap: float = 0.9  # minimum free distance between pillar surfaces / pillar and wall (m)
+    # Minimum free distance between pillar surfaces, and between a pillar and a wall (m): every
+    # gap is either wide enough to pass with margin or absent; no slit narrower than that.
+    min_gap: float = 0.9
     start_x: float = -2.0
     goal_behind: float = 3.0  # goal at x = length + goal_behind
 
@@ -72,7 +74,7 @@ def corridor(rng: np.random.Generator, prm: CorridorParams = CorridorParams()) -
         tries += 1
         r = float(rng.uniform(*prm.pillar_radius))
         x = float(rng.uniform(1.0, prm.length - 0.5))
-        y = float(rng.uniform(-hw + r + 0.3, hw - r - 0.3))
+        y = float(rng.uniform(-hw + r + prm.min_gap, hw - r - prm.min_gap))
         if all(math.hypot(x - px, y - py) - r - pr >= prm.min_gap for px, py, pr in pillars):
             pillars.append((x, y, r))
     for x, y, r in pillars:
@@ -115,7 +117,7 @@ class ForestParams:
     density: float = 0.12  # trees per m^2 in x in [2, length - 2], |y| <= half_width
     trunk_radius: tuple[float, float] = (0.1, 0.25)
     tree_height: float = 6.0
-    min_gap: float = 0.7
+    min_gap: float = 0.9  # free distance between trunks (m), as the corridor's
 
 
 def forest(rng: np.random.Generator, prm: ForestParams = ForestParams()) -> Scene:
@@ -212,7 +214,9 @@ def build_scene(name: str, seed: int, scene_file: str | Path | None = None) -> S
         return Scene.load(scene_file)  # ValueError "FILE: problem" on a bad file
     if name not in GENERATORS:
         raise ValueError(f"unknown scenario {name!r} (choose {', '.join(SCENARIOS)}, or --scene FILE)")
-    rng = np.random.default_rng([int(seed), 0x5C3])  # seed -> stream, independent of other uses
+    # seed -> its own stream (a spawn key keeps it independent of other uses of the same seed;
+    # entropy [seed, const] gave visibly correlated first draws for even seeds)
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(0x5C3,)))
     for _ in range(MAX_DRAWS):
         scene = GENERATORS[name](rng)
         try:
