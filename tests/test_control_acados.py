@@ -115,3 +115,30 @@ def test_acados_closed_loop_avoids_and_off_goes_straight(acados_ctrl):
     assert np.abs(paths[False][:, 1]).max() < 1e-6
     assert np.abs(paths[True][:, 1]).max() > 0.5
     assert paths[True][-1, 0] > 5.5
+
+
+def test_split_rti_matches_full_rti(acados_ctrl):
+    """prepare() after each command + feedback-only step() == one full RTI per step."""
+    ctrl = acados_ctrl
+    paths = []
+    for split in (False, True):
+        ctrl.reset()
+        x = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.5])
+        ctrl.set_state(x)
+        ctrl.set_goal(GOAL)
+        ctrl.set_avoidance(True)
+        ctrl.set_image(SPHERE, Pose.identity())
+        path = []
+        for _ in range(300):
+            ctrl.set_state(x)
+            cmd = ctrl.step()
+            assert cmd.ok, cmd.message
+            if split:
+                assert ctrl.prepare()
+            x = rk4(x, cmd.u_horizon[0], 0.01)
+            x[3:7] /= np.linalg.norm(x[3:7])
+            path.append(x)
+        paths.append(np.array(path))
+    # the preparation uses the parameters of the previous step (position 1.5 cm older): tiny drift
+    assert np.abs(paths[0][:, :3] - paths[1][:, :3]).max() < 0.05
+    assert not ctrl.prepare() or ctrl.step().ok  # prepare/step pairing stays consistent

@@ -301,6 +301,11 @@ class AcadosBackend:
         self._out_get.argtypes = [_c_void_p] * 3 + [_c_int, _c_char_p, _c_void_p]
         self._nlp_get = lib.ocp_nlp_get
         self._nlp_get.argtypes = [_c_void_p, _c_void_p, _c_char_p, _c_void_p]
+        self._opts_set = lib.ocp_nlp_solver_opts_set
+        self._opts_set.argtypes = [_c_void_p, _c_void_p, _c_char_p, _c_void_p]
+        self._opts_p = s.nlp_opts
+        self._phase = ctypes.c_int(0)
+        self._prepared = False
         # Preallocated buffers; their pointers are taken once.
         n = self.n_nodes
         self._x0 = np.zeros(NX)
@@ -325,26 +330,54 @@ class AcadosBackend:
     def set_guess(self, xs: np.ndarray, us: np.ndarray) -> None:
         self._set_traj(xs, us)
         self._has_guess = True
+        self._prepared = False
 
     def reset(self) -> None:
         self._reset(self._capsule, 1)
         self._has_guess = False
+        self._prepared = False
+
+    def _set_phase(self, phase: int) -> None:
+        if self._phase.value != phase:
+            self._phase.value = phase
+            self._opts_set(self._cfg_p, self._opts_p, b"rti_phase", ctypes.byref(self._phase))
+
+    def _set_params(self, params: np.ndarray) -> None:
+        np.copyto(self._pbuf, params)
+        for k in range(self.n_nodes + 1):
+            self._update_params(self._capsule, k, self._p_ptrs[k], self.n_p)
+
+    def prepare(self, x_guess0: np.ndarray, params: np.ndarray) -> int:
+        """RTI preparation phase (linearise at the current iterate with ``params``) ahead of the
+        next :meth:`solve`, which then only runs the feedback phase (QP with the new x0)."""
+        if not self._has_guess:
+            self.set_guess(*initial_guess(x_guess0, self.n_nodes))
+        self._set_params(params)
+        self._set_phase(1)
+        status = self._solve(self._capsule)
+        self._prepared = status in (0, 2)
+        return int(status)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, iterations: int = 1) -> SolveResult:
         t0 = time.perf_counter()
         if not self._has_guess:
             self.set_guess(*initial_guess(x0, self.n_nodes))
-        np.copyto(self._pbuf, params)
-        for k in range(self.n_nodes + 1):
-            self._update_params(self._capsule, k, self._p_ptrs[k], self.n_p)
         self._x0[:] = x0
         self._cons_set(self._cfg_p, self._dims_p, self._in_p, 0, b"lbx", self._x0_p)
         self._cons_set(self._cfg_p, self._dims_p, self._in_p, 0, b"ubx", self._x0_p)
         status = 0
-        for _ in range(iterations):
+        if self._prepared and iterations == 1:
+            # Split RTI: the QP was built by prepare(); only the feedback phase is left.
+            self._set_phase(2)
             status = self._solve(self._capsule)
-            if status not in (0, 2):
-                break
+        else:
+            self._set_params(params)
+            self._set_phase(0)
+            for _ in range(iterations):
+                status = self._solve(self._capsule)
+                if status not in (0, 2):
+                    break
+        self._prepared = False
         for k in range(self.n_nodes + 1):
             self._out_get(self._cfg_p, self._dims_p, self._out_p, k, b"x", self._x_ptrs[k])
         for k in range(self.n_nodes):

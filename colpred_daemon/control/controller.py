@@ -200,6 +200,23 @@ class NeuralNMPC:
         """Forget the warm start."""
         self.backend.reset()
 
+    def prepare(self) -> bool:
+        """Optional split real-time iteration (acados only): call right after sending a command.
+
+        Runs the RTI *preparation* phase (all linearisations, i.e. the network evaluations) with
+        the current image, goal and state, so that the next ``step()`` only runs the *feedback*
+        phase (one QP with the new x0) and answers with a fraction of the latency. Parameters
+        given between ``prepare()`` and ``step()`` (a new image) are used from the next
+        preparation on. Never raises; False when not applicable (no image/state/goal, casadi).
+        """
+        try:
+            if (self.backend.name != "acados" or self._errors or self._x is None
+                    or self._goal is None or self._theta is None or self.cfg.rti_iterations != 1):
+                return False
+            return self.backend.prepare(self._x, self._fill_params(self._x)) in (0, 2)
+        except Exception:
+            return False
+
     # -- the control step ----------------------------------------------------------------------
     def step(self) -> ControlCommand:
         t0 = time.perf_counter()
