@@ -78,7 +78,8 @@ def _build(cfg, head_or_model, mount, cache: str):
     return ctrl, time.perf_counter() - t0
 
 
-def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> dict[str, Any]:
+def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool,
+                split: bool = False) -> dict[str, Any]:
     from colpred_daemon.control.dynamics import rk4
     from colpred_daemon.geometry import Pose
 
@@ -89,6 +90,7 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> d
     statuses: dict[str, int] = {}
     times = np.empty(steps + warmup)
     cpu = np.empty(steps + warmup)  # process CPU time: what a free core does (no preemption)
+    prep = np.zeros(steps + warmup)
     worst_score = 0.0
     for k in range(steps + warmup):
         if k % 3 == 0:
@@ -102,6 +104,10 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> d
         times[k] = time.perf_counter() - t0
         cpu[k] = time.process_time() - c0
         statuses[cmd.status] = statuses.get(cmd.status, 0) + 1
+        if split:  # split RTI: preparation after the command is out (not on the latency path)
+            t1 = time.perf_counter()
+            ctrl.prepare()
+            prep[k] = time.perf_counter() - t1
         if cmd.ok:
             if k >= warmup:
                 worst_score = max(worst_score, float(cmd.scores[1:].max()))
@@ -112,7 +118,8 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool) -> d
             ctrl.reset()
     ms = times[warmup:] * 1e3
     cms = cpu[warmup:] * 1e3
-    return {"steps": steps, "warmup": warmup, "cpu_p50_ms": float(np.percentile(cms, 50)),
+    extra = {"prepare_p50_ms": float(np.percentile(prep[warmup:] * 1e3, 50))} if split else {}
+    return {**extra, "steps": steps, "warmup": warmup, "cpu_p50_ms": float(np.percentile(cms, 50)),
             "cpu_p99_ms": float(np.percentile(cms, 99)), "p50_ms": float(np.percentile(ms, 50)),
             "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
             "mean_ms": float(ms.mean()), "statuses": statuses, "max_planned_score": worst_score}
@@ -130,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--head", choices=["network", "sphere"], default="network")
     p.add_argument("--symbolics", nargs="+", default=["SX"], choices=["SX", "MX"],
                    help="acados code flavour(s) to compare (casadi always runs once, SX)")
+    p.add_argument("--no-split", action="store_true",
+                   help="skip the split-RTI row (step = feedback phase, prepare() after it)")
     p.add_argument("--cache-dir", default=None, help="acados code cache (default: a fresh temp dir)")
     p.add_argument("--json", dest="json_path", default=None)
     args = p.parse_args(argv)
@@ -153,9 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         cache = args.cache_dir or tmp
-        variants = [(b, sy) for b in args.backends
+        variants = [(b, sy, False) for b in args.backends
                     for sy in (args.symbolics if b == "acados" else ["SX"])]
-        for backend, symbolics in variants:
+        if "acados" in args.backends and not args.no_split:
+            variants.insert(1, ("acados", args.symbolics[0], True))
+        for backend, symbolics, split in variants:
             cfg = NMPCConfig(backend=backend, symbolics=symbolics)
             try:
                 ctrl, first_s = _build(cfg, head, mount, cache)
@@ -168,9 +179,10 @@ def main(argv: list[str] | None = None) -> int:
             warmup = args.warmup if backend == "acados" else min(args.warmup, 10)
             print(f"{backend} ({symbolics}): built in {first_s:.1f} s, running {steps} steps ...",
                   file=sys.stderr)
-            r = closed_loop(ctrl, z, steps, warmup, args.head == "sphere")
-            row = {"backend": backend, "symbolics": symbolics,
-                   "solver": f"SQP-RTI+HPIPM GN, {symbolics}" if backend == "acados"
+            r = closed_loop(ctrl, z, steps, warmup, args.head == "sphere", split)
+            row = {"backend": backend, "symbolics": symbolics, "split": split,
+                   "solver": (f"split RTI feedback, {symbolics}" if split else
+                              f"SQP-RTI+HPIPM GN, {symbolics}") if backend == "acados"
                    else f"{cfg.casadi_solver} to convergence",
                    "first_start_s": first_s, "cached_start_s": second_s,
                    "compiled": bool(backend == "acados" and not be.cached), **r}
@@ -187,8 +199,10 @@ def main(argv: list[str] | None = None) -> int:
               f" {r['max_ms']:8.2f} {r['cpu_p50_ms']:8.3f} {r['cpu_p99_ms']:8.3f}"
               f" {r['first_start_s']:11.2f} {r['cached_start_s']:9.3f}")
     for r in rows:
-        print(f"  {r['backend']}: statuses {r['statuses']}, max planned score (nodes 1..N) "
-              f"{r['max_planned_score']:.3f}" + (" (fresh compile)" if r.get("compiled") else ""))
+        print(f"  {r['solver']}: statuses {r['statuses']}, max planned score (nodes 1..N) "
+              f"{r['max_planned_score']:.3f}" + (" (fresh compile)" if r.get("compiled") else "")
+              + (f", prepare() p50 {r['prepare_p50_ms']:.3f} ms off the latency path"
+                 if r.get("split") else ""))
     print(f"targets (acados): p50 <= 1 ms (aim 0.5), p99 <= 2 ms; load average {load_before:.2f} "
           f"before, {load_after:.2f} after")
     out = {"benchmark": "nmpc", "head": source, "machine": f"{platform.machine()}, "
