@@ -12,7 +12,7 @@ nmpc:
   rti_iterations: 1
   qp_max_iter: 50
   qp_solver: PARTIAL_CONDENSING_HPIPM   # or FULL_CONDENSING_HPIPM
-  qp_cond_nodes: 2             # partial-condensing horizon (blocks of the 10 intervals)
+  qp_cond_nodes: 10            # partial-condensing horizon (10 = none; 2 is faster but hit QP NaNs)
   symbolics: SX                # SX: fastest code, minutes to compile a network; MX: seconds, ~1.5x slower
   # Bounds: 0 <= v_x <= v_max (m/s); a_x (m/s^2); body pitch / yaw rates (rad/s)
   v_max: 2.0

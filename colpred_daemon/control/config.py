@@ -36,10 +36,11 @@ class NMPCConfig:
     # SQP iterations per control step for acados (1 = real-time iteration).
     rti_iterations: int = 1
     qp_max_iter: int = 50
-    # HPIPM on the partially condensed QP: the 10 intervals condensed into `qp_cond_nodes` blocks
-    # (2 measured ~1.8x faster per QP than no condensing; FULL_CONDENSING_HPIPM is similar).
+    # HPIPM on the partially condensed QP: the intervals condensed into `qp_cond_nodes` blocks.
+    # 2 blocks made each QP ~1.8x faster but HPIPM hit NaN (status 3) on ~1% of the steps with
+    # the constraint active at every node; no condensing (= nodes) never failed in the same loop.
     qp_solver: str = "PARTIAL_CONDENSING_HPIPM"
-    qp_cond_nodes: int = 2
+    qp_cond_nodes: int = 10
     # Bounds: 0 <= v_x <= v_max; a_x in [accel_min, accel_max]; |omega_y|, |omega_z| bounded.
     v_max: float = 2.0
     accel_min: float = -2.0
