@@ -65,7 +65,7 @@ async def _fly(daemon: Daemon, clock: SimClock, duration: float) -> int:
 
 
 def make_sample(model: str, out: Path, duration: float, seed: int, config: Path,
-                vehicle: str = "quadrotor") -> dict[str, Any]:
+                vehicle: str = "quadrotor", ground_z: float | None = None) -> dict[str, Any]:
     cfg = load_mission(config, overrides={
         "model": {"path": model, "device": "cpu"},
         "vehicle": {"auto_start": True, "allow_arm": False},
@@ -82,7 +82,7 @@ def make_sample(model: str, out: Path, duration: float, seed: int, config: Path,
         return Pose(np.array(st.p, float), np.array(st.q, float))
 
     src = MockDepthSource(camera=core_parts.model.camera, mount=cfg.camera.mount(), rate_hz=30.0,
-                          cylinders=pillars(seed), ground_z=0.0, hole_fraction=0.02, seed=seed,
+                          cylinders=pillars(seed), ground_z=ground_z, hole_fraction=0.02, seed=seed,
                           body_pose_fn=true_pose)
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = Recorder(out, metadata={
@@ -91,7 +91,7 @@ def make_sample(model: str, out: Path, duration: float, seed: int, config: Path,
         "mission": {"yaml": json.dumps(to_plain(cfg), default=str)},
         "model": {"path": model, "encoder": core_parts.encoder.backend},
         "world": {"pillars": json.dumps([dataclasses.asdict(c) for c in src.cylinders]),
-                  "ground_z": "0.0"}})
+                  "ground_z": str(ground_z)}})
     daemon = Daemon(cfg, DaemonParts(clock, src, link, core_parts.encoder,
                                      core_parts.controller_factory, core_parts.preprocessor,
                                      recorder=rec))
@@ -112,9 +112,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "mission_dryrun.yaml")
     ap.add_argument("--vehicle", choices=("quadrotor", "kinematic"), default="quadrotor")
+    ap.add_argument("--ground", type=float, default=None, help="ground plane height (m); "
+                    "default none (the training worlds have no floor in view)")
     a = ap.parse_args(argv)
     try:
-        info = make_sample(a.model, a.out, a.duration, a.seed, a.config, a.vehicle)
+        info = make_sample(a.model, a.out, a.duration, a.seed, a.config, a.vehicle, a.ground)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
