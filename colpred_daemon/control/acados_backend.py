@@ -75,16 +75,6 @@ def _source_digest() -> str:
     return h.hexdigest()
 
 
-def _cpu_id() -> str:
-    """CPU model + instruction-set flags: the library is built with -march=native."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor() or platform.machine()
-    keep = [ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))][:2]
-    return hashlib.sha256("\n".join([platform.machine(), *keep]).encode()).hexdigest()[:16]
-
-
 def solver_hash(ocp: OcpDescription) -> str:
     cfg_code = {k: v for k, v in dataclasses.asdict(ocp.cfg).items() if k not in _RUNTIME_FIELDS}
     key = {
@@ -95,7 +85,7 @@ def solver_hash(ocp: OcpDescription) -> str:
         "cfg": cfg_code,
         "acados": _version("comma-deps-acados"),
         "casadi": _version("casadi"),
-        "cpu": _cpu_id(),
+        "machine": platform.machine(),
     }
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
@@ -169,9 +159,9 @@ def _make_acados_ocp(ocp: OcpDescription, name: str, export_dir: Path):
     o.qp_solver_cond_N = cfg.qp_cond_nodes
     o.hpipm_mode = "SPEED"
     o.print_level = 0
-    # -march=native: FMA/AVX on the straight-line network code (~12% faster than plain -O2;
-    # -O1 is slower, -O3 no better). The CPU is part of the cache key.
-    o.ext_fun_compile_flags = "-O2 -march=native"
+    # Plain -O2: in an interleaved A/B of the whole RTI step, -march=native was 15% slower
+    # (time_lin 0.81 vs 0.69 ms); -O1 was slower in a per-function test, -O3 no better.
+    o.ext_fun_compile_flags = "-O2"
     aocp.code_export_directory = str(export_dir)
     return aocp
 
