@@ -48,9 +48,10 @@ def _run_one(args: tuple[EpisodeSpec, str | None]) -> dict[str, Any]:
 
     try:
         res = simulate(spec)
-    except (ValueError, OSError) as e:  # a bad world/model: reported per episode, batch goes on
+    except Exception as e:  # reported per episode (outcome "error"); the batch goes on
+        msg = str(e).splitlines()[0] if str(e) else ""
         return {"scenario": spec.scenario, "seed": spec.seed, "controller": spec.controller,
-                "speed": spec.speed, "outcome": "error", "detail": str(e).splitlines()[0]}
+                "speed": spec.speed, "outcome": "error", "detail": f"{type(e).__name__}: {msg}"}
     row = res.summary()
     row["solve_times_ms"] = [round(t * 1e3, 4) for t in res.solve_times_s]
     if plots_dir:
