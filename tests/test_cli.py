@@ -160,6 +160,7 @@ def test_ctl_commands_against_running_daemon(tmp_path):
         assert stat.S_IMODE(os.stat(sock).st_mode) == 0o600
         st = await ctl("status")
         assert st["ok"] and st["state"] == "idle"  # auto_start is off: waits for a command
+        assert "p99" in st["recent"]["jitter_ms"] and st["vehicle"]["mode"] == "POSCTL"
         assert (await ctl("start"))["result"] == "engaging"
         for _ in range(150):
             if d.state == ENGAGED:

@@ -202,7 +202,22 @@ class Daemon:
             "avoidance": self.avoidance, "ticks": s.ticks, "frames": s.frames,
             "frames_rejected": s.frames_rejected, "solver_failures": self.gate.total_failures,
             "events": s.events[-5:],
+            "recent": self._recent_stats(),
         }
+
+    def _recent_stats(self, n: int = 1000) -> dict[str, Any]:
+        """p50/p99 over the last ``n`` samples (about 10 s of ticks) for `ctl status`."""
+        from .stats import pct
+
+        s = self.stats
+        out = {}
+        for name, buf in (("jitter_ms", s.jitter_ms), ("late_ms", s.late_ms),
+                          ("solve_ms", s.solve_ms), ("frame_to_setpoint_ms", s.frame_latency_ms)):
+            tail = list(buf)[-n:]
+            d = pct(tail)
+            out[name] = {k: (round(v, 3) if isinstance(v, float) else v)
+                         for k, v in d.items() if k in ("n", "p50", "p99")}
+        return out
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def run(self) -> int:
