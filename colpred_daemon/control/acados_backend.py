@@ -308,14 +308,23 @@ class AcadosBackend:
         self._u_ptrs = [self._us[k].ctypes.data_as(_c_void_p) for k in range(n)]
         self._p_ptrs = [self._pbuf[k].ctypes.data_as(_dbl_p) for k in range(n + 1)]
         self._iter_p = self._iter.ctypes.data_as(_c_void_p)
+        # ctypes argument objects built once (converting ints/bytes on every call adds up)
+        self._capsule = _c_void_p(self._capsule)
+        self._cfg_p, self._dims_p = _c_void_p(self._cfg_p), _c_void_p(self._dims_p)
+        self._in_p, self._out_p = _c_void_p(self._in_p), _c_void_p(self._out_p)
+        self._opts_p = _c_void_p(self._opts_p)
+        self._stage = [_c_int(k) for k in range(n + 1)]
+        self._n_p_c = _c_int(self.n_p)
+        self._f_x, self._f_u = _c_char_p(b"x"), _c_char_p(b"u")
+        self._f_lbx, self._f_ubx = _c_char_p(b"lbx"), _c_char_p(b"ubx")
 
     def _set_traj(self, xs: np.ndarray, us: np.ndarray) -> None:
         self._xs[:] = xs
         self._us[:] = us
         for k in range(self.n_nodes + 1):
-            self._out_set(self._cfg_p, self._dims_p, self._out_p, k, b"x", self._x_ptrs[k])
+            self._out_set(self._cfg_p, self._dims_p, self._out_p, self._stage[k], self._f_x, self._x_ptrs[k])
         for k in range(self.n_nodes):
-            self._out_set(self._cfg_p, self._dims_p, self._out_p, k, b"u", self._u_ptrs[k])
+            self._out_set(self._cfg_p, self._dims_p, self._out_p, self._stage[k], self._f_u, self._u_ptrs[k])
 
     def set_guess(self, xs: np.ndarray, us: np.ndarray) -> None:
         self._set_traj(xs, us)
@@ -335,7 +344,7 @@ class AcadosBackend:
     def _set_params(self, params: np.ndarray) -> None:
         np.copyto(self._pbuf, params)
         for k in range(self.n_nodes + 1):
-            self._update_params(self._capsule, k, self._p_ptrs[k], self.n_p)
+            self._update_params(self._capsule, self._stage[k], self._p_ptrs[k], self._n_p_c)
 
     def prepare(self, x_guess0: np.ndarray, params: np.ndarray) -> int:
         """RTI preparation phase (linearise at the current iterate with ``params``) ahead of the
@@ -353,8 +362,8 @@ class AcadosBackend:
         if not self._has_guess:
             self.set_guess(*initial_guess(x0, self.n_nodes))
         self._x0[:] = x0
-        self._cons_set(self._cfg_p, self._dims_p, self._in_p, 0, b"lbx", self._x0_p)
-        self._cons_set(self._cfg_p, self._dims_p, self._in_p, 0, b"ubx", self._x0_p)
+        self._cons_set(self._cfg_p, self._dims_p, self._in_p, self._stage[0], self._f_lbx, self._x0_p)
+        self._cons_set(self._cfg_p, self._dims_p, self._in_p, self._stage[0], self._f_ubx, self._x0_p)
         status = 0
         if self._prepared and iterations == 1:
             # Split RTI: the QP was built by prepare(); only the feedback phase is left.
@@ -369,9 +378,9 @@ class AcadosBackend:
                     break
         self._prepared = False
         for k in range(self.n_nodes + 1):
-            self._out_get(self._cfg_p, self._dims_p, self._out_p, k, b"x", self._x_ptrs[k])
+            self._out_get(self._cfg_p, self._dims_p, self._out_p, self._stage[k], self._f_x, self._x_ptrs[k])
         for k in range(self.n_nodes):
-            self._out_get(self._cfg_p, self._dims_p, self._out_p, k, b"u", self._u_ptrs[k])
+            self._out_get(self._cfg_p, self._dims_p, self._out_p, self._stage[k], self._f_u, self._u_ptrs[k])
         # sum() is finite iff every entry is: one reduction instead of two isfinite passes
         ok = status in (0, 2) and math.isfinite(float(self._xs.sum()) + float(self._us.sum()))
         return SolveResult(ok=ok, status=int(status), message=_STATUS.get(int(status), "unknown"),
