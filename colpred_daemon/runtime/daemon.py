@@ -302,9 +302,11 @@ class Daemon:
         self.state = STOPPED
         if self._engage_task is not None and not self._engage_task.done():
             self._engage_task.cancel()
-        budget = self.cfg.failsafe.shutdown_timeout_s
+        # One budget for everything (SIGTERM -> exit within 2 s): zero + leave offboard first,
+        # then closing the link gets what is left (at least 0.1 s).
+        t_end = time.monotonic() + self.cfg.failsafe.shutdown_timeout_s
         try:
-            async with asyncio.timeout(budget):
+            async with asyncio.timeout(max(0.1, t_end - time.monotonic() - 0.25)):
                 if was in (ENGAGED, ENGAGING):
                     for _ in range(3):
                         await self.link.send_velocity(ZERO)
@@ -313,7 +315,7 @@ class Daemon:
             log.warning("event=shutdown_incomplete detail=%r", e)
         self.event("shutdown", f"from {was} ({self._exit_reason or 'end'})", logging.INFO)
         try:
-            async with asyncio.timeout(0.5):
+            async with asyncio.timeout(max(0.1, t_end - time.monotonic())):
                 await self.link.close()
         except Exception as e:
             log.warning("event=link_close_failed detail=%r", e)

@@ -188,5 +188,6 @@ class MavsdkLink:
 
     async def close(self) -> None:
         if self._mavsdk is not None:
-            self._mavsdk.destroy()
-            self._mavsdk = None
+            m, self._mavsdk = self._mavsdk, None
+            # destroy() joins MAVSDK's threads: off the loop, so a shutdown budget can cut it
+            await asyncio.get_running_loop().run_in_executor(None, m.destroy)
