@@ -15,6 +15,8 @@ Imperfections, all optional and seeded (same seed, same frames):
 * ``latency_s``: delivery delay after capture (the frame keeps its capture stamp).
 
 Images use the project's convention: float32 (H, W), depth along z_C / d_max, 1 = no return.
+:class:`SimDepthSource` is the daemon's ``DepthSource`` (frames in metres, 0 = no data, like a
+RealSense) on the daemon's clock, rendered at each capture instant from the true vehicle state.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from colpred_daemon.geometry import CameraModel, CameraMount, Pose
+from colpred_daemon.sources.base import DepthFrame, Intrinsics
 
 
 class Renderer(Protocol):
@@ -167,6 +170,46 @@ class SimDepthCamera:
         ready = [f for f in self._pending if f.stamp + self.params.latency_s <= t + 1e-9]
         self._pending = [f for f in self._pending if f.stamp + self.params.latency_s > t + 1e-9]
         return ready
+
+
+class SimDepthSource:
+    """``DepthSource`` of the simulated camera. ``state_fn(t)`` returns the true vehicle state at
+    simulated time t (stepping the vehicle there); ``render=False`` delivers empty frames."""
+
+    def __init__(self, camera: SimDepthCamera, state_fn: Any, render: bool = True) -> None:
+        self.camera = camera
+        self.state_fn = state_fn
+        self.render = render
+        self.intr = Intrinsics.from_camera(camera.camera)
+        self.delivered = 0
+
+    def frames(self, clock: Any):
+        return self._gen(clock)
+
+    async def _gen(self, clock: Any):
+        cam = self.camera
+        d_max = np.float32(cam.camera.d_max)
+        empty = np.zeros(cam.camera.shape, np.float32)  # metres, 0 = no data
+        seq = 0
+        k = 0
+        while True:
+            if not self.render:  # same schedule, no image: for controllers the image cannot steer
+                k += 1
+                await clock.sleep_until(k / cam.params.rate_hz)
+                seq += 1
+                self.delivered += 1
+                yield DepthFrame(empty, clock.now(), seq, self.intr)
+                continue
+            await clock.sleep_until(cam.next_capture)
+            now = clock.now()
+            st = self.state_fn(now)  # the vehicle exactly at the capture instant
+            for f in cam.poll(now, Pose(np.asarray(st.p, float), np.asarray(st.q, float))):
+                if cam.params.latency_s > 0:
+                    await clock.sleep_until(f.stamp + cam.params.latency_s)
+                seq += 1
+                self.delivered += 1
+                depth_m = np.where(f.depth < 1.0, f.depth * d_max, np.float32(0.0)).astype(np.float32)
+                yield DepthFrame(depth_m, f.stamp, seq, self.intr)
 
 
 def _bounding_radii(prims) -> np.ndarray:

@@ -33,55 +33,14 @@ import numpy as np
 
 from colpred_daemon.geometry import Pose, quat_to_euler
 from colpred_daemon.runtime.pose_history import PoseSample
-from colpred_daemon.sources.base import DepthFrame, Intrinsics
 
-from .camera import SimDepthCamera
+from .camera import SimDepthCamera, SimDepthSource
 from .controllers import ORACLE_SLOTS, load_shipped_model, nmpc_config, oracle_obstacles, shared_renderer
 from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict, SCORE_BOUND
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Odometry, Quadrotor
 
 DRIVER_STEP = 0.01  # s: the driver's lockstep (vehicle judged at 100 Hz)
-
-
-class SimDepthSource:
-    """``DepthSource`` of the simulated camera. ``state_fn(t)`` returns the true vehicle state at
-    simulated time t (stepping the vehicle there); ``render=False`` delivers empty frames."""
-
-    def __init__(self, camera: SimDepthCamera, state_fn: Any, render: bool = True) -> None:
-        self.camera = camera
-        self.state_fn = state_fn
-        self.render = render
-        self.intr = Intrinsics.from_camera(camera.camera)
-        self.delivered = 0
-
-    def frames(self, clock: Any):
-        return self._gen(clock)
-
-    async def _gen(self, clock: Any):
-        cam = self.camera
-        d_max = np.float32(cam.camera.d_max)
-        empty = np.zeros(cam.camera.shape, np.float32)  # metres, 0 = no data
-        seq = 0
-        k = 0
-        while True:
-            if not self.render:  # same schedule, no rendering (see the module docstring)
-                k += 1
-                await clock.sleep_until(k / cam.params.rate_hz)
-                seq += 1
-                self.delivered += 1
-                yield DepthFrame(empty, clock.now(), seq, self.intr)
-                continue
-            await clock.sleep_until(cam.next_capture)
-            now = clock.now()
-            st = self.state_fn(now)  # the vehicle exactly at the capture instant
-            for f in cam.poll(now, Pose(np.asarray(st.p, float), np.asarray(st.q, float))):
-                if cam.params.latency_s > 0:
-                    await clock.sleep_until(f.stamp + cam.params.latency_s)
-                seq += 1
-                self.delivered += 1
-                depth_m = np.where(f.depth < 1.0, f.depth * d_max, np.float32(0.0)).astype(np.float32)
-                yield DepthFrame(depth_m, f.stamp, seq, self.intr)
 
 
 @dataclass
