@@ -61,11 +61,17 @@ class NMPCConfig:
     # Avoidance constraint exp(logit)/2 <= collision_bound (0.5 <=> sigmoid(logit) <= 0.5).
     avoidance: bool = True
     collision_bound: float = 0.5
+    # The exponentials see L tanh(logit / L) (same 0.5 boundary, e^logit capped at e^L; see
+    # ocp.py); 0 = the raw logit as in the paper (default: saturation did not reduce the QP
+    # failures seen with the trained model, the slack L2 weight did).
+    logit_saturation: float = 0.0
     # Soft-constraint penalties (L1, L2) on the avoidance slack; 0 and 0 make it hard. A large
     # exact (L1) penalty keeps the solution of a feasible problem unchanged while a momentarily
     # infeasible QP (new image, RTI far from the optimum) degrades instead of failing.
     slack_l1: float = 1000.0
-    slack_l2: float = 1000.0
+    # Small on purpose: with the trained head a violated node can have h ~ e^10; an L2 weight of
+    # 1000 on that slack made HPIPM return NaN on ~1.7 % of the steps, 10 on ~0.3 % (same loop).
+    slack_l2: float = 10.0
     # Airframe radius (m): must equal the model's drone_radius (the collision labels were
     # inflated by it); also the default radius of the oracle obstacle head.
     drone_radius: float = 0.25
@@ -111,6 +117,7 @@ class NMPCConfig:
         if not 0 <= self.speed <= self.v_max:
             raise ValueError(f"speed must be in [0, v_max = {self.v_max}], got {self.speed}")
         weights = (*self.w_velocity, self.w_altitude, *self.w_input, self.w_collision,
+                   self.logit_saturation,
                    self.slack_l1, self.slack_l2, self.setpoint_lookahead_s)
         if any(not math.isfinite(w) or w < 0 for w in weights):
             raise ValueError("weights, slack penalties and setpoint_lookahead_s must be finite and >= 0")

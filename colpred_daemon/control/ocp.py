@@ -147,7 +147,13 @@ def build_ocp(cfg: NMPCConfig, head: CollisionHead, mount: CameraMount) -> OcpDe
     logit = head.logit(p_c0, c0_pos, c0_rot, p[layout.theta])
     avoid = p[layout.avoid]
     logit_sym = sym("logit")
-    score_res = avoid * ca.exp(logit_sym / 2)
+    # Smooth saturation L tanh(l / L) before the exponentials: identical at the 0.5 boundary
+    # (l = 0, slope 1) and for |l| << L, but caps e^l at e^L. A trained head reaches logits of
+    # +-10 within centimetres (safe ball vs. outside the FOV). Off by default (the paper's raw
+    # exponential); it did not reduce the QP failures seen with the trained head.
+    lsat = cfg.logit_saturation
+    l_eff = lsat * ca.tanh(logit_sym / lsat) if lsat > 0 else logit_sym
+    score_res = avoid * ca.exp(l_eff / 2)
     track = ca.vertcat(ca_world_velocity(x) - p[layout.v_ref], x[P][2] - p[layout.z_ref])
     y_l = ca.vertcat(track, u, score_res)
     y_e_l = ca.vertcat(track, score_res)
@@ -161,7 +167,7 @@ def build_ocp(cfg: NMPCConfig, head: CollisionHead, mount: CameraMount) -> OcpDe
         f_expl=ca_dynamics(x, u), f_disc=ca_rk4(x, u, cfg.dt, cfg.integrator_steps),
         y=y, y_e=y_e, w_diag=w_diag, w_e_diag=w_e_diag, logit=logit,
         logit_sym=logit_sym, y_l=y_l, y_e_l=y_e_l,
-        h=avoid * ca.exp(logit) / 2,
+        h=ca.substitute(avoid * ca.exp(l_eff) / 2, logit_sym, logit),
         u_min=np.array([cfg.accel_min, -cfg.pitch_rate_max, -cfg.yaw_rate_max]),
         u_max=np.array([cfg.accel_max, cfg.pitch_rate_max, cfg.yaw_rate_max]),
     )
