@@ -36,7 +36,7 @@ import numpy as np
 
 from ..geometry import CameraMount, Pose
 from .config import NMPCConfig
-from .dynamics import NU, NX, P, Q, V, ca_dynamics, ca_quat_to_rot, ca_rk4, ca_world_velocity
+from .dynamics import NU, NX, P, Q, ca_dynamics, ca_quat_to_rot, ca_rk4, ca_world_velocity
 from .heads import CollisionHead
 
 # acados needs a finite lower bound on h; h >= 0 always (exp >= 0, avoid >= 0), so -1 is inactive.
