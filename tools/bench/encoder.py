@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'backend':18s} {'threads':>7s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}")
     for r in rows:
         print(f"{r['backend']:18s} {r['threads']:7d} {r['p50_ms']:8.2f} {r['p99_ms']:8.2f} {r['max_ms']:8.2f}")
-    print(f"target p50 <= 7 ms (aim 2 ms); load average before/after: {load[0]:.2f}")
+    print(f"target p50 <= 7 ms (aim 2 ms); 1-min load average at the end: {load[0]:.2f}")
     out = {
         "benchmark": "encoder",
         "model": source,
