@@ -90,3 +90,28 @@ def test_corrupt_files(saved, tmp_path):
     with pytest.raises(ModelError, match="cannot load weights") as e:
         load_model(d)
     assert "\n" not in str(e.value)
+
+
+def test_shipped_default_model():
+    """models/default loads for the project's camera config, with a head and ONNX encoder that agree."""
+    from pathlib import Path
+
+    from colpred_daemon.config import CameraConfig
+    from colpred_daemon.perception.encoder import Encoder
+
+    path = Path(__file__).resolve().parents[1] / "models" / "default"
+    if not (path / "model.json").is_file():
+        pytest.skip("models/default not shipped yet")
+    m = load_model(path, expected_camera=CameraConfig().model())
+    assert (path / "MODEL_CARD.md").is_file()
+    assert sum(f.stat().st_size for f in path.iterdir() if f.is_file()) < 20e6
+    depth = np.random.default_rng(0).uniform(0.2, 1.0, m.camera.shape).astype(np.float32)
+    z = Encoder.from_model(m, device="onnxruntime", threads=1).encode(depth)
+    net = m.network()
+    with torch.no_grad():
+        mu, _ = net.encoder(torch.from_numpy(depth)[None, None])
+    assert np.abs(z - mu[0].numpy()).max() < 1e-4
+    a = np.random.default_rng(1).uniform(-1.2, 1.2, (64, 3))
+    with torch.no_grad():
+        ref = net.head(torch.tensor(a[None], dtype=torch.float32), mu)[0].numpy()
+    assert np.abs(m.head.logit(a, mu[0].numpy()) - ref).max() < 1e-5
