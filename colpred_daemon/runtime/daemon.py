@@ -25,6 +25,7 @@ FAILSAFE (Hold requested); DISENGAGED/FAILSAFE/IDLE re-engage only on a start co
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import math
 import sys
@@ -247,6 +248,10 @@ class Daemon:
             return 0
         self.event("link_connected", "sends_to_vehicle=%s" % self.link.sends_to_vehicle,
                    logging.INFO)
+        # Everything allocated so far (torch, casadi, the solver: ~10^6 objects) is long-lived:
+        # freeze it out of the cyclic GC, whose full passes over it would stall ticks by ~10 ms.
+        gc.collect()
+        gc.freeze()
         failure: BaseException | None = None
         try:
             async with asyncio.TaskGroup() as tg:
