@@ -144,10 +144,6 @@ class _Terminated(Exception):
     pass
 
 
-def _on_term(signum: int, frame: Any) -> None:
-    raise _Terminated()
-
-
 def generate(
     out: Path,
     n_images: int,
@@ -227,7 +223,10 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
           shard: tuple[int, int]) -> dict[str, Any]:
     from tqdm import tqdm
 
-    old_term = signal.signal(signal.SIGTERM, _on_term)
+    # SIGTERM only sets a flag checked between images: an exception raised from the handler can
+    # land inside a weakref/__del__ callback, where Python swallows it and the run would go on.
+    terminated: list[int] = []
+    old_term = signal.signal(signal.SIGTERM, lambda signum, frame: terminated.append(signum))
     t0 = time.perf_counter()
     made = 0
     interrupted = False
@@ -249,6 +248,8 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
                 pending.append(i)
                 made += 1
                 bar.update(1)
+                if terminated:
+                    raise _Terminated()
                 if time.perf_counter() - last_flush > FLUSH_EVERY_S:
                     _commit(f, done, pending)
                     last_flush = time.perf_counter()
