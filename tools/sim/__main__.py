@@ -45,6 +45,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--engine", default="daemon", choices=("daemon", "direct"),
                     help="lockstep engine: the real daemon on simulated time (default) or the same "
                          "chain without the daemon's task graph")
+    ap.add_argument("--no-hole-filling", action="store_true",
+                    help="turn the daemon's hole filling off (no-return pixels stay no-return)")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
@@ -74,6 +76,7 @@ def build_base_spec(a: argparse.Namespace) -> EpisodeSpec:
         model_dir=a.model, max_time=a.max_time, goal_radius=a.goal_radius,
         camera=SimCameraParams(noise_std=a.depth_noise, hole_fraction=a.holes, dropout_prob=a.dropout),
         odometry=OdometryParams(pos_std=a.odom_noise), engine=a.engine,
+        hole_filling=not a.no_hole_filling,
     )
     base.validate()
     return base

@@ -245,7 +245,7 @@ def make_brain(spec: Any, scene: Any) -> NMPCBrain:
         _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, model, spec.mount)
     ctrl = _CONTROLLERS[key]
     _reset(ctrl)
-    pre = DepthPreprocessor(spec.camera_model)  # the daemon preprocesses every frame, clean or not
+    pre = DepthPreprocessor(spec.camera_model, fill=spec.hole_filling)  # as the daemon, every frame
     return NMPCBrain(ctrl, spec.mount, spec.controller, encoder=encoder, preprocess=pre,
                      stale_depth_s=spec.stale_depth_s)
 

@@ -57,6 +57,9 @@ class EpisodeSpec:
     mount: CameraMount = field(default_factory=CameraMount)
     log: bool = True
     engine: str = "daemon"
+    # The daemon's IP-Basic hole filling of each frame (as in flight). Off: no-return pixels stay
+    # no-return (the training images' convention); for diagnosing perception vs control.
+    hole_filling: bool = True
 
     def validate(self) -> None:
         if self.engine not in ENGINES:

@@ -221,7 +221,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     mission = mission_for(spec, goal, cfg)
     parts = DaemonParts(clock=clock, depth_source=source, link=link, encoder=encoder,
                         controller_factory=lambda: probe,
-                        preprocessor=DepthPreprocessor(spec.camera_model))
+                        preprocessor=DepthPreprocessor(spec.camera_model, fill=spec.hole_filling))
     daemon = Daemon(mission, parts, spec.mount)
     daemon.avoidance = spec.controller != "no-avoidance"
     monitor = OutcomeMonitor(scene, goal, spec.drone_radius, spec.goal_radius)
