@@ -126,8 +126,8 @@ def batch_chart(groups: list[dict[str, Any]], path: str | Path) -> Path:
                 r = g[metric]["rate"] if g else np.nan
                 lo, hi = g[metric]["ci95"] if g else (np.nan, np.nan)
                 rates.append(100 * r)
-                err_lo.append(100 * (r - lo))
-                err_hi.append(100 * (hi - r))
+                err_lo.append(max(0.0, 100 * (r - lo)))  # rounding can make these -1e-15
+                err_hi.append(max(0.0, 100 * (hi - r)))
             x = np.arange(len(keys)) + (i - (len(ctrls) - 1) / 2) * width
             ax.bar(x, rates, width, yerr=[err_lo, err_hi], capsize=3, color=colors.get(c), label=c)
         ax.set_xticks(np.arange(len(keys)))
