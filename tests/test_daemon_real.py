@@ -31,22 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 NMPC = {"backend": "casadi", "rate_hz": 20.0, "casadi_max_iter": 30}
 
 
-@pytest.fixture(scope="module")
-def tiny_model(tmp_path_factory):
-    import torch
-
-    from colpred_daemon.perception.model_file import save_model
-    from colpred_daemon.perception.network import CollisionNet, NetworkConfig
-
-    torch.manual_seed(0)
-    torch.set_num_threads(1)
-    net = CollisionNet(NetworkConfig(n_z=16, channels=(8, 8, 8), stem_channels=8,
-                                     hidden=(16,), input_pool=2)).eval()
-    path = tmp_path_factory.mktemp("model") / "tiny"
-    save_model(net, path, CameraModel(), 0.25, 0.05)
-    return path
-
-
 @pytest.mark.slow
 def test_lockstep_flight_with_real_encoder_and_nmpc(tiny_model):
     cfg = mission_from_mapping({

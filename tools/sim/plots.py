@@ -29,6 +29,17 @@ def _plt():
     return plt
 
 
+
+def _save(plt: Any, fig: Any, ax: Any, path: str | Path) -> Path:
+    """Common finish of an episode figure: grid, layout, PNG at 110 dpi, figure closed."""
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def fig3(res: EpisodeResult, path: str | Path, every_s: float = 2.0) -> Path:
     plt = _plt()
     a = res.log.arrays()
@@ -70,12 +81,7 @@ def fig3(res: EpisodeResult, path: str | Path, every_s: float = 2.0) -> Path:
     ax.set_title(f"{res.scene_name} seed {s.get('seed')} - {s.get('controller')} at {s.get('speed')} m/s: "
                  f"{res.outcome} at t = {res.t_end:.1f} s (min gap {res.min_clearance:.2f} m)")
     ax.legend(loc="upper left", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, ax, path)
 
 
 def fig4(res: EpisodeResult, path: str | Path) -> Path:
@@ -95,12 +101,7 @@ def fig4(res: EpisodeResult, path: str | Path) -> Path:
     ax.set_title(f"{res.scene_name} seed {res.spec.get('seed')} - {res.spec.get('controller')}: "
                  f"horizon above the bound in {viol:.1f} % of steps")
     ax.legend(loc="upper right", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    out = Path(path)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, ax, path)
 
 
 def episode_figures(res: EpisodeResult, out_dir: Path, stem: str) -> list[Path]:
