@@ -2,15 +2,19 @@
 import pytest
 
 from tools.worlds.__main__ import main
+from tools.worlds.scenarios import SCENARIOS, build_scene, check_scene_task
 from tools.worlds.scene import Scene
 
 
-@pytest.mark.parametrize("name", ["corridor", "wall", "forest", "clutter"])
-def test_make_writes_loadable_scene(tmp_path, name):
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_make_writes_the_benchmark_world(tmp_path, name):
+    """``make NAME --seed S`` writes the scene ``python -m tools.sim --scenario NAME --seed S`` flies."""
     out = tmp_path / f"{name}.yaml"
     assert main(["make", name, "--seed", "2", "--out", str(out)]) == 0
     s = Scene.load(out)
-    assert len(s.obstacles) > 0 and s.start is not None
+    assert len(s.obstacles) > 0 and s.start is not None and s.goal is not None
+    check_scene_task(s)
+    assert s.to_dict() == Scene.from_dict(build_scene(name, 2).to_dict()).to_dict()
 
 
 def test_show_writes_png(tmp_path):

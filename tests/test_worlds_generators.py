@@ -1,13 +1,19 @@
-"""Seeded world generators: the clutter training distribution and the closed-loop worlds."""
+"""Seeded world generators: the clutter training distribution and the closed-loop benchmark worlds."""
+import hashlib
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tools.worlds.clearance import clearance
-from tools.worlds.generators import (
-    ClutterParams, CorridorParams, ForestParams, clutter_sample, clutter_scene, corridor, forest,
-    make_world, wall,
+from tools.worlds.generators import ClutterParams, clutter_sample, clutter_scene
+from tools.worlds.scenarios import (
+    LMF_RADIUS, SCENARIOS, CorridorParams, ForestParams, WallParams, check_scene_task, corridor, forest,
+    make_world, solvable, wall,
 )
 from tools.worlds.scene import Box, Cylinder, Sphere, Wall
 
@@ -55,28 +61,37 @@ def test_clutter_params_validation():
 
 
 def test_corridor_is_fig3_like():
+    prm = CorridorParams()
+    assert (prm.length, prm.n_pillars, prm.min_gap) == (14.0, 7, 0.9)
     s = corridor(np.random.default_rng(0))
     walls = [o for o in s.obstacles if isinstance(o, Wall)]
     assert len(walls) == 2
     gap = abs(walls[0].start[1] - walls[1].start[1]) - walls[0].thickness
-    assert math.isclose(gap, CorridorParams().width)
+    assert math.isclose(gap, prm.width)
     pillars = [o for o in s.obstacles if isinstance(o, Cylinder)]
-    assert len(pillars) == CorridorParams().n_pillars
-    assert any(abs(p.center[1]) < 0.2 + 1e-9 for p in pillars)  # one on the straight line
-    assert s.goal[0] > CorridorParams().length and s.start.p[0] < 0
+    assert len(pillars) == prm.n_pillars + 1  # the one on the centre line and n_pillars more
+    assert any(abs(p.center[1]) <= 0.15 + 1e-9 for p in pillars)  # one on the straight line
+    for i, a in enumerate(pillars):  # no slit narrower than min_gap, between pillars or to a wall
+        assert prm.width / 2 - abs(a.center[1]) - a.radius >= prm.min_gap - 1e-9
+        for b in pillars[i + 1:]:
+            assert np.hypot(*(a.center[:2] - b.center[:2])) - a.radius - b.radius >= prm.min_gap - 1e-9
+    assert s.goal[0] > prm.length and s.start.p[0] < 0
 
 
 def test_wall_world_goal_behind_wall():
     s = wall(np.random.default_rng(1))
-    assert np.allclose(s.goal, [15.0, 0.0, 1.5])
+    assert np.allclose(s.goal, [WallParams().distance, 0.0, 1.5]) and np.allclose(s.goal, [15.0, 0.0, 1.5])
     w = [o for o in s.obstacles if isinstance(o, Wall)][0]
+    assert w.start[0] == w.end[0] == WallParams().wall_x
     assert w.start[1] < 0 < w.end[1]  # blocks the straight line
+    assert len(s.obstacles) == 1 + WallParams().n_obstacles
     # The straight segment from start to goal crosses the wall.
     seg = np.linspace(s.start.p, s.goal, 400)
     assert clearance(s, seg).min() < 0
 
 
 def test_forest_density():
+    assert ForestParams().min_gap == 0.9
     prm = ForestParams(density=0.1, min_gap=0.3)
     n = [len(forest(np.random.default_rng(k), prm).obstacles) for k in range(5)]
     area = (prm.length - 4) * 2 * prm.half_width
@@ -85,14 +100,66 @@ def test_forest_density():
     assert all(isinstance(o, Cylinder) and o.axis == "z" for o in s.obstacles)
 
 
-@pytest.mark.parametrize("name", ["corridor", "wall", "forest"])
-def test_make_world_seeded_with_free_endpoints(name):
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_make_world_is_the_simulators_world(name):
+    """make_world (python -m tools.worlds make) gives exactly the scene tools.sim flies."""
+    from tools.sim.scenarios import build_scene
+
     a, b = make_world(name, 3), make_world(name, 3)
-    assert a.to_dict() == b.to_dict()
-    pts = np.array([a.start.p, a.goal])
-    assert np.all(clearance(a, pts) > 0.6)
+    assert a.to_dict() == b.to_dict() == build_scene(name, 3).to_dict()
+    assert a.to_dict() != make_world(name, 4).to_dict()
+    assert a.name == name
+    check_scene_task(a)
+    assert solvable(a)
+    assert np.all(clearance(a, np.array([a.start.p, a.goal])) > LMF_RADIUS)
 
 
-def test_make_world_unknown():
+def test_make_world_params_and_unknown():
+    short = make_world("forest", 2, ForestParams(length=10.0, density=0.05))
+    assert np.allclose(short.goal, [10.0, 0.0, 1.5])
     with pytest.raises(ValueError, match="unknown world"):
         make_world("maze", 0)
+
+
+def _round(v):
+    if isinstance(v, float):
+        return round(v, 6) + 0.0  # + 0.0: -0.0 -> 0.0
+    if isinstance(v, (list, tuple)):
+        return [_round(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _round(x) for k, x in v.items()}
+    return v
+
+
+# sha256 (first 16 hex) of the scene (obstacles, start, goal) rounded to 1e-6, as of the merge of the
+# two generator sets into tools.worlds.scenarios. The published closed-loop benchmark numbers were
+# measured on these worlds: a change here is a change of the benchmark, not a refactoring.
+PINNED_WORLDS = {
+    ("corridor", 0): (10, "286b1862504986cd"),
+    ("corridor", 5): (10, "d41ea67dab3caed0"),
+    ("wall", 0): (5, "73d36650b3c2c3de"),
+    ("wall", 5): (5, "2ec6c041fc817a13"),
+    ("forest", 0): (14, "a36d2c3abedf5ba1"),
+    ("forest", 5): (17, "868ea831bff68314"),
+    ("clutter", 0): (62, "46408b4a7b813a77"),
+    ("clutter", 5): (62, "a8e6afccee80a12e"),
+}
+
+
+@pytest.mark.parametrize("name,seed", sorted(PINNED_WORLDS))
+def test_benchmark_worlds_unchanged(name, seed):
+    scene = make_world(name, seed)
+    digest = hashlib.sha256(json.dumps(_round(scene.to_dict()), sort_keys=True).encode()).hexdigest()[:16]
+    assert (len(scene.obstacles), digest) == PINNED_WORLDS[name, seed]
+
+
+def test_worlds_do_not_import_sim_and_share_the_drone_radius():
+    from tools.sim import outcome, scenarios as sim_scenarios
+    from tools.worlds import __main__ as cli, scenarios as worlds_scenarios
+
+    assert outcome.LMF_RADIUS == LMF_RADIUS == pytest.approx(0.43 / 2)
+    assert sim_scenarios.build_scene is worlds_scenarios.build_scene  # one home, re-exported
+    assert tuple(cli.NAMES) == SCENARIOS == ("corridor", "wall", "forest", "clutter")
+    code = ("import sys, tools.worlds.scenarios, tools.worlds.generators, tools.worlds.__main__; "
+            "bad = [m for m in sys.modules if m.startswith('tools.sim')]; assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])

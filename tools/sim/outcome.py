@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tools.worlds.clearance import clearance
+from tools.worlds.scenarios import LMF_RADIUS  # m, half the LMF's 0.43 m diameter (one source)
 
 SUCCESS = "success"
 COLLISION = "collision"
@@ -22,7 +23,6 @@ SOLVER_FAILURE = "solver_failure"
 FAILSAFE_STOP = "failsafe_stop"
 OUTCOMES = (SUCCESS, COLLISION, TIMEOUT, SOLVER_FAILURE, FAILSAFE_STOP)
 
-LMF_RADIUS = 0.215  # m, half the LMF's 0.43 m diameter (paper Sec. V-D)
 GROUND_Z = 0.0
 
 

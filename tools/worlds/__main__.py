@@ -3,8 +3,10 @@
     python -m tools.worlds make corridor --seed 1 --out corridor.yaml
     python -m tools.worlds show corridor.yaml --out corridor.png
 
-``show`` draws a top view (obstacles, start, goal) and the depth / collision images seen from the
-start pose (camera config extrinsics). Bad input: one line ``error: ...``, exit code 2.
+``make`` writes the benchmark world of :mod:`tools.worlds.scenarios`: the same scene (seed handling
+included) that ``python -m tools.sim --scenario NAME --seed S`` flies. ``show`` draws a top view
+(obstacles, start, goal) and the depth / collision images seen from the start pose (camera config
+extrinsics). Bad input: one line ``error: ...``, exit code 2.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import numpy as np
 
 from colpred_daemon.config import CameraConfig, ConfigError, load_file
 
-NAMES = ("corridor", "wall", "forest", "clutter")
+from .scenarios import SCENARIOS as NAMES, make_world
 
 
 class _Parser(argparse.ArgumentParser):
@@ -41,20 +43,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _make(a: argparse.Namespace) -> int:
-    from .generators import WORLD_GENERATORS, clutter_sample, make_world
-    from .scene import Scene
-
-    if a.name == "clutter":
-        scene, cam_pose = clutter_sample(np.random.default_rng(np.random.SeedSequence([a.seed, 0])))
-        # The sample's camera is optical; store the equivalent level-body start (same position).
-        from colpred_daemon.geometry import Pose, quat_from_euler
-
-        yaw = float(np.arctan2((cam_pose.rot @ [0, 0, 1])[1], (cam_pose.rot @ [0, 0, 1])[0]))
-        scene = Scene(scene.obstacles, Pose(cam_pose.p, quat_from_euler(0, 0, yaw)), None, "clutter")
-    elif a.name in WORLD_GENERATORS:
-        scene = make_world(a.name, a.seed)
-    else:
-        raise ValueError(f"unknown world {a.name!r} (choose {', '.join(NAMES)})")
+    scene = make_world(a.name, a.seed)  # ValueError "unknown world ..." on a bad name
     try:
         scene.save(a.out)
     except OSError as e:

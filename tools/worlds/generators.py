@@ -1,10 +1,11 @@
-"""Seeded world generators.
+"""Seeded dataset generators.
 
 * ``clutter``: the paper's training distribution (Sec. III-B): 20 medium objects (boxes, spheres,
   cylinders) randomly placed and oriented in a 5 m room, 2 long pillars and 4 walls; the camera
-  at a random 6-D pose in free space. Used by the dataset.
-* ``corridor``, ``wall``, ``forest``: closed-loop worlds with a start pose and a goal (paper Fig. 3
-  is the corridor with pillars); used by the simulator.
+  at a random 6-D pose in free space. Used by the dataset (``DATASET_GENERATORS``).
+
+The closed-loop benchmark worlds (corridor, wall, forest, and a longer clutter room, each with a
+start and a goal) live in :mod:`tools.worlds.scenarios`.
 
 Every generator takes a numpy ``Generator`` (or an int seed) and nothing else random, so the same
 seed gives the same scene.
@@ -175,141 +176,3 @@ DATASET_GENERATORS: dict[str, tuple[type, Callable[..., tuple[Scene, Pose]]]] = 
     "clutter": (ClutterParams, clutter_sample),
 }
 
-
-# -- closed-loop worlds (start pose W_T_B and goal) ----------------------------------------------
-FLIGHT_Z = 1.5  # flight altitude of the closed-loop worlds (m)
-# Start and goal must have at least this clearance (m): drone radius 0.25 + margin.
-ENDPOINT_CLEARANCE = 0.6
-
-
-def _level_pose(x: float, y: float, z: float, yaw: float = 0.0) -> Pose:
-    return Pose(np.array([x, y, z], dtype=float), quat_from_euler(0.0, 0.0, yaw))
-
-
-def _place_discs(
-    rng: np.random.Generator, n: int, radius: tuple[float, float], x: tuple[float, float],
-    y: tuple[float, float], min_gap: float, placed: list[tuple[float, float, float]] | None = None,
-    tries_per_disc: int = 50,
-) -> list[tuple[float, float, float]]:
-    """Up to n discs (x, y, r) uniform in the rectangle, surfaces at least min_gap apart."""
-    discs = list(placed or [])
-    target = len(discs) + n
-    for _ in range(n * tries_per_disc):
-        if len(discs) >= target:
-            break
-        r = float(rng.uniform(*radius))
-        cx, cy = float(rng.uniform(*x)), float(rng.uniform(*y))
-        if all(math.hypot(cx - px, cy - py) - r - pr >= min_gap for px, py, pr in discs):
-            discs.append((cx, cy, r))
-    return discs
-
-
-@dataclass(frozen=True)
-class CorridorParams:
-    """Paper Fig. 3: a corridor (two walls ~4 m apart) filled with pillars, the goal behind it."""
-
-    length: float = 12.0  # walls from x = 0 to x = length
-    width: float = 4.0  # free width between the walls' inner faces
-    height: float = 3.0
-    n_pillars: int = 6
-    pillar_radius: tuple[float, float] = (0.15, 0.3)
-    min_gap: float = 0.9  # free distance between pillar surfaces and to the walls (m)
-    start_x: float = -2.0
-    goal_behind: float = 3.0  # goal at x = length + goal_behind, y = 0
-
-
-def corridor(rng: np.random.Generator | int, prm: CorridorParams = CorridorParams()) -> Scene:
-    rng = as_rng(rng)
-    hw = prm.width / 2
-    t = 0.2
-    obs: list[Obstacle] = [Wall([0.0, -hw - t / 2], [prm.length, -hw - t / 2], 0.0, prm.height, t),
-                           Wall([0.0, hw + t / 2], [prm.length, hw + t / 2], 0.0, prm.height, t)]
-    # One pillar near the centre line so that flying straight to the goal needs avoidance.
-    r0 = float(rng.uniform(*prm.pillar_radius))
-    first = [(float(rng.uniform(0.3, 0.6) * prm.length), float(rng.uniform(-0.2, 0.2)), r0)]
-    rmax = prm.pillar_radius[1]
-    discs = _place_discs(rng, max(prm.n_pillars - 1, 0), prm.pillar_radius, (1.0, prm.length - 1.0),
-                         (-hw + rmax + prm.min_gap, hw - rmax - prm.min_gap), prm.min_gap, first)
-    obs += [Cylinder([x, y, prm.height / 2], r, prm.height / 2, "z") for x, y, r in discs[: prm.n_pillars]]
-    return Scene(tuple(obs), _level_pose(prm.start_x, 0.0, FLIGHT_Z),
-                 np.array([prm.length + prm.goal_behind, 0.0, FLIGHT_Z]), "corridor")
-
-
-@dataclass(frozen=True)
-class WallParams:
-    """Paper Sec. V-D: the goal 15 m straight ahead, behind a wall."""
-
-    goal_distance: float = 15.0
-    wall_x: float = 11.0
-    wall_width: tuple[float, float] = (3.0, 5.0)
-    wall_height: float = 3.5
-    max_offset: float = 0.8  # the wall is never exactly centred, so there is no symmetric deadlock
-    n_obstacles: int = 3  # extra pillars / boxes between start and wall
-    clear_start: float = 2.5  # no obstacle within this distance ahead of the start
-
-
-def wall(rng: np.random.Generator | int, prm: WallParams = WallParams()) -> Scene:
-    rng = as_rng(rng)
-    w = float(rng.uniform(*prm.wall_width))
-    off = float(rng.uniform(-prm.max_offset, prm.max_offset))
-    obs: list[Obstacle] = [Wall([prm.wall_x, off - w / 2], [prm.wall_x, off + w / 2], 0.0, prm.wall_height, 0.2)]
-    discs = _place_discs(rng, prm.n_obstacles, (0.15, 0.35), (prm.clear_start + 0.5, prm.wall_x - 2.0),
-                         (-2.0, 2.0), 1.0)
-    for x, y, r in discs:
-        if rng.random() < 0.5:
-            obs.append(Cylinder([x, y, prm.wall_height / 2], r, prm.wall_height / 2, "z"))
-        else:
-            obs.append(Box([x, y, 1.0], [r, r, 1.0], quat_from_euler(0.0, 0.0, float(rng.uniform(-math.pi, math.pi)))))
-    return Scene(tuple(obs), _level_pose(0.0, 0.0, FLIGHT_Z),
-                 np.array([prm.goal_distance, 0.0, FLIGHT_Z]), "wall")
-
-
-@dataclass(frozen=True)
-class ForestParams:
-    """Random vertical trees (cylinders) at a density between start and goal."""
-
-    length: float = 20.0  # goal at x = length
-    half_width: float = 6.0
-    density: float = 0.12  # trees per m^2 over x in [2, length - 2], |y| <= half_width
-    trunk_radius: tuple[float, float] = (0.1, 0.25)
-    tree_height: float = 6.0
-    min_gap: float = 0.8  # free distance between trunks (m)
-
-
-def forest(rng: np.random.Generator | int, prm: ForestParams = ForestParams()) -> Scene:
-    rng = as_rng(rng)
-    if prm.density < 0:
-        raise ValueError(f"forest density must be >= 0, got {prm.density}")
-    x0, x1 = 2.0, prm.length - 2.0
-    n = int(rng.poisson(prm.density * max(x1 - x0, 0.0) * 2 * prm.half_width))
-    discs = _place_discs(rng, n, prm.trunk_radius, (x0, x1), (-prm.half_width, prm.half_width), prm.min_gap)
-    obs = tuple(Cylinder([x, y, prm.tree_height / 2], r, prm.tree_height / 2, "z") for x, y, r in discs)
-    return Scene(obs, _level_pose(0.0, 0.0, FLIGHT_Z), np.array([prm.length, 0.0, FLIGHT_Z]), "forest")
-
-
-def endpoints_clear(scene: Scene, need: float = ENDPOINT_CLEARANCE) -> bool:
-    """True if the start position and the goal have clearance > need."""
-    pts = [p for p in ((scene.start.p if scene.start is not None else None), scene.goal) if p is not None]
-    return bool(np.all(clearance(scene, np.array(pts)) > need)) if pts else True
-
-
-# Registry of closed-loop worlds: name -> (params dataclass, generator(rng, params) -> Scene).
-WORLD_GENERATORS: dict[str, tuple[type, Callable[..., Scene]]] = {
-    "corridor": (CorridorParams, corridor),
-    "wall": (WallParams, wall),
-    "forest": (ForestParams, forest),
-}
-
-
-def make_world(name: str, seed: int, params: object | None = None) -> Scene:
-    """The closed-loop world ``name`` for ``seed``; redraws (same stream) until start/goal are free."""
-    if name not in WORLD_GENERATORS:
-        raise ValueError(f"unknown world {name!r} (known: {', '.join(WORLD_GENERATORS)})")
-    cls, fn = WORLD_GENERATORS[name]
-    prm = params if params is not None else cls()
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x0E0]))
-    for _ in range(50):
-        scene = fn(rng, prm)
-        if endpoints_clear(scene):
-            return scene
-    raise ValueError(f"world {name!r}: start or goal blocked in 50 draws for seed {seed}")
