@@ -252,3 +252,28 @@ def test_shards_merge_to_the_full_file(tmp_path, camera_file, capsys):
                                     "--camera", str(camera_file)])
     assert "shard" in _bad(capsys, ["generate", "--out", str(tmp_path / "y.h5"), "--images", "2", "--shard", "x",
                                     "--camera", str(camera_file)])
+
+
+def test_concat_joins_different_datasets_image_for_image(tmp_path, camera_file, capsys):
+    a, b, c = tmp_path / "a.h5", tmp_path / "b.h5", tmp_path / "c.h5"
+    assert gen(a, 3, 1, camera_file) == 0
+    assert gen(b, 4, 2, camera_file) == 0
+    assert main(["concat", str(a), str(b), "--out", str(c)]) == 0
+    ra, rb, rc = arrays(a), arrays(b), arrays(c)
+    for k in ("depth", "collision", "pose"):
+        assert np.array_equal(rc[k], np.concatenate([ra[k], rb[k]]))
+    assert rc["done"].all() and rc["done"].size == 7
+    with h5py.File(c, "r") as f:
+        meta = json.loads(f.attrs["meta"])
+    assert [s["seed"] for s in meta["sources"]] == [1, 2]
+    assert [(s["first"], s["count"]) for s in meta["sources"]] == [(0, 3), (3, 4)]
+    from tools.train.data import read_info
+
+    assert read_info(c).n_total == 7  # the training reader takes it
+    other_cam = tmp_path / "cam2.yaml"
+    other_cam.write_text("width: 48\nheight: 27\nalpha_h: 0.7\nalpha_v: 0.442\nd_max: 5.0\n")
+    d = tmp_path / "d.h5"
+    assert gen(d, 2, 1, other_cam) == 0
+    capsys.readouterr()
+    assert "camera" in _bad(capsys, ["concat", str(a), str(d), "--out", str(tmp_path / "x.h5")])
+    assert "exists" in _bad(capsys, ["concat", str(a), str(b), "--out", str(c)])

@@ -4,6 +4,7 @@
     python -m tools.dataset info data/train.h5 [--json]
     python -m tools.dataset generate ... --shard 0/2   (other machine: --shard 1/2), then
     python -m tools.dataset merge a.h5 b.h5 --out data/train.h5
+    python -m tools.dataset concat data/train.h5 data/open.h5 --out data/mix.h5
     python -m tools.dataset preview data/train.h5 --out preview.png
 
 Bad input (unknown generator, negative counts, unwritable path, corrupt or foreign file, invalid
@@ -51,6 +52,11 @@ def _parser() -> argparse.ArgumentParser:
     mg.add_argument("--out", type=Path, required=True)
     mg.add_argument("--force", action="store_true")
     mg.add_argument("--json", action="store_true")
+    cc = sub.add_parser("concat", help="join different datasets (same camera and radii) into one training file")
+    cc.add_argument("inputs", type=Path, nargs="+")
+    cc.add_argument("--out", type=Path, required=True)
+    cc.add_argument("--force", action="store_true")
+    cc.add_argument("--json", action="store_true")
     p = sub.add_parser("preview", help="PNG grid of depth and collision images")
     p.add_argument("path", type=Path)
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
@@ -109,6 +115,17 @@ def _cmd_merge(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_concat(a: argparse.Namespace) -> int:
+    from .generate import concat
+
+    res = concat(a.out, a.inputs, force=a.force)
+    if a.json:
+        print(json.dumps(res, sort_keys=True))
+    else:
+        print(f"{res['path']}: {res['n_images']} images from {len(a.inputs)} datasets")
+    return 0
+
+
 def _cmd_info(a: argparse.Namespace) -> int:
     from .h5io import summary
 
@@ -139,7 +156,7 @@ def _cmd_preview(a: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
-        return {"generate": _cmd_generate, "info": _cmd_info, "merge": _cmd_merge,
+        return {"generate": _cmd_generate, "info": _cmd_info, "merge": _cmd_merge, "concat": _cmd_concat,
                 "preview": _cmd_preview}[a.cmd](a)
     except (ConfigError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -330,3 +330,74 @@ def merge(out: Path, inputs: list[Path], force: bool = False) -> dict[str, Any]:
             g.close()
     return {"path": str(out), "n_images": int(done.size), "n_done": int(done.sum()),
             "complete": bool(done.all()), "inputs": [str(p) for p in inputs]}
+
+
+# Keys that must agree for images of different datasets to be trained on together.
+CONCAT_KEYS = ("format", "camera", "drone_radius", "safe_radius")
+
+
+def concat(out: Path, inputs: list[Path], force: bool = False) -> dict[str, Any]:
+    """Join *different* datasets (same camera and radii; any generators and seeds) into ``out``.
+
+    The finished images of each input follow one another in input order; the output's meta keeps
+    the first input's camera and radii and lists every source (path, generator, seed, image range)
+    under ``sources``. Compressed chunks are copied as they are (no re-encoding), so the bytes of
+    each image are unchanged.
+    """
+    if len(inputs) < 2:
+        raise ValueError("concat needs at least two input files")
+    out = Path(out)
+    if out.exists() and not force:
+        raise ValueError(f"{out}: exists; pass --force to overwrite")
+    if any(Path(p).resolve() == out.resolve() for p in inputs):
+        raise ValueError(f"{out}: is also an input")
+    metas, dones = [], []
+    for p in inputs:
+        with h5io.open_read(p) as f:
+            metas.append(h5io.read_meta(f, Path(p)))
+            dones.append(np.flatnonzero(np.asarray(f["done"][:], dtype=bool)))
+    for p, m in zip(inputs[1:], metas[1:]):
+        diff = [k for k in CONCAT_KEYS if json.dumps(m.get(k), sort_keys=True) != json.dumps(metas[0].get(k), sort_keys=True)]
+        if diff:
+            raise ValueError(f"{p}: differs from {inputs[0]} in {', '.join(diff)}; cannot train on both")
+    n = int(sum(len(d) for d in dones))
+    sources, start = [], 0
+    for p, m, d in zip(inputs, metas, dones):
+        sources.append({"path": str(p), "generator": m.get("generator"), "seed": m.get("seed"),
+                        "code_version": m.get("code_version"), "first": start, "count": int(len(d))})
+        start += len(d)
+    meta = {**metas[0], "generator": {"name": "concat", "params": {}}, "seed": None, "n_images": n,
+            "sources": sources}
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if out.exists():
+            out.unlink()
+    except OSError as e:
+        raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+    with _writer_lock(out):
+        try:
+            g = h5io.create(out, meta)
+        except OSError as e:
+            raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+        try:
+            j = 0
+            for p, d in zip(inputs, dones):
+                with h5io.open_read(p) as f:
+                    same = all(f[k].compression == g[k].compression and f[k].chunks == g[k].chunks
+                               for k in ("depth", "collision"))
+                    for i in d:
+                        for key in ("depth", "collision"):
+                            if same:  # raw chunk copy: (1, H, W) chunks with the same filters
+                                mask, chunk = f[key].id.read_direct_chunk((int(i), 0, 0))
+                                g[key].id.write_direct_chunk((j, 0, 0), chunk, mask)
+                            else:
+                                g[key][j] = f[key][i]
+                        g["pose"][j] = f["pose"][i]
+                        j += 1
+            g.flush()
+            g["done"][:] = True
+            g.flush()
+        finally:
+            g.close()
+    return {"path": str(out), "n_images": n, "n_done": n, "complete": True,
+            "inputs": [str(p) for p in inputs]}
