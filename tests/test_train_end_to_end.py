@@ -71,3 +71,24 @@ def test_cli_bad_inputs(data, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 4 and all(e.startswith("error: ") for e in err)
     assert "no 'collision' array" in err[1]
+
+
+def test_init_from_fine_tunes_an_existing_model(data, tmp_path):
+    base = tmp_path / "base"
+    train(_cfg(data, base, epochs=2), log=lambda m: None)
+    logs = []
+    ft = train(_cfg(data, tmp_path / "ft", epochs=1, lr=1e-9, init_from=str(base)), log=logs.append)
+    assert any("initialized from" in line for line in logs)
+    w0 = torch.load(base / "weights.pt", weights_only=True)
+    w1 = torch.load(tmp_path / "ft" / "weights.pt", weights_only=True)
+    # lr ~ 0: the fine-tuned weights are the base model's, not a fresh initialization
+    # (BatchNorm running statistics move in train mode whatever the lr: not compared)
+    keys = [k for k in w0 if "running_" not in k and "num_batches" not in k]
+    assert max(float((w0[k].float() - w1[k].float()).abs().max()) for k in keys) < 1e-5
+    assert ft["epochs_done"] == 1
+    with pytest.raises(ValueError, match="architecture"):
+        train(_cfg(data, tmp_path / "x", epochs=1, init_from=str(base),
+                  net=NetworkConfig(n_z=8, n_lift=8, hidden=(16, 16, 16), channels=(8, 16, 16),
+                                    stem_channels=8, dropout=0.0)), log=lambda m: None)
+    with pytest.raises(ValueError, match="exclude"):
+        train(_cfg(data, tmp_path / "y", init_from=str(base), resume=True), log=lambda m: None)

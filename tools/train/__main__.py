@@ -20,6 +20,8 @@ def parse(argv: list[str] | None) -> TrainConfig:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--time-budget-min", type=float, default=None, help="stop (with a checkpoint) after M minutes")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--init-from", default=None, metavar="MODEL_DIR",
+                   help="fine-tune: start from this model's weights (fresh optimizer and LR schedule)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lambda0", type=float, default=1.0, help="BCE weight of the free class")
     p.add_argument("--lambda1", type=float, default=2.0, help="BCE weight of the collision class")
@@ -60,6 +62,7 @@ def parse(argv: list[str] | None) -> TrainConfig:
         device=a.device,
         augment=not a.no_augment,
         reset_logvar=a.reset_logvar,
+        init_from=a.init_from,
         net=NetworkConfig(n_z=a.n_z, n_lift=a.n_lift, hidden=tuple(a.hidden), dropout=a.dropout, input_pool=a.input_pool),
     )
 

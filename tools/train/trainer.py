@@ -56,6 +56,9 @@ class TrainConfig:
     max_images: int | None = None  # use only the first N finished images (throughput tests)
     augment: bool = True
     reset_logvar: bool = False  # on --resume: re-initialize the log sigma^2 layer (after a posterior collapse)
+    # Start from the weights of this model directory (fine-tuning): fresh optimizer and schedule,
+    # the architecture is taken from it (the --n-z/--hidden/... flags must match or are ignored).
+    init_from: str | None = None
     net: NetworkConfig = field(default_factory=NetworkConfig)
 
     def validate(self) -> None:
@@ -69,6 +72,8 @@ class TrainConfig:
             raise ValueError(f"--lr must be > 0, got {self.lr}")
         if self.beta < 0:
             raise ValueError(f"--beta must be >= 0, got {self.beta}")
+        if self.init_from is not None and self.resume:
+            raise ValueError("--init-from and --resume exclude each other")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"--device must be auto, cpu or cuda, got {self.device!r}")
         LossWeights(self.lambda0, self.lambda1, 0.0).validate()
@@ -230,6 +235,19 @@ def train(cfg: TrainConfig, log=print, command: str | None = None) -> dict[str, 
             net.encoder.reset_logvar()
             log("log sigma^2 layer re-initialized (sigma ~ 0.05)")
         log(f"resumed from {ckpt_path} after epoch {start_epoch} (step {step})")
+    if cfg.init_from is not None:
+        from colpred_daemon.perception.model_file import ModelError, load_model
+
+        try:
+            init = load_model(cfg.init_from, expected_camera=camera)
+        except ModelError as e:
+            raise ValueError(str(e)) from None
+        init_net = init.network()
+        if init_net.cfg != cfg.net:
+            raise ValueError(f"{cfg.init_from}: architecture {init_net.cfg} differs from the requested {cfg.net}")
+        net.load_state_dict(init_net.state_dict())
+        history["init_from"] = str(cfg.init_from)
+        log(f"initialized from {cfg.init_from}")
     history.setdefault("commands", []).append(command or "(api) " + json.dumps(cfg.to_dict()))
     if start_epoch >= cfg.epochs:
         log(f"nothing to do: {start_epoch} epochs already done (--epochs {cfg.epochs})")
