@@ -92,3 +92,19 @@ def test_fill_time_budget():
         ts.append(time.perf_counter() - t)
     # target 3 ms (docs/benchmarks.md); generous here because the test CPU is shared
     assert np.median(ts) < 0.010
+
+
+def test_beyond_range_is_free_space_not_a_hole():
+    # A pillar (columns 200-239 at 3 m) in front of open space. Measured beyond d_max, the open
+    # space stays free right next to the pillar; reported as 0 (no data), IP-Basic fills it from
+    # the pillar and the silhouette grows by ~15 px on each side.
+    d = np.full(CAM.shape, 2.0 * CAM.d_max, np.float32)
+    d[:, 200:240] = 3.0
+    out = DepthPreprocessor(CAM).process_array(d)
+    near_cols = out[:, 185:198]
+    assert np.allclose(out[:, :180], 1.0) and np.allclose(out[:, 260:], 1.0)
+    assert np.allclose(near_cols, 1.0)  # only the 2-px diamond dilation touches the edge
+    assert np.allclose(out[:, 205:235], 0.6, atol=1e-6)
+    holes = np.where(d > CAM.d_max, 0.0, d).astype(np.float32)
+    grown = DepthPreprocessor(CAM).process_array(holes)
+    assert (grown[:, 185:198] < 0.7).all()  # a hole next to a surface is filled from it

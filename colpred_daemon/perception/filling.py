@@ -13,8 +13,13 @@ Steps, all OpenCV on float32 (about 1-2 ms per 480x270 frame on one core):
    into holes (conservative for collision avoidance), diamond dilation, closing, fill of small
    holes with a 7x7 dilation, fill of large holes with a 31x31 dilation, 5x5 median to remove
    outliers, then invert back. Pixels still empty have no return within range.
-4. **Clip and normalize**: depth / d_max clipped to [0, 1]; no return (and anything beyond d_max)
-   is 1. Depths under ``min_depth_m`` (the stereo minimum range) count as holes.
+   A *hole* is a pixel without a measurement (0, or under ``min_depth_m``). A pixel that measured
+   a depth *beyond* d_max is not a hole: it says "free up to d_max" and is kept as d_max, so the
+   large-hole fill never grows a silhouette into open space behind it (the training images show
+   open space as 1 and never saw such halos). A device that reports 0 for the sky or for ranges it
+   cannot measure gets those pixels filled conservatively, as IP-Basic does.
+4. **Clip and normalize**: depth / d_max clipped to [0, 1]; beyond d_max and still-empty holes
+   are 1. Depths under ``min_depth_m`` (the stereo minimum range) count as holes.
 """
 from __future__ import annotations
 
@@ -51,11 +56,13 @@ def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray
 
 
 def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1) -> np.ndarray:
-    """IP-Basic-style hole filling of a metric depth image (0 = hole). Returns metres, 0 = empty."""
-    # Inverted depth: 0 marks a hole, larger = nearer; offset so valid pixels are >= 0.1.
+    """IP-Basic-style hole filling of a metric depth image (0 = hole, > max_depth_m = free up to
+    max_depth_m). Returns metres, 0 = empty (a hole too far from any measurement)."""
+    # Inverted depth: 0 marks a hole, larger = nearer; offset so valid pixels are >= 0.1 and a
+    # return beyond range (clipped to max_depth_m) is a valid, farthest value, never filled over.
     big = np.float32(max_depth_m + 0.1)
-    inv = big - depth_m  # float32, new array
-    inv[(depth_m <= min_depth_m) | (depth_m > max_depth_m)] = 0.0
+    inv = big - np.minimum(depth_m, np.float32(max_depth_m))  # float32, new array
+    inv[depth_m <= min_depth_m] = 0.0
     inv = cv2.dilate(inv, _DIAMOND_5)
     inv = cv2.morphologyEx(inv, cv2.MORPH_CLOSE, _FULL_5)
     empty = inv < 0.05

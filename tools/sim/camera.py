@@ -15,8 +15,10 @@ Imperfections, all optional and seeded (same seed, same frames):
 * ``latency_s``: delivery delay after capture (the frame keeps its capture stamp).
 
 Images use the project's convention: float32 (H, W), depth along z_C / d_max, 1 = no return.
-:class:`SimDepthSource` is the daemon's ``DepthSource`` (frames in metres, 0 = no data, like a
-RealSense) on the daemon's clock, rendered at each capture instant from the true vehicle state.
+:class:`SimDepthSource` is the daemon's ``DepthSource`` (frames in metres, like a RealSense: 0 = no
+data, i.e. the holes above; a surface beyond d_max reads as a depth beyond d_max, see
+:func:`device_depth_m`) on the daemon's clock, rendered at each capture instant from the true
+vehicle state.
 """
 from __future__ import annotations
 
@@ -32,6 +34,18 @@ from colpred_daemon.sources.base import DepthFrame, Intrinsics
 
 class Renderer(Protocol):
     def render(self, scene: Any, camera_pose: Pose, inflate: float = 0.0) -> np.ndarray: ...
+
+
+# What the simulated device reports where nothing lies within d_max: a measured depth beyond the
+# model's range (a D455 measures well past the 5 m the model uses). The daemon's preprocessing
+# reads it as "free up to d_max"; 0 would be a hole and get filled from the nearest surface.
+BEYOND_RANGE_FACTOR = 2.0
+
+
+def device_depth_m(depth: np.ndarray, d_max: float) -> np.ndarray:
+    """Normalized sim image (1 = nothing within d_max, 0 = hole) -> device metres (0 = hole)."""
+    d = np.float32(d_max)
+    return np.where(depth < 1.0, depth * d, d * np.float32(BEYOND_RANGE_FACTOR)).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -208,7 +222,7 @@ class SimDepthSource:
                     await clock.sleep_until(f.stamp + cam.params.latency_s)
                 seq += 1
                 self.delivered += 1
-                depth_m = np.where(f.depth < 1.0, f.depth * d_max, np.float32(0.0)).astype(np.float32)
+                depth_m = device_depth_m(f.depth, d_max)
                 yield DepthFrame(depth_m, f.stamp, seq, self.intr)
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from colpred_daemon.geometry import CameraModel, CameraMount, Pose, quat_to_euler, quat_to_rot
 from colpred_daemon.runtime.pose_history import PoseHistory, PoseSample
 
-from .camera import SimFrame
+from .camera import SimFrame, device_depth_m
 from .vehicle import OdometrySample
 
 
@@ -104,8 +104,8 @@ class NMPCBrain:
             return
         depth = frame.depth
         if self.preprocess is not None:
-            # The device delivers metres with 0 = no data; the daemon preprocesses that.
-            depth_m = np.where(depth < 1.0, depth * self.preprocess.camera.d_max, 0.0).astype(np.float32)
+            # The device delivers metres (0 = no data); the daemon preprocesses that.
+            depth_m = device_depth_m(depth, self.preprocess.camera.d_max)
             depth = self.preprocess.process_array(depth_m)
         z = self.encoder.encode(depth)
         self.ctrl.set_image(z, self.mount.camera_pose(at.pose))
