@@ -31,7 +31,8 @@ nmpc:
   w_collision: 5.0             # the paper's w on exp(logit)/2
   avoidance: true
   collision_bound: 0.5         # exp(logit)/2 <= 0.5  <=>  sigmoid(logit) <= 0.5
-  logit_saturation: 0.0        # > 0: exps see L tanh(logit/L) (same boundary); 0 = paper's raw exp
+  logit_saturation: 8.0        # > 0: exps see L tanh(logit/L) (same boundary); 0 = paper's raw exp
+  range_limit: 0.9             # horizon points deeper than 0.9 d_max judged at that depth on their ray; 0 = off
   slack_l1: 1000.0             # soft-constraint penalties (0 and 0 = hard constraint)
   slack_l2: 10.0               # small: large L2 on a big violation made HPIPM return NaN
   drone_radius: 0.25           # must equal the model's drone_radius

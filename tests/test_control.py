@@ -341,3 +341,19 @@ def test_sx_and_mx_descriptions_agree():
         vals.append([np.asarray(v) for v in f(x, u, par)])
     for a, b in zip(*vals):
         np.testing.assert_allclose(a, b, atol=1e-10)
+
+
+def test_range_limited_keeps_the_ray_and_caps_the_depth():
+    from colpred_daemon.control.ocp import range_limited
+
+    pts = np.array([[0.0, 0.0, 6.0], [1.0, -0.5, 9.0], [0.3, 0.2, 2.0], [0.5, 0.0, -1.0]])
+    out = range_limited(pts, 4.5)
+    assert abs(out[0, 2] - 4.5) < 0.01 and abs(out[1, 2] - 4.5) < 1e-3
+    # same pixel: x/z and y/z unchanged
+    assert np.allclose(out[:2, :2] / out[:2, 2:3], pts[:2, :2] / pts[:2, 2:3])
+    assert np.allclose(out[2:], pts[2:], atol=1e-4)  # near and behind: unchanged
+    assert np.all(np.diff(range_limited(np.c_[np.zeros((50, 2)), np.linspace(2, 8, 50)], 4.5)[:, 2]) > 0)
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("f", [x], [range_limited(x, 4.5)])
+    for p in pts:
+        assert np.allclose(np.array(f(p)).ravel(), range_limited(p[None], 4.5)[0], atol=1e-9)

@@ -62,9 +62,16 @@ class NMPCConfig:
     avoidance: bool = True
     collision_bound: float = 0.5
     # The exponentials see L tanh(logit / L) (same 0.5 boundary, e^logit capped at e^L; see
-    # ocp.py); 0 = the raw logit as in the paper (default: saturation did not reduce the QP
-    # failures seen with the trained model, the slack L2 weight did).
-    logit_saturation: float = 0.0
+    # ocp.py); 0 = the raw logit as in the paper. The trained head reaches logits of +-10 within
+    # centimetres; uncapped, e^10 in the Gauss-Newton Hessian made HPIPM fail (status 3) often in
+    # the closed loop.
+    logit_saturation: float = 8.0
+    # Sensing range of the horizon: a predicted camera position deeper (z in C0) than
+    # range_limit * d_max of the network's camera is judged at that depth along its own ray (see
+    # ocp.range_limited). Beyond d_max the network was trained to say "collision" (outside the
+    # FOV), so at cruise speed the 4 s horizon (6 m at 1.5 m/s) would always end "in collision".
+    # 0 = off (the paper's raw use). Heads without a camera (oracle) ignore it.
+    range_limit: float = 0.9
     # Soft-constraint penalties (L1, L2) on the avoidance slack; 0 and 0 make it hard. A large
     # exact (L1) penalty keeps the solution of a feasible problem unchanged while a momentarily
     # infeasible QP (new image, RTI far from the optimum) degrades instead of failing.
@@ -121,5 +128,7 @@ class NMPCConfig:
                    self.slack_l1, self.slack_l2, self.setpoint_lookahead_s)
         if any(not math.isfinite(w) or w < 0 for w in weights):
             raise ValueError("weights, slack penalties and setpoint_lookahead_s must be finite and >= 0")
+        if not (math.isfinite(self.range_limit) and 0.0 <= self.range_limit <= 1.0):
+            raise ValueError(f"range_limit must be in [0, 1] (a fraction of d_max; 0 = off), got {self.range_limit}")
         if min(self.w_input) <= 0:
             raise ValueError(f"w_input must be > 0 (keeps the QP Hessian positive), got {self.w_input}")

@@ -49,7 +49,7 @@ from .backend import SolveResult, SolverBackend
 from .config import NMPCConfig
 from .dynamics import NU, NX, P, Q, U_ACCEL, U_PITCH_RATE, U_YAW_RATE, V
 from .heads import CollisionHead, NetworkHead
-from .ocp import OcpDescription, build_ocp, velocity_reference
+from .ocp import OcpDescription, build_ocp, range_limited, sensing_range, velocity_reference
 
 
 @dataclass
@@ -124,6 +124,7 @@ class NeuralNMPC:
         self._c0_rot = np.eye(3)
         self._b_p_c = np.asarray(mount.position, dtype=float)
         self._avoid = cfg.avoidance
+        self._z_limit = sensing_range(cfg, head)
         self._errors: dict[str, str] = {}
 
     @staticmethod
@@ -281,6 +282,8 @@ class NeuralNMPC:
         t = 2.0 * np.cross(v, b)  # R(q) b = b + w t + v x t (unit q), vectorised over nodes
         p_cam_w = b + w * t + np.cross(v, t) + xs[:, P]
         p_c0 = (p_cam_w - self._c0.p) @ self._c0_rot  # rows: R_C0^T (p - W_p_C0)
+        if self._z_limit > 0:
+            p_c0 = range_limited(p_c0, self._z_limit)
         return self.head.logit_np(p_c0, self._c0.p, self._c0_rot, self._theta)
 
     def _setpoint(self, x0: np.ndarray, u0: np.ndarray) -> ControlCommand:

@@ -18,6 +18,18 @@ Residuals (the reference is folded into the residual through parameters, so acad
 The terminal weight is ``dt * W`` (x-part) so every node weighs the same, as in the paper's sum.
 Stage 0 keeps only the input term: with x_0 fixed the other residuals are constants.
 
+Two departures from the paper's raw use of the network, both switchable in the config:
+
+* ``logit_saturation`` L: the exponentials see L tanh(logit / L), the same 0.5 boundary (logit 0)
+  but e^logit capped at e^L, so a node deep in "collision" (logit ~ +10) cannot blow up the
+  Gauss-Newton Hessian and make the QP fail.
+* ``range_limit``: the network was trained with every point beyond d_max labelled collision
+  (outside the FOV, paper eq. (3)); the 4 s horizon at 1.5 m/s reaches 6 m > d_max = 5 m, so its
+  last nodes would always be "in collision". A node deeper than range_limit * d_max is judged at
+  that depth on its own ray (:func:`range_limited`): an obstacle seen on the ray still counts,
+  only the unseen stretch beyond the sensor's range does not. The vehicle replans with every
+  image, long before it gets there.
+
 Node 0 is fixed by x_0: neither its score nor its constraint can be changed by the controls, so
 its ``avoid`` parameter is always 0 (the constraint there would only make the QP infeasible when
 the current pose is predicted unsafe, and the cost term is a constant). The constraint acts on
@@ -132,6 +144,36 @@ def camera_in_c0(x: ca.SX, b_p_c: np.ndarray, c0_pos: ca.SX, c0_rot: ca.SX) -> c
     return ca.mtimes(c0_rot.T, ca.mtimes(r_b, ca.DM(b_p_c)) + x[P] - c0_pos)
 
 
+# Sharpness (1/m) of the smooth min in range_limited: within ~1/k of the limit the depth bends.
+RANGE_SHARPNESS = 4.0
+
+
+def range_limited(p_c0, z_max: float, k: float = RANGE_SHARPNESS):
+    """Point scaled along its ray so its depth is a smooth min(z, z_max) (CasADi or numpy).
+
+    The pixel of the point (its ray) is kept, so an obstacle seen on that ray within range still
+    constrains it; only the unseen stretch beyond the sensing range is not judged. Points with
+    z <= z_max / 2 (including behind the camera) are unchanged (the smooth min differs from z
+    there by < e^(-k z_max / 2) / k, 3e-5 m at z_max = 4.5 m)."""
+    if isinstance(p_c0, np.ndarray):
+        z = p_c0[..., 2:3]
+        zc = z - np.logaddexp(0.0, k * (z - z_max)) / k
+        scale = np.where(z > 0.5 * z_max, zc / np.maximum(z, 1e-9), 1.0)
+        return p_c0 * scale
+    z = p_c0[2]
+    zc = z - ca.log1p(ca.exp(k * (z - z_max))) / k
+    scale = ca.if_else(z > 0.5 * z_max, zc / ca.fmax(z, 1e-9), 1.0)
+    return p_c0 * scale
+
+
+def sensing_range(cfg: NMPCConfig, head: CollisionHead) -> float:
+    """The depth (m) beyond which horizon points are range-limited; 0 = not applied."""
+    camera = getattr(head, "camera", None)
+    if cfg.range_limit <= 0 or camera is None:
+        return 0.0
+    return float(cfg.range_limit * camera.d_max)
+
+
 def build_ocp(cfg: NMPCConfig, head: CollisionHead, mount: CameraMount) -> OcpDescription:
     cfg.validate()
     layout = ParamLayout(head.n_params)
@@ -144,13 +186,16 @@ def build_ocp(cfg: NMPCConfig, head: CollisionHead, mount: CameraMount) -> OcpDe
     c0_pos = p[layout.c0_pos]
     c0_rot = ca.reshape(p[layout.c0_rot], 3, 3)
     p_c0 = camera_in_c0(x, np.asarray(mount.position, dtype=float), c0_pos, c0_rot)
+    z_lim = sensing_range(cfg, head)
+    if z_lim > 0:
+        p_c0 = range_limited(p_c0, z_lim)
     logit = head.logit(p_c0, c0_pos, c0_rot, p[layout.theta])
     avoid = p[layout.avoid]
     logit_sym = sym("logit")
     # Smooth saturation L tanh(l / L) before the exponentials: identical at the 0.5 boundary
     # (l = 0, slope 1) and for |l| << L, but caps e^l at e^L. A trained head reaches logits of
     # +-10 within centimetres (safe ball vs. outside the FOV). Off by default (the paper's raw
-    # exponential); it did not reduce the QP failures seen with the trained head.
+    # exponential).
     lsat = cfg.logit_saturation
     l_eff = lsat * ca.tanh(logit_sym / lsat) if lsat > 0 else logit_sym
     score_res = avoid * ca.exp(l_eff / 2)
