@@ -12,6 +12,7 @@ nmpc:
   rti_iterations: 1
   qp_max_iter: 50
   qp_solver: PARTIAL_CONDENSING_HPIPM   # or FULL_CONDENSING_HPIPM
+  qp_hpipm_mode: SPEED         # SPEED | BALANCE | ROBUST (HPIPM interior-point settings)
   qp_cond_nodes: 10            # partial-condensing horizon (10 = none; 2 is faster but hit QP NaNs)
   symbolics: SX                # SX: fastest code, minutes to compile a network; MX: seconds, ~1.5x slower
   # Bounds: 0 <= v_x <= v_max (m/s); a_x (m/s^2); body pitch / yaw rates (rad/s)
@@ -28,11 +29,11 @@ nmpc:
   w_velocity: [1.0, 1.0, 1.0]
   w_altitude: 2.0
   w_input: [0.2, 2.0, 1.0]
-  w_collision: 5.0             # the paper's w on exp(logit)/2
+  w_collision: 1.0             # the paper's w on exp(logit)/2 (5 stalled the trained model in gaps)
   avoidance: true
   collision_bound: 0.5         # exp(logit)/2 <= 0.5  <=>  sigmoid(logit) <= 0.5
   logit_saturation: 8.0        # > 0: exps see L tanh(logit/L) (same boundary); 0 = paper's raw exp
-  range_limit: 0.9             # horizon points deeper than 0.9 d_max judged at that depth on their ray; 0 = off
+  range_limit: 0.6             # horizon points deeper than 0.6 d_max (3 m) judged at that depth on their ray; 0 = off
   slack_l1: 1000.0             # soft-constraint penalties (0 and 0 = hard constraint)
   slack_l2: 10.0               # small: large L2 on a big violation made HPIPM return NaN
   drone_radius: 0.25           # must equal the model's drone_radius

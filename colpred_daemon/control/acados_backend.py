@@ -157,7 +157,7 @@ def _make_acados_ocp(ocp: OcpDescription, name: str, export_dir: Path):
     o.qp_solver_iter_max = cfg.qp_max_iter
     o.qp_solver_warm_start = 0  # cold IPM start: robust when the active set jumps (new image)
     o.qp_solver_cond_N = cfg.qp_cond_nodes
-    o.hpipm_mode = "SPEED"
+    o.hpipm_mode = cfg.qp_hpipm_mode
     o.print_level = 0
     # Plain -O2: in an interleaved A/B of the whole RTI step, -march=native was 15% slower
     # (time_lin 0.81 vs 0.69 ms); -O1 was slower in a per-function test, -O3 no better.

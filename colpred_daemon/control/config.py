@@ -41,6 +41,9 @@ class NMPCConfig:
     # the constraint active at every node; no condensing (= nodes) never failed in the same loop.
     qp_solver: str = "PARTIAL_CONDENSING_HPIPM"
     qp_cond_nodes: int = 10
+    # HPIPM's interior-point settings: SPEED (fastest) | BALANCE | ROBUST (more careful
+    # factorizations and step control, for ill-conditioned QPs: NaN solutions, status 3).
+    qp_hpipm_mode: str = "SPEED"
     # Bounds: 0 <= v_x <= v_max; a_x in [accel_min, accel_max]; |omega_y|, |omega_z| bounded.
     v_max: float = 2.0
     accel_min: float = -2.0
@@ -56,8 +59,10 @@ class NMPCConfig:
     w_velocity: tuple[float, float, float] = (1.0, 1.0, 1.0)
     w_altitude: float = 2.0
     w_input: tuple[float, float, float] = (0.2, 2.0, 1.0)
-    # The paper's w: weight of the exp collision score exp(logit)/2 in the cost.
-    w_collision: float = 5.0
+    # The paper's w: weight of the exp collision score exp(logit)/2 in the cost. With the trained
+    # (conservative far away) network, 5 made the vehicle hang back and stall in front of gaps; on
+    # tuning seeds (corridor 1000-1011, not the benchmark's 0-99) 1 gave 11/12 successes, 5 gave 8/12.
+    w_collision: float = 1.0
     # Avoidance constraint exp(logit)/2 <= collision_bound (0.5 <=> sigmoid(logit) <= 0.5).
     avoidance: bool = True
     collision_bound: float = 0.5
@@ -71,7 +76,7 @@ class NMPCConfig:
     # ocp.range_limited). Beyond d_max the network was trained to say "collision" (outside the
     # FOV), so at cruise speed the 4 s horizon (6 m at 1.5 m/s) would always end "in collision".
     # 0 = off (the paper's raw use). Heads without a camera (oracle) ignore it.
-    range_limit: float = 0.9
+    range_limit: float = 0.6
     # Soft-constraint penalties (L1, L2) on the avoidance slack; 0 and 0 make it hard. A large
     # exact (L1) penalty keeps the solution of a feasible problem unchanged while a momentarily
     # infeasible QP (new image, RTI far from the optimum) degrades instead of failing.
@@ -101,6 +106,8 @@ class NMPCConfig:
         if self.qp_solver not in ("PARTIAL_CONDENSING_HPIPM", "FULL_CONDENSING_HPIPM"):
             raise ValueError(f"qp_solver must be PARTIAL_CONDENSING_HPIPM or FULL_CONDENSING_HPIPM, "
                              f"got {self.qp_solver!r}")
+        if self.qp_hpipm_mode not in ("SPEED", "BALANCE", "ROBUST"):
+            raise ValueError(f"qp_hpipm_mode must be SPEED, BALANCE or ROBUST, got {self.qp_hpipm_mode!r}")
         if not 1 <= self.qp_cond_nodes <= self.nodes:
             raise ValueError(f"qp_cond_nodes must be in [1, nodes = {self.nodes}], got {self.qp_cond_nodes}")
         if self.symbolics not in ("SX", "MX"):
