@@ -47,6 +47,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                          "chain without the daemon's task graph")
     ap.add_argument("--no-hole-filling", action="store_true",
                     help="turn the daemon's hole filling off (no-return pixels stay no-return)")
+    ap.add_argument("--nmpc", default=None, metavar="FILE",
+                    help="NMPC settings: a YAML with an 'nmpc:' section (e.g. a mission file); "
+                         "default config/nmpc.yaml")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
@@ -76,7 +79,7 @@ def build_base_spec(a: argparse.Namespace) -> EpisodeSpec:
         model_dir=a.model, max_time=a.max_time, goal_radius=a.goal_radius,
         camera=SimCameraParams(noise_std=a.depth_noise, hole_fraction=a.holes, dropout_prob=a.dropout),
         odometry=OdometryParams(pos_std=a.odom_noise), engine=a.engine,
-        hole_filling=not a.no_hole_filling,
+        hole_filling=not a.no_hole_filling, nmpc_file=a.nmpc,
     )
     base.validate()
     return base
@@ -88,6 +91,12 @@ def preflight(base: EpisodeSpec, controllers: list[str], seed: int) -> None:
 
     scene = build_scene(base.scenario, seed, scene_file=base.scene_file)
     check_scene_task(scene, base.drone_radius, base.goal_radius)
+    if base.nmpc_file is not None:
+        from colpred_daemon.control.config import NMPCConfig
+
+        from .controllers import _default_nmpc_config
+
+        _default_nmpc_config(NMPCConfig, base.nmpc_file)  # ConfigError "FILE: key: ..." -> exit 2
     if "nmpc" in controllers:
         from colpred_daemon.perception.model_file import load_model
 

@@ -179,24 +179,24 @@ ORACLE_SLOTS = 8
 
 
 def nmpc_config(spec: Any) -> Any:
-    """The NMPC config of an episode: the daemon's defaults (config/nmpc.yaml if present) at the
-    episode's speed (v_max raised to fit it)."""
+    """The NMPC config of an episode: ``spec.nmpc_file`` or the daemon's defaults
+    (config/nmpc.yaml if present), at the episode's speed (v_max raised to fit it)."""
     from dataclasses import replace
 
     from colpred_daemon.control.config import NMPCConfig
 
-    cfg = _default_nmpc_config(NMPCConfig)
+    cfg = _default_nmpc_config(NMPCConfig, getattr(spec, "nmpc_file", None))
     v_max = max(cfg.v_max, spec.speed * 1.2)
     return replace(cfg, speed=spec.speed, v_max=v_max)
 
 
-def _default_nmpc_config(cls: type) -> Any:
+def _default_nmpc_config(cls: type, file: str | None = None) -> Any:
     from pathlib import Path
 
     from colpred_daemon.config import load_section, read_yaml
 
-    path = Path(__file__).resolve().parents[2] / "config" / "nmpc.yaml"
-    if path.is_file():
+    path = Path(file) if file else Path(__file__).resolve().parents[2] / "config" / "nmpc.yaml"
+    if file or path.is_file():
         data = read_yaml(path)
         data = data.get("nmpc", data)
         return load_section(cls, data, file=path)

@@ -60,6 +60,9 @@ class EpisodeSpec:
     # The daemon's IP-Basic hole filling of each frame (as in flight). Off: no-return pixels stay
     # no-return (the training images' convention); for diagnosing perception vs control.
     hole_filling: bool = True
+    # NMPC settings: a YAML with an ``nmpc:`` section (a mission file or config/nmpc.yaml);
+    # None = the daemon's defaults, config/nmpc.yaml.
+    nmpc_file: str | None = None
 
     def validate(self) -> None:
         if self.engine not in ENGINES:

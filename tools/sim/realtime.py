@@ -19,7 +19,7 @@ import numpy as np
 from colpred_daemon.geometry import Pose, quat_to_euler
 from colpred_daemon.sources.base import DepthFrame, Intrinsics
 
-from .camera import SimDepthCamera
+from .camera import SimDepthCamera, device_depth_m
 from .controllers import oracle_obstacles, shared_renderer
 from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict
 from .lockstep import ProbedController, episode_controller, mission_for
@@ -56,7 +56,7 @@ class WallDepthSource:
                 st = self.fake.state
                 body = Pose(np.asarray(st.p, float), np.asarray(st.q, float))
                 depth, _ = await loop.run_in_executor(None, cam.render, body)
-                depth_m = np.where(depth < 1.0, depth * d_max, np.float32(0.0)).astype(np.float32)
+                depth_m = device_depth_m(depth, d_max)
             else:
                 depth_m = empty
             seq += 1
