@@ -29,7 +29,7 @@ nmpc:
   w_velocity: [1.0, 1.0, 1.0]
   w_altitude: 2.0
   w_input: [0.2, 2.0, 1.0]
-  w_collision: 1.0             # the paper's w on exp(logit)/2 (5 stalled the trained model in gaps)
+  w_collision: 2.0             # the paper's w on exp(logit)/2 (tuned on seeds 1000+: 5 stalled in gaps, 1 grazed)
   avoidance: true
   collision_bound: 0.5         # exp(logit)/2 <= 0.5  <=>  sigmoid(logit) <= 0.5
   logit_saturation: 8.0        # > 0: exps see L tanh(logit/L) (same boundary); 0 = paper's raw exp

@@ -59,10 +59,11 @@ class NMPCConfig:
     w_velocity: tuple[float, float, float] = (1.0, 1.0, 1.0)
     w_altitude: float = 2.0
     w_input: tuple[float, float, float] = (0.2, 2.0, 1.0)
-    # The paper's w: weight of the exp collision score exp(logit)/2 in the cost. With the trained
-    # (conservative far away) network, 5 made the vehicle hang back and stall in front of gaps; on
-    # tuning seeds (corridor 1000-1011, not the benchmark's 0-99) 1 gave 11/12 successes, 5 gave 8/12.
-    w_collision: float = 1.0
+    # The paper's w: weight of the exp collision score exp(logit)/2 in the cost. Chosen on tuning
+    # seeds (corridor/forest 1000+, never the benchmark's 0-99): with the first model 5 made the
+    # vehicle hang back and stall in front of gaps (8/12 corridor successes, 1: 11/12); with the
+    # shipped model 1 grazed pillars (10/12), 2 flew 24/24 corridor and 12/12 forest episodes.
+    w_collision: float = 2.0
     # Avoidance constraint exp(logit)/2 <= collision_bound (0.5 <=> sigmoid(logit) <= 0.5).
     avoidance: bool = True
     collision_bound: float = 0.5
