@@ -112,6 +112,8 @@ def test_shipped_default_model():
         mu, _ = net.encoder(torch.from_numpy(depth)[None, None])
     assert np.abs(z - mu[0].numpy()).max() < 1e-4
     a = np.random.default_rng(1).uniform(-1.2, 1.2, (64, 3))
+    # The head weights in float64 (as the NMPC uses them) against torch in float64: exact up to
+    # rounding (in float32 the logits of +-20 differ by ~1e-5 from rounding alone).
     with torch.no_grad():
-        ref = net.head(torch.tensor(a[None], dtype=torch.float32), mu)[0].numpy()
-    assert np.abs(m.head.logit(a, mu[0].numpy()) - ref).max() < 1e-5
+        ref = net.double().head(torch.tensor(a[None], dtype=torch.float64), mu.double())[0].numpy()
+    assert np.abs(m.head.logit(a, mu[0].numpy().astype(np.float64)) - ref).max() < 1e-9
