@@ -286,34 +286,45 @@ def summary_json(d: dict[str, Any]) -> str:
     return json.dumps(d, sort_keys=True)
 
 
-def merge(out: Path, inputs: list[Path], force: bool = False) -> dict[str, Any]:
-    """Combine shard files of one dataset (same meta) into ``out``; images are copied, not re-rendered."""
-    if not inputs:
-        raise ValueError("merge needs at least one input file")
+def _check_out(out: Path, inputs: list[Path], force: bool) -> Path:
     out = Path(out)
     if out.exists() and not force:
         raise ValueError(f"{out}: exists; pass --force to overwrite")
     if any(Path(p).resolve() == out.resolve() for p in inputs):
         raise ValueError(f"{out}: is also an input")
-    metas = []
-    for p in inputs:
-        with h5io.open_read(p) as f:
-            metas.append(h5io.read_meta(f, Path(p)))
+    return out
+
+
+def _check_same(inputs: list[Path], metas: list[dict[str, Any]], keys: tuple[str, ...], why: str) -> None:
     for p, m in zip(inputs[1:], metas[1:]):
-        diff = [k for k in h5io.RESUME_KEYS if json.dumps(m.get(k), sort_keys=True) != json.dumps(metas[0].get(k), sort_keys=True)]
+        diff = [k for k in keys if json.dumps(m.get(k), sort_keys=True) != json.dumps(metas[0].get(k), sort_keys=True)]
         if diff:
-            raise ValueError(f"{p}: differs from {inputs[0]} in {', '.join(diff)}; not shards of one dataset")
+            raise ValueError(f"{p}: differs from {inputs[0]} in {', '.join(diff)}; {why}")
+
+
+def _fresh(out: Path, meta: dict[str, Any]):
+    """Replace ``out`` by a new, empty dataset file for ``meta`` (call under the writer lock)."""
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         if out.exists():
             out.unlink()
+        return h5io.create(out, meta)
     except OSError as e:
         raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+
+
+def merge(out: Path, inputs: list[Path], force: bool = False) -> dict[str, Any]:
+    """Combine shard files of one dataset (same meta) into ``out``; images are copied, not re-rendered."""
+    if not inputs:
+        raise ValueError("merge needs at least one input file")
+    out = _check_out(out, inputs, force)
+    metas = []
+    for p in inputs:
+        with h5io.open_read(p) as f:
+            metas.append(h5io.read_meta(f, Path(p)))
+    _check_same(inputs, metas, h5io.RESUME_KEYS, "not shards of one dataset")
     with _writer_lock(out):
-        try:
-            g = h5io.create(out, metas[0])
-        except OSError as e:
-            raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+        g = _fresh(out, metas[0])
         try:
             done = np.zeros(int(metas[0]["n_images"]), dtype=bool)
             for p in inputs:
@@ -346,20 +357,13 @@ def concat(out: Path, inputs: list[Path], force: bool = False) -> dict[str, Any]
     """
     if len(inputs) < 2:
         raise ValueError("concat needs at least two input files")
-    out = Path(out)
-    if out.exists() and not force:
-        raise ValueError(f"{out}: exists; pass --force to overwrite")
-    if any(Path(p).resolve() == out.resolve() for p in inputs):
-        raise ValueError(f"{out}: is also an input")
+    out = _check_out(out, inputs, force)
     metas, dones = [], []
     for p in inputs:
         with h5io.open_read(p) as f:
             metas.append(h5io.read_meta(f, Path(p)))
             dones.append(np.flatnonzero(np.asarray(f["done"][:], dtype=bool)))
-    for p, m in zip(inputs[1:], metas[1:]):
-        diff = [k for k in CONCAT_KEYS if json.dumps(m.get(k), sort_keys=True) != json.dumps(metas[0].get(k), sort_keys=True)]
-        if diff:
-            raise ValueError(f"{p}: differs from {inputs[0]} in {', '.join(diff)}; cannot train on both")
+    _check_same(inputs, metas, CONCAT_KEYS, "cannot train on both")
     n = int(sum(len(d) for d in dones))
     sources, start = [], 0
     for p, m, d in zip(inputs, metas, dones):
@@ -368,17 +372,8 @@ def concat(out: Path, inputs: list[Path], force: bool = False) -> dict[str, Any]
         start += len(d)
     meta = {**metas[0], "generator": {"name": "concat", "params": {}}, "seed": None, "n_images": n,
             "sources": sources}
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        if out.exists():
-            out.unlink()
-    except OSError as e:
-        raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
     with _writer_lock(out):
-        try:
-            g = h5io.create(out, meta)
-        except OSError as e:
-            raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
+        g = _fresh(out, meta)
         try:
             j = 0
             for p, d in zip(inputs, dones):
