@@ -153,8 +153,8 @@ def range_limited(p_c0, z_max: float, k: float = RANGE_SHARPNESS):
 
     The pixel of the point (its ray) is kept, so an obstacle seen on that ray within range still
     constrains it; only the unseen stretch beyond the sensing range is not judged. Points with
-    z <= z_max / 2 (including behind the camera) are unchanged (the smooth min differs from z
-    there by < e^(-k z_max / 2) / k, 3e-5 m at z_max = 4.5 m)."""
+    z <= z_max / 2 (including behind the camera) are unchanged; the switch at z_max / 2 moves the
+    point by e^(-k z_max / 2) / k there (6e-4 m at the default z_max = 3 m, 3e-5 m at 4.5 m)."""
     if isinstance(p_c0, np.ndarray):
         z = p_c0[..., 2:3]
         zc = z - np.logaddexp(0.0, k * (z - z_max)) / k
