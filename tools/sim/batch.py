@@ -203,9 +203,15 @@ def markdown_table(groups: list[dict[str, Any]]) -> str:
 
 
 def load_groups(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
+    """The aggregate rows of batch JSON files (``python -m tools.sim --json``), in file order;
+    ValueError (one line) for a file that is not one."""
     import json
 
     out: list[dict[str, Any]] = []
     for p in paths:
-        out.extend(json.loads(Path(p).read_text())["aggregates"])
+        try:
+            rows = json.loads(Path(p).read_text())["aggregates"]
+            out.extend(dict(g) for g in rows)
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{p}: not a tools.sim batch JSON ({type(e).__name__}: {e})") from None
     return out

@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+from .batch import load_groups, markdown_table
+
 SUCCESS_TARGETS = {"corridor": 0.95, "forest": 0.90}
 TARGET_SPEED = 1.5
 MAX_GAP_TO_ORACLE = 0.05
@@ -31,47 +33,8 @@ class TargetCheck:
     detail: str
 
 
-def load_groups(paths: list[Path]) -> list[dict[str, Any]]:
-    """The aggregate rows of batch JSON files (``python -m tools.sim --json``), file order kept."""
-    groups = []
-    for p in paths:
-        try:
-            data = json.loads(Path(p).read_text())
-            rows = data["aggregates"]
-        except (OSError, ValueError, KeyError, TypeError) as e:
-            raise ValueError(f"{p}: not a tools.sim batch JSON ({type(e).__name__}: {e})") from None
-        for g in rows:
-            groups.append({**g, "source": str(p), "code": data.get("code")})
-    return groups
-
-
 def _pct(x: float) -> str:
     return f"{100 * x:.0f} %"
-
-
-def markdown_table(groups: list[dict[str, Any]]) -> str:
-    head = ("| scenario | controller | speed m/s | episodes | success [95 % CI] | collision | timeout | other "
-            "| time to goal s | path m | min gap m (min / mean) | mean speed m/s | NMPC step p50 / p99 ms "
-            "| horizon above bound |")
-    lines = [head, "|" + "---|" * 14]
-    for g in groups:
-        s = g["success"]
-        other = sum(g[k]["count"] for k in ("solver_failure", "failsafe_stop", "error") if k in g)
-        ttg = g.get("time_to_goal_s", {}).get("mean")
-        gap = g.get("min_clearance_m", {})
-        step = g.get("nmpc_step_ms", {})
-        speed = g.get("mean_speed_mps")
-        path = g.get("path_length_m")
-        lines.append(
-            f"| {g['scenario']} | {g['controller']} | {g['speed']} | {g['episodes']} "
-            f"| {_pct(s['rate'])} [{100 * s['ci95'][0]:.0f}, {100 * s['ci95'][1]:.0f}] "
-            f"| {_pct(g['collision']['rate'])} | {_pct(g['timeout']['rate'])} | {other} "
-            f"| {'-' if ttg is None else f'{ttg:.1f}'} | {'-' if path is None else f'{path:.1f}'} "
-            f"| {gap.get('min', float('nan')):.3f} / {gap.get('mean', float('nan')):.3f} "
-            f"| {'-' if speed is None else f'{speed:.2f}'} "
-            f"| {step.get('p50', float('nan')):.2f} / {step.get('p99', float('nan')):.2f} "
-            f"| {100 * g.get('horizon_violations', {}).get('fraction', 0.0):.1f} % of steps |")
-    return "\n".join(lines)
 
 
 def _find(groups, scenario: str, controller: str, speed: float, min_episodes: int):
