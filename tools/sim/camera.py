@@ -186,24 +186,38 @@ class SimDepthCamera:
         return ready
 
 
-class SimDepthSource:
-    """``DepthSource`` of the simulated camera. ``state_fn(t)`` returns the true vehicle state at
-    simulated time t (stepping the vehicle there); ``render=False`` delivers empty frames."""
+class SimSourceBase:
+    """What the simulator's ``DepthSource`` implementations share: the camera, device intrinsics,
+    the delivered-frame count and ``frames(clock)``; subclasses write ``_gen(clock)``.
+    ``render=False`` delivers empty frames (metres, 0 = no data) on the same schedule."""
 
-    def __init__(self, camera: SimDepthCamera, state_fn: Any, render: bool = True) -> None:
+    def __init__(self, camera: SimDepthCamera, render: bool = True) -> None:
         self.camera = camera
-        self.state_fn = state_fn
         self.render = render
         self.intr = Intrinsics.from_camera(camera.camera)
         self.delivered = 0
+        self.d_max = np.float32(camera.camera.d_max)
+        self.empty = np.zeros(camera.camera.shape, np.float32)
 
     def frames(self, clock: Any):
         return self._gen(clock)
 
+    async def _gen(self, clock: Any):  # pragma: no cover - interface
+        raise NotImplementedError
+        yield
+
+
+class SimDepthSource(SimSourceBase):
+    """``DepthSource`` of the simulated camera on simulated time. ``state_fn(t)`` returns the true
+    vehicle state at simulated time t (stepping the vehicle there)."""
+
+    def __init__(self, camera: SimDepthCamera, state_fn: Any, render: bool = True) -> None:
+        super().__init__(camera, render)
+        self.state_fn = state_fn
+
     async def _gen(self, clock: Any):
         cam = self.camera
-        d_max = np.float32(cam.camera.d_max)
-        empty = np.zeros(cam.camera.shape, np.float32)  # metres, 0 = no data
+        d_max, empty = self.d_max, self.empty
         seq = 0
         k = 0
         while True:

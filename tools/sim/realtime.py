@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from colpred_daemon.geometry import Pose, quat_to_euler
-from colpred_daemon.sources.base import DepthFrame, Intrinsics
+from colpred_daemon.sources.base import DepthFrame
 
-from .camera import SimDepthCamera, device_depth_m
+from .camera import SimDepthCamera, SimSourceBase, device_depth_m
 from .controllers import oracle_obstacles, shared_renderer
 from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict
 from .lockstep import ProbedController, episode_controller, mission_for
@@ -29,21 +29,16 @@ from .vehicle import Quadrotor
 MONITOR_PERIOD = 0.01
 
 
-class WallDepthSource:
+class WallDepthSource(SimSourceBase):
     """The simulated camera on the wall clock: renders in a thread from the stub's vehicle."""
 
     def __init__(self, camera: SimDepthCamera, fake: Any, render: bool = True) -> None:
-        self.camera, self.fake, self.render = camera, fake, render
-        self.intr = Intrinsics.from_camera(camera.camera)
-        self.delivered = 0
-
-    def frames(self, clock: Any):
-        return self._gen(clock)
+        super().__init__(camera, render)
+        self.fake = fake
 
     async def _gen(self, clock: Any):
         cam = self.camera
-        d_max = np.float32(cam.camera.d_max)
-        empty = np.zeros(cam.camera.shape, np.float32)
+        d_max, empty = self.d_max, self.empty
         period = 1.0 / cam.params.rate_hz
         t_next = clock.now()
         seq = 0
