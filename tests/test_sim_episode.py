@@ -125,6 +125,18 @@ def test_cli_scene_with_goal_inside_or_start_in_collision(tmp_path, capsys):
     assert "junk.yaml" in capsys.readouterr().err
 
 
+def test_cli_bad_nmpc_file_names_file_and_key(tmp_path, capsys):
+    from tools.sim.__main__ import main
+
+    f = tmp_path / "n.yaml"
+    f.write_text("nmpc: {w_colision: 1.0}\n")
+    assert main(["--controller", "oracle", "--nmpc", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert f"{f}: nmpc.w_colision: unknown key" in err and len(err.splitlines()) == 1
+    assert main(["--controller", "oracle", "--nmpc", str(tmp_path / "none.yaml")]) == 2
+    assert "cannot read file" in capsys.readouterr().err
+
+
 def test_cli_scene_file_batch_json_csv_plots(tmp_path, capsys):
     import json
 

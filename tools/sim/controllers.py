@@ -199,7 +199,7 @@ def _default_nmpc_config(cls: type, file: str | None = None) -> Any:
     if file or path.is_file():
         data = read_yaml(path)
         data = data.get("nmpc", data)
-        return load_section(cls, data, file=path)
+        return load_section(cls, data, file=path, prefix="nmpc")
     return cls()
 
 
