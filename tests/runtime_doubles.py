@@ -60,9 +60,9 @@ class GoalSeeker:
     def set_image(self, z, camera_pose) -> None:
         self.images.append((np.array(z), camera_pose))
 
-    def set_state(self, x) -> None:
+    def set_odometry(self, p, q, v) -> None:
         self.states += 1
-        self.x = np.array(x, float)
+        self.x = np.concatenate([np.array(p, float), np.array(q, float), [float(np.linalg.norm(v))]])
 
     def set_goal(self, p, speed) -> None:
         self.goal, self.speed = np.array(p, float), float(speed)

@@ -269,6 +269,52 @@ def test_solver_failure_returns_zero_and_resets_warm_start(casadi_ctrl):
     assert ctrl.step().ok
 
 
+def test_set_odometry_builds_the_motion_frame_and_rejects_a_bad_attitude(casadi_ctrl):
+    ctrl = casadi_ctrl
+    # accelerating forward: body pitched nose-down 0.2 rad and rolled, flying level at 1.5 m/s
+    q_body = quat_from_euler(0.1, 0.2, 0.7)
+    assert ctrl.set_odometry([1.0, 2.0, 1.5], q_body, 1.5 * np.array([math.cos(0.7), math.sin(0.7), 0.0]))
+    roll, pitch, yaw = quat_to_euler(ctrl._x[3:7])
+    assert abs(roll) < 1e-12 and abs(pitch) < 1e-12 and yaw == pytest.approx(0.7)
+    assert ctrl._x[7] == pytest.approx(1.5)
+    assert not ctrl.set_odometry([0, 0, 1], 1.01 * q_body, np.zeros(3))
+    ctrl.set_goal(GOAL)
+    ctrl.set_image(SPHERE, Pose.identity())
+    assert ctrl.step().status == "invalid_input"
+    assert ctrl.set_odometry([0, 0, 1], q_body, np.zeros(3)) and ctrl.step().ok
+
+
+def test_first_failure_reseeds_from_last_good_solution_second_goes_cold(casadi_ctrl):
+    ctrl = casadi_ctrl
+    ctrl.reset()
+    ctrl.set_state(level_state())
+    ctrl.set_goal(GOAL)
+    ctrl.set_image(SPHERE, Pose.identity())
+    good = ctrl.step()
+    assert good.ok
+    real_solve, real_guess = ctrl.backend.solve, ctrl.backend.set_guess
+    guesses = []
+
+    def failing(x0, params, **kw):
+        return SolveResult(False, 4, "qp_failure", np.full((11, 8), np.nan), np.zeros((10, 3)), 1, 0.0)
+
+    ctrl.backend.solve = failing
+    ctrl.backend.set_guess = lambda xs, us: guesses.append((xs.copy(), us.copy())) or real_guess(xs, us)
+    try:
+        x_new = level_state(p=(0.01, 0.0, 1.0))
+        ctrl.set_state(x_new)
+        assert ctrl.step().status == "solver_failed"
+        assert len(guesses) == 1  # re-seeded: the last good plan, node 0 the new state
+        np.testing.assert_allclose(guesses[0][0][0], x_new)
+        np.testing.assert_allclose(guesses[0][0][1:], good.x_horizon[1:])
+        np.testing.assert_allclose(guesses[0][1], good.u_horizon)
+        assert ctrl.step().status == "solver_failed"
+        assert len(guesses) == 1  # a second failure in a row: cold start, no re-seed
+    finally:
+        ctrl.backend.solve, ctrl.backend.set_guess = real_solve, real_guess
+    assert ctrl.step().ok
+
+
 def test_casadi_avoidance_respects_constraint_and_changes_path(casadi_ctrl):
     path_on, cmds_on = _fly(casadi_ctrl, 60, avoid=True, dt=0.1)
     path_off, cmds_off = _fly(casadi_ctrl, 60, avoid=False, dt=0.1)

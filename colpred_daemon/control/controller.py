@@ -2,7 +2,7 @@
 
     ctrl = NeuralNMPC.from_config(cfg, model, mount)   # builds or loads the cached solver
     ctrl.set_image(z, W_T_C0)                           # latent + camera pose at capture
-    ctrl.set_state(x)                                   # [p, q, v_x] (see dynamics.py)
+    ctrl.set_odometry(p, q, v)                          # or set_state(x), x = [p, q, v_x]
     ctrl.set_goal(p_goal, speed)
     cmd = ctrl.step()                                   # never raises
 
@@ -10,8 +10,9 @@ Behaviour
 * Before the first image (or without a state or goal) the controller HOLDS: zero velocity,
   status "no_image_hold" ("no_state" / "no_goal"). Avoidance is thus never off while moving.
 * A new image, a new goal or toggling avoidance change solver *parameters* only: no rebuild.
-* Solver failure or a non-finite solution: zero-velocity command, status "solver_failed", and
-  the warm start is reset (the next step starts from a cold guess).
+* Solver failure or a non-finite solution: zero-velocity command, status "solver_failed". The
+  next step starts from the last good solution (a first failure) or from a cold guess (a second
+  failure in a row), with the solver's multipliers and QP memory cleared either way.
 * Bad input (non-finite state/latent/goal, quaternion norm off by > 1e-3, wrong sizes): the
   ``set_*`` call does not raise; it is rejected, and ``step()`` returns a zero command with status
   "invalid_input" and a message until a valid value of that kind arrives. Construction errors
@@ -47,9 +48,10 @@ from ..geometry.frames import QUAT_NORM_TOL
 from ..perception.head import HeadWeights
 from .backend import SolveResult, SolverBackend
 from .config import NMPCConfig
-from .dynamics import NU, NX, P, Q, U_ACCEL, U_PITCH_RATE, U_YAW_RATE, V
+from .dynamics import NU, NX, P, Q, U_ACCEL, U_PITCH_RATE, U_YAW_RATE, V, state_from_odometry
 from .heads import CollisionHead, NetworkHead
-from .ocp import OcpDescription, build_ocp, range_limited, sensing_range, velocity_reference
+from .ocp import (OcpDescription, build_ocp, range_limited, sensing_range, shifted_guess,
+                  velocity_reference)
 
 
 @dataclass
@@ -126,6 +128,9 @@ class NeuralNMPC:
         self._avoid = cfg.avoidance
         self._z_limit = sensing_range(cfg, head)
         self._errors: dict[str, str] = {}
+        # The last solution that passed, to re-seed the solver after a failed solve (see _step).
+        self._last_good: tuple[np.ndarray, np.ndarray] | None = None
+        self._failures = 0
 
     @staticmethod
     def from_config(cfg: NMPCConfig, model: object, mount: CameraMount | None = None,
@@ -174,6 +179,25 @@ class NeuralNMPC:
         self._errors.pop("state", None)
         return True
 
+    def set_odometry(self, p: np.ndarray, q: np.ndarray, v: np.ndarray) -> bool:
+        """The state from an odometry sample: position and velocity in W (ENU), the *body*
+        attitude W_q_B (FLU, tilt included). The model's attitude is the motion frame
+        (dynamics.state_from_odometry): with the physical tilt (~10 deg nose-down to accelerate)
+        the model would predict, and the setpoint mapping command, a descent."""
+        try:
+            q = np.asarray(q, dtype=float).reshape(-1)
+            if q.shape != (4,) or not np.all(np.isfinite(q)):
+                raise ValueError(f"odometry attitude must be 4 finite numbers, got {q.tolist()}")
+            n = float(np.linalg.norm(q))
+            if abs(n - 1.0) > QUAT_NORM_TOL:
+                raise ValueError(f"odometry quaternion norm {n:.6f} is not 1 (tolerance {QUAT_NORM_TOL})")
+            x = state_from_odometry(np.asarray(p, dtype=float).reshape(3), q / n,
+                                    np.asarray(v, dtype=float).reshape(3))
+        except (ValueError, TypeError) as e:
+            self._errors["state"] = f"state rejected: {e}"
+            return False
+        return self.set_state(x)
+
     def set_goal(self, p_goal: np.ndarray, speed: float | None = None) -> bool:
         try:
             g = np.asarray(p_goal, dtype=float).reshape(-1)
@@ -200,6 +224,22 @@ class NeuralNMPC:
     def reset(self) -> None:
         """Forget the warm start."""
         self.backend.reset()
+        self._last_good = None
+        self._failures = 0
+
+    def _recover(self, x0: np.ndarray) -> None:
+        """After a failed solve: re-seed from the last good solution (first failure), else cold.
+
+        The cold guess puts every node at x0, where the collision constraint is linearised at
+        the current (free) position and says nothing of the obstacles ahead; in a gap that is
+        several blind control periods. An occasional HPIPM NaN should cost one period, not that.
+        """
+        self._failures += 1
+        self.backend.reset()  # also clears the multipliers and QP memory a NaN may have left
+        if self._failures == 1 and self._last_good is not None:
+            self.backend.set_guess(*shifted_guess(*self._last_good, x0))
+        else:
+            self._last_good = None
 
     def prepare(self) -> bool:
         """Optional split real-time iteration (acados only): call right after sending a command.
@@ -262,16 +302,18 @@ class NeuralNMPC:
         else:
             res = self.backend.solve(x0, params)
         if not res.ok:
-            self.backend.reset()
+            self._recover(x0)
             return ControlCommand(status="solver_failed", ok=False, x_horizon=res.x, u_horizon=res.u,
                                   message=f"{self.backend.name}: {res.message} (status {res.status})")
+        self._failures = 0
+        self._last_good = (res.x, res.u)
         logits = self.node_logits(res.x)
         cmd = self._setpoint(x0, res.u[0])
         cmd.x_horizon, cmd.u_horizon = res.x, res.u
         cmd.logits = logits
         cmd.scores = 1.0 / (1.0 + np.exp(-np.clip(logits, -50, 50)))
         if not all(math.isfinite(v) for v in (cmd.forward, cmd.down, cmd.yaw_rate)):
-            self.backend.reset()
+            self.reset()
             return self._hold("solver_failed", "non-finite setpoint")
         return cmd
 

@@ -447,7 +447,7 @@ class Daemon:
                                logging.INFO)
                 reason = "goal_reached"
             else:
-                ctrl.set_state(now_pose.state_vector())
+                ctrl.set_odometry(now_pose.p, now_pose.q, now_pose.v)
                 t_s = time.perf_counter()
                 cmd = await self.clock.run_blocking(ctrl.step)
                 solve_ms = (time.perf_counter() - t_s) * 1e3

@@ -30,12 +30,6 @@ class PoseSample:
     def pose(self) -> Pose:
         return Pose(self.p, self.q)
 
-    def state_vector(self) -> np.ndarray:
-        """NMPC state x = [p(3), q(4), v_forward]: forward speed along the body x axis."""
-        r = Pose(self.p, self.q).rot
-        v_fwd = float((r.T @ self.v)[0])
-        return np.concatenate([self.p, self.q, [v_fwd]]).astype(float)
-
 
 def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
     q0 = np.asarray(q0, float)
