@@ -174,3 +174,23 @@ def test_realtime_udp_mode_gives_the_same_outcome_as_lockstep(oracle_and_blind):
     assert rt.outcome == oracle.outcome == "success", rt.detail
     assert rt.n_steps > 200  # the daemon's 100 Hz loop really ran against the stub
     assert abs(rt.t_end - oracle.t_end) < 3.0  # same flight, give or take link start-up
+
+
+
+@pytest.mark.parametrize("bound", [0.5, 0.1, 0.05])
+def test_oracle_constraint_sits_at_its_clearance_whatever_the_bound(bound):
+    from colpred_daemon.control.config import NMPCConfig
+    from colpred_daemon.control.heads import obstacle_params
+    from tools.sim.controllers import ORACLE_SLOTS, oracle_head, oracle_obstacles
+
+    scene = Scene((Cylinder([3.0, 0.0, 1.5], 0.25, 1.5, "z"),), Pose.identity(), np.zeros(3), "one")
+    head = oracle_head(SPEC, NMPCConfig(collision_bound=bound))
+    theta = obstacle_params(oracle_obstacles(scene), ORACLE_SLOTS, near=np.zeros(3))
+    clearance = SPEC.drone_radius + float(np.linalg.norm(SPEC.mount.position)) + 0.05  # 0.365 m
+    # points at that clearance from the pillar's surface, and 2 cm either side of it
+    pts = np.array([[3.0 - 0.25 - clearance + dx, 0.0, 1.5] for dx in (-0.02, 0.0, 0.02)])
+    h = np.exp(head.logit_np(pts, np.zeros(3), np.eye(3), theta)) / 2  # the constraint's value
+    assert h[0] < bound < h[2]
+    assert h[1] == pytest.approx(bound, rel=1e-3)
+    with pytest.raises(ValueError, match="collision_bound 0.01 is too small"):
+        oracle_head(SPEC, NMPCConfig(collision_bound=0.01))

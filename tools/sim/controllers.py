@@ -3,7 +3,7 @@
 * ``nmpc``: the daemon's perception-to-setpoint chain in process: depth frame -> the daemon's
   preprocessing (:class:`DepthPreprocessor`, hole filling) -> the shipped model's encoder -> latent
   paired with the *estimated* pose at capture time (:class:`PoseHistory`, as the daemon does) ->
-  ``NeuralNMPC.set_image``; odometry -> ``set_state``; 100 Hz ``step``. The daemon's stale-depth
+  ``NeuralNMPC.set_image``; odometry -> ``set_odometry``; 100 Hz ``step``. The daemon's stale-depth
   rule (no usable image for ``stale_depth_s`` -> zero setpoint) is applied.
 * ``no-avoidance``: the same NMPC with ``set_avoidance(False)``. The avoidance flag multiplies both
   the collision cost and the constraint (``colpred_daemon.control.ocp``), so with it off no head
@@ -116,7 +116,7 @@ class NMPCBrain:
         latest = self.history.latest()
         if latest is None:
             return HoldCommand("no_pose_hold")
-        self.ctrl.set_state(latest.state_vector())
+        self.ctrl.set_odometry(latest.p, latest.q, latest.v)
         if self.mode == "oracle":
             from colpred_daemon.control.heads import obstacle_params
 
@@ -220,20 +220,38 @@ def load_shipped_model(model_dir: str, camera: CameraModel) -> tuple[Any, Any]:
 _CONTROLLERS: dict[tuple, Any] = {}
 
 
+def oracle_head(spec: Any, cfg: Any) -> Any:
+    """The exact-geometry head of ``oracle`` (and ``no-avoidance``, which switches it off).
+
+    Its constraint is "camera clearance >= drone radius + camera offset + 5 cm" (the constraint
+    is on the camera position; this radius holds the whole airframe sphere) *whatever*
+    ``collision_bound`` is: the bound is the network's safety margin, so the head's logit is
+    offset to put exp(logit)/2 = collision_bound exactly at that radius.
+    """
+    from colpred_daemon.control.heads import ObstacleSetHead
+
+    clearance = spec.drone_radius + float(np.linalg.norm(spec.mount.position)) + 0.05
+    k = ObstacleSetHead().k
+    # k (r - d) <= ln(2 b)  <=>  d >= r - ln(2 b) / k: choose r so that this is the clearance
+    radius = clearance + math.log(2.0 * cfg.collision_bound) / k
+    if radius <= 0:
+        raise ValueError(f"nmpc.collision_bound {cfg.collision_bound} is too small for the oracle "
+                         f"head (needs > {math.exp(-k * clearance) / 2:.3f})")
+    return ObstacleSetHead(ORACLE_SLOTS, radius, k)
+
+
 def make_brain(spec: Any, scene: Any) -> NMPCBrain:
     """The brain for ``spec.controller`` (NMPC solvers cached per process: a new episode only
     resets them, which is what a daemon restart would cost in generated code anyway)."""
     from colpred_daemon.control.controller import NeuralNMPC
-    from colpred_daemon.control.heads import ObstacleSetHead
     from colpred_daemon.perception.filling import DepthPreprocessor
 
     cfg = nmpc_config(spec)
     if spec.controller in ("oracle", "no-avoidance"):
-        # Radius: drone + camera offset (the constraint is on the camera position) + 5 cm.
-        radius = spec.drone_radius + float(np.linalg.norm(spec.mount.position)) + 0.05
-        key = ("oracle", cfg, radius)
+        head = oracle_head(spec, cfg)
+        key = ("oracle", cfg, head.fingerprint())
         if key not in _CONTROLLERS:
-            _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, ObstacleSetHead(ORACLE_SLOTS, radius), spec.mount)
+            _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, head, spec.mount)
         ctrl = _CONTROLLERS[key]
         _reset(ctrl)
         return NMPCBrain(ctrl, spec.mount, spec.controller, oracle_obstacles=oracle_obstacles(scene),

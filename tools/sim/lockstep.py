@@ -35,7 +35,8 @@ from colpred_daemon.geometry import Pose, quat_to_euler
 from colpred_daemon.runtime.pose_history import PoseSample
 
 from .camera import SimDepthCamera, SimDepthSource
-from .controllers import ORACLE_SLOTS, load_shipped_model, nmpc_config, oracle_obstacles, shared_renderer
+from .controllers import (ORACLE_SLOTS, load_shipped_model, nmpc_config, oracle_head, oracle_obstacles,
+                          shared_renderer)
 from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict, SCORE_BOUND
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Odometry, Quadrotor
@@ -65,9 +66,9 @@ class ProbedController:
             return True
         return self.ctrl.set_image(z, camera_pose)
 
-    def set_state(self, x: np.ndarray) -> Any:
-        self._pos = np.asarray(x[:3], float)
-        return self.ctrl.set_state(x)
+    def set_odometry(self, p: np.ndarray, q: np.ndarray, v: np.ndarray) -> Any:
+        self._pos = np.asarray(p, float)
+        return self.ctrl.set_odometry(p, q, v)
 
     def set_goal(self, p_goal: np.ndarray, speed: float) -> Any:
         return self.ctrl.set_goal(p_goal, speed)
@@ -154,14 +155,13 @@ _SOLVERS: dict[tuple, Any] = {}
 def episode_controller(spec: EpisodeSpec) -> tuple[Any, Any, Any]:
     """(NeuralNMPC (cached per process), encoder or None, nmpc config) for the spec."""
     from colpred_daemon.control.controller import NeuralNMPC
-    from colpred_daemon.control.heads import ObstacleSetHead
 
     cfg = nmpc_config(spec)
     if spec.controller in ("oracle", "no-avoidance"):
-        radius = spec.drone_radius + float(np.linalg.norm(spec.mount.position)) + 0.05
-        key = ("oracle", cfg, radius)
+        head = oracle_head(spec, cfg)
+        key = ("oracle", cfg, head.fingerprint())
         if key not in _SOLVERS:
-            _SOLVERS[key] = NeuralNMPC.from_config(cfg, ObstacleSetHead(ORACLE_SLOTS, radius), spec.mount)
+            _SOLVERS[key] = NeuralNMPC.from_config(cfg, head, spec.mount)
         encoder = _NullEncoder(ORACLE_SLOTS * 10)
     else:
         model, encoder = load_shipped_model(spec.model_dir, spec.camera_model)
