@@ -30,7 +30,13 @@ CONTROLLERS = ("nmpc", "no-avoidance", "oracle")
 # "daemon": the real daemon on SimClock (tools.sim.lockstep, the default); "direct": the same
 # chain (preprocessing, encoder, NMPC, stale-depth rule) driven without the daemon's task graph.
 ENGINES = ("daemon", "direct")
-SCORE_BOUND = 0.5  # the paper's constraint g <= 0.5 (eq. 7)
+
+
+def score_bound(cfg: Any) -> float:
+    """The NMPC constraint exp(logit)/2 <= collision_bound as a bound on the sigmoid score
+    (0.5 for the paper's bound 0.5, eq. 7): the horizon "violates" above it."""
+    e = 2.0 * float(cfg.collision_bound)
+    return e / (1.0 + e)
 
 
 @dataclass(frozen=True)
@@ -130,6 +136,7 @@ class EpisodeResult:
     goal: list[float]
     log: EpisodeLog | None = None
     obstacles: Any = None  # the Scene, for plots (not serialized)
+    score_bound: float = 0.5  # the sigmoid-score bound of the run's NMPC (see score_bound())
 
     def summary(self) -> dict[str, Any]:
         st = np.asarray(self.solve_times_s) * 1e3
@@ -174,7 +181,7 @@ class _Schedule:
 
 def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None = None) -> EpisodeResult:
     """Run one episode. ``brain`` defaults to the spec's controller; ``scene`` to the scenario's."""
-    from .controllers import make_brain
+    from .controllers import make_brain, nmpc_config
     from .scenarios import build_scene, check_scene_task
 
     spec.validate()
@@ -194,6 +201,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
     monitor = OutcomeMonitor(scene, goal, spec.drone_radius, spec.goal_radius)
     max_time = spec.max_time or (2.5 * float(np.linalg.norm(goal - start.p)) / spec.speed + 10.0)
     brain.reset(goal, spec.speed)
+    bound = score_bound(nmpc_config(spec))
 
     log = EpisodeLog()
     ctrl_s, odom_s = _Schedule(spec.control_rate_hz), _Schedule(spec.odometry.rate_hz)
@@ -229,7 +237,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
             if cmd.solve_time_s is not None:
                 solve_times.append(float(cmd.solve_time_s))
             scores = np.asarray(cmd.scores if cmd.scores is not None else [], dtype=float)
-            violated = bool(scores.size and np.nanmax(scores) > SCORE_BOUND)
+            violated = bool(scores.size and np.nanmax(scores) > bound)
             violations += violated
             if scores.size:
                 max_score = max(max_score, float(np.nanmax(scores)))
@@ -280,7 +288,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
         solve_times_s=solve_times, n_steps=n_steps, violation_steps=violations,
         max_score=max_score if math.isfinite(max_score) else math.nan, frames=frames,
         wall_s=time.perf_counter() - wall0, start=start.p.tolist(), goal=goal.tolist(),
-        log=log if spec.log else None, obstacles=scene,
+        log=log if spec.log else None, obstacles=scene, score_bound=bound,
     )
 
 

@@ -37,7 +37,7 @@ from colpred_daemon.runtime.pose_history import PoseSample
 from .camera import SimDepthCamera, SimDepthSource
 from .controllers import (ORACLE_SLOTS, load_shipped_model, nmpc_config, oracle_head, oracle_obstacles,
                           shared_renderer)
-from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict, SCORE_BOUND
+from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict, score_bound
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Odometry, Quadrotor
 
@@ -54,6 +54,7 @@ class ProbedController:
     mount: Any
     obstacles: list | None = None
     prims: Any = None
+    score_bound: float = 0.5  # sigmoid-score bound of the NMPC's constraint (episode.score_bound)
     steps: list[tuple[float, str, float, float, float, bool]] = field(default_factory=list)
     solve_times: list[float] = field(default_factory=list)
     max_score: float = -math.inf
@@ -90,7 +91,7 @@ class ProbedController:
         scores = np.asarray(getattr(cmd, "scores", []), float)
         s0 = float(scores[0]) if scores.size else math.nan
         sn = float(scores[-1]) if scores.size else math.nan
-        viol = bool(scores.size and np.nanmax(scores) > SCORE_BOUND)
+        viol = bool(scores.size and np.nanmax(scores) > self.score_bound)
         if scores.size:
             self.max_score = max(self.max_score, float(np.nanmax(scores)))
         self.solve_times.append(float(getattr(cmd, "solve_time_s", 0.0)))
@@ -217,7 +218,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     source = SimDepthSource(cam, core.step, render=render)
     ctrl, encoder, cfg = episode_controller(spec)
     probe = ProbedController(ctrl, clock, spec.controller, spec.mount,
-                             oracle_obstacles(scene), scene.primitives())
+                             oracle_obstacles(scene), scene.primitives(), score_bound(cfg))
     mission = mission_for(spec, goal, cfg)
     parts = DaemonParts(clock=clock, depth_source=source, link=link, encoder=encoder,
                         controller_factory=lambda: probe,
@@ -307,4 +308,5 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
         max_score=probe.max_score if math.isfinite(probe.max_score) else math.nan,
         frames=source.delivered, wall_s=time.perf_counter() - wall0, start=start.p.tolist(),
         goal=goal.tolist(), log=log if spec.log else None, obstacles=scene,
+        score_bound=probe.score_bound,
     )

@@ -17,7 +17,7 @@ import numpy as np
 
 from tools.worlds.clearance import clearance
 
-from .episode import SCORE_BOUND, EpisodeResult
+from .episode import EpisodeResult
 
 
 def _plt():
@@ -90,7 +90,7 @@ def fig4(res: EpisodeResult, path: str | Path) -> Path:
     fig, ax = plt.subplots(figsize=(10, 3.8))
     ax.plot(a["t"], a["score_first"], color="tab:orange", lw=1.2, label="first shooting node")
     ax.plot(a["t"], a["score_last"], color="tab:blue", lw=1.2, label="last shooting node")
-    ax.axhline(SCORE_BOUND, color="red", lw=1.2, label=f"upper bound {SCORE_BOUND}")
+    ax.axhline(res.score_bound, color="red", lw=1.2, label=f"upper bound {res.score_bound:.3g}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("predicted collision score")
     finite = np.concatenate([a["score_first"], a["score_last"]])

@@ -21,7 +21,7 @@ from colpred_daemon.sources.base import DepthFrame
 
 from .camera import SimDepthCamera, SimSourceBase, device_depth_m
 from .controllers import oracle_obstacles, shared_renderer
-from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict
+from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict, score_bound
 from .lockstep import ProbedController, episode_controller, mission_for
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Quadrotor
@@ -92,7 +92,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
                              renderer=shared_renderer(spec.camera_model))
         source = WallDepthSource(cam, fake, render=render)
         probe = ProbedController(ctrl, clock, spec.controller, spec.mount, oracle_obstacles(scene),
-                                 scene.primitives())
+                                 scene.primitives(), score_bound(cfg))
         mission = mission_for(spec, goal, cfg, url=f"udpin://127.0.0.1:{port}")
         link = MavsdkLink(mission.connection.url, 10.0, spec.odometry.rate_hz)
         daemon = Daemon(mission, DaemonParts(clock, source, link, encoder, lambda: probe,
@@ -152,5 +152,5 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
         solve_times_s=probe.solve_times, n_steps=len(steps), violation_steps=sum(s[4] for s in steps),
         max_score=probe.max_score if math.isfinite(probe.max_score) else math.nan,
         frames=source.delivered, wall_s=time.perf_counter() - wall0, start=start.p.tolist(),
-        goal=goal.tolist(), log=log, obstacles=scene,
+        goal=goal.tolist(), log=log, obstacles=scene, score_bound=probe.score_bound,
     )
