@@ -31,7 +31,7 @@ nmpc:
   w_input: [0.2, 2.0, 1.0]
   w_collision: 2.0             # the paper's w on exp(logit)/2 (tuned on seeds 1000+: 5 stalled in gaps, 1 grazed)
   avoidance: true
-  collision_bound: 0.5         # exp(logit)/2 <= 0.5  <=>  sigmoid(logit) <= 0.5
+  collision_bound: 0.1         # exp(logit)/2 <= 0.1 <=> sigmoid <= 0.17 (paper: 0.5; margin, see config.py)
   logit_saturation: 8.0        # > 0: exps see L tanh(logit/L) (same boundary); 0 = paper's raw exp
   range_limit: 0.6             # horizon points deeper than 0.6 d_max (3 m) judged at that depth on their ray; 0 = off
   slack_l1: 1000.0             # soft-constraint penalties (0 and 0 = hard constraint)

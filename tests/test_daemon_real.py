@@ -28,7 +28,9 @@ from colpred_daemon.sources.mock import Cylinder, MockDepthSource, render_depth
 from tools.sim.fake_px4 import CoreLink, FakePX4, FakePX4Core, KinematicVehicle, free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
-NMPC = {"backend": "casadi", "rate_hz": 20.0, "casadi_max_iter": 30}
+# The tiny random head's logit is ~0 everywhere: the paper's bound 0.5 leaves it free to fly (with
+# the shipped default 0.1 every node would be "in collision"); this test is about the wiring.
+NMPC = {"backend": "casadi", "rate_hz": 20.0, "casadi_max_iter": 30, "collision_bound": 0.5}
 
 
 @pytest.mark.slow

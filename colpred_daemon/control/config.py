@@ -64,9 +64,14 @@ class NMPCConfig:
     # vehicle hang back and stall in front of gaps (8/12 corridor successes, 1: 11/12); with the
     # shipped model 1 grazed pillars (10/12), 2 flew 24/24 corridor and 12/12 forest episodes.
     w_collision: float = 2.0
-    # Avoidance constraint exp(logit)/2 <= collision_bound (0.5 <=> sigmoid(logit) <= 0.5).
+    # Avoidance constraint exp(logit)/2 <= collision_bound. The paper's 0.5 (sigmoid <= 0.5) puts
+    # the camera on the learned boundary of the 0.25 m-inflated obstacles, i.e. 3.5 cm from the
+    # 0.215 m airframe sphere, and the vehicle passed pillars with 0-2 cm (simulated corridor,
+    # tuning seeds 1000-1099: p10 of the min gap 1.2 cm, 93 % success). 0.1 (logit <= ln 0.2, a
+    # sigmoid score <= 0.17) moves the boundary out by the network's own uncertainty margin: p10
+    # 4.2 cm, 99 % corridor and 99 % forest on the same tuning seeds, ~15 % slower in the corridor.
     avoidance: bool = True
-    collision_bound: float = 0.5
+    collision_bound: float = 0.1
     # The exponentials see L tanh(logit / L) (same 0.5 boundary, e^logit capped at e^L; see
     # ocp.py); 0 = the raw logit as in the paper. The trained head reaches logits of +-10 within
     # centimetres; uncapped, e^10 in the Gauss-Newton Hessian made HPIPM fail (status 3) often in
