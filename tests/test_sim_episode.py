@@ -194,3 +194,12 @@ def test_oracle_constraint_sits_at_its_clearance_whatever_the_bound(bound):
     assert h[1] == pytest.approx(bound, rel=1e-3)
     with pytest.raises(ValueError, match="collision_bound 0.01 is too small"):
         oracle_head(SPEC, NMPCConfig(collision_bound=0.01))
+
+
+def test_violation_bound_follows_the_configured_collision_bound():
+    from colpred_daemon.control.config import NMPCConfig
+    from tools.sim.episode import score_bound
+
+    assert score_bound(NMPCConfig(collision_bound=0.5)) == pytest.approx(0.5)  # the paper's
+    # exp(logit)/2 <= 0.1 <=> logit <= ln 0.2 <=> sigmoid <= 0.2 / 1.2
+    assert score_bound(NMPCConfig(collision_bound=0.1)) == pytest.approx(1 / 6)
