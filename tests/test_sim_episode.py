@@ -135,6 +135,10 @@ def test_cli_bad_nmpc_file_names_file_and_key(tmp_path, capsys):
     assert f"{f}: nmpc.w_colision: unknown key" in err and len(err.splitlines()) == 1
     assert main(["--controller", "oracle", "--nmpc", str(tmp_path / "none.yaml")]) == 2
     assert "cannot read file" in capsys.readouterr().err
+    f.write_text("nmpc: {collision_bound: 0.01}\n")  # valid for the daemon, too small for the oracle
+    assert main(["--controller", "oracle", "--nmpc", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "collision_bound 0.01 is too small for the oracle" in err and len(err.splitlines()) == 1
 
 
 def test_cli_scene_file_batch_json_csv_plots(tmp_path, capsys):

@@ -91,12 +91,11 @@ def preflight(base: EpisodeSpec, controllers: list[str], seed: int) -> None:
 
     scene = build_scene(base.scenario, seed, scene_file=base.scene_file)
     check_scene_task(scene, base.drone_radius, base.goal_radius)
-    if base.nmpc_file is not None:
-        from colpred_daemon.control.config import NMPCConfig
+    from .controllers import nmpc_config, oracle_head
 
-        from .controllers import _default_nmpc_config
-
-        _default_nmpc_config(NMPCConfig, base.nmpc_file)  # ConfigError "FILE: key: ..." -> exit 2
+    cfg = nmpc_config(base)  # a bad --nmpc file: ConfigError "FILE: key: ..." -> exit 2
+    if {"oracle", "no-avoidance"} & set(controllers):
+        oracle_head(base, cfg)  # a collision_bound the oracle head cannot place -> exit 2
     if "nmpc" in controllers:
         from colpred_daemon.perception.model_file import load_model
 
