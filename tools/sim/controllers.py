@@ -218,6 +218,7 @@ def load_shipped_model(model_dir: str, camera: CameraModel) -> tuple[Any, Any]:
 
 
 _CONTROLLERS: dict[tuple, Any] = {}
+ORACLE_K = 8.0  # logit per metre of the oracle head (ObstacleSetHead's k)
 
 
 def oracle_head(spec: Any, cfg: Any) -> Any:
@@ -231,7 +232,7 @@ def oracle_head(spec: Any, cfg: Any) -> Any:
     from colpred_daemon.control.heads import ObstacleSetHead
 
     clearance = spec.drone_radius + float(np.linalg.norm(spec.mount.position)) + 0.05
-    k = ObstacleSetHead().k
+    k = ORACLE_K
     # k (r - d) <= ln(2 b)  <=>  d >= r - ln(2 b) / k: choose r so that this is the clearance
     radius = clearance + math.log(2.0 * cfg.collision_bound) / k
     if radius <= 0:
@@ -240,35 +241,38 @@ def oracle_head(spec: Any, cfg: Any) -> Any:
     return ObstacleSetHead(ORACLE_SLOTS, radius, k)
 
 
-def make_brain(spec: Any, scene: Any) -> NMPCBrain:
-    """The brain for ``spec.controller`` (NMPC solvers cached per process: a new episode only
-    resets them, which is what a daemon restart would cost in generated code anyway)."""
+def episode_solver(spec: Any) -> tuple[Any, Any, Any]:
+    """(NeuralNMPC, nmpc config, encoder or None) for the spec; one cache per process for both
+    engines. A new episode only resets the solver, which is what a daemon restart would cost in
+    generated code anyway."""
     from colpred_daemon.control.controller import NeuralNMPC
-    from colpred_daemon.perception.filling import DepthPreprocessor
 
     cfg = nmpc_config(spec)
     if spec.controller in ("oracle", "no-avoidance"):
-        head = oracle_head(spec, cfg)
-        key = ("oracle", cfg, head.fingerprint())
-        if key not in _CONTROLLERS:
-            _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, head, spec.mount)
-        ctrl = _CONTROLLERS[key]
-        _reset(ctrl)
+        head_or_model: Any = oracle_head(spec, cfg)
+        key: tuple = ("oracle", cfg, head_or_model.fingerprint())
+        encoder = None
+    else:
+        head_or_model, encoder = load_shipped_model(spec.model_dir, spec.camera_model)
+        key = ("network", cfg, str(head_or_model.path))
+    if key not in _CONTROLLERS:
+        _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, head_or_model, spec.mount)
+    ctrl = _CONTROLLERS[key]
+    ctrl.reset()
+    return ctrl, cfg, encoder
+
+
+def make_brain(spec: Any, scene: Any) -> NMPCBrain:
+    """The brain for ``spec.controller`` (the solver from :func:`episode_solver`)."""
+    from colpred_daemon.perception.filling import DepthPreprocessor
+
+    ctrl, _, encoder = episode_solver(spec)
+    if spec.controller in ("oracle", "no-avoidance"):
         return NMPCBrain(ctrl, spec.mount, spec.controller, oracle_obstacles=oracle_obstacles(scene),
                          oracle_prims=scene.primitives(), oracle_slots=ORACLE_SLOTS,
                          stale_depth_s=spec.stale_depth_s)
-    model, encoder = load_shipped_model(spec.model_dir, spec.camera_model)
-    key = ("network", cfg, str(model.path))
-    if key not in _CONTROLLERS:
-        _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, model, spec.mount)
-    ctrl = _CONTROLLERS[key]
-    _reset(ctrl)
     pre = DepthPreprocessor(spec.camera_model, fill=spec.hole_filling)  # as the daemon, every frame
     return NMPCBrain(ctrl, spec.mount, spec.controller, encoder=encoder, preprocess=pre,
                      stale_depth_s=spec.stale_depth_s)
 
 
-def _reset(ctrl: Any) -> None:
-    reset = getattr(ctrl, "reset", None)
-    if callable(reset):
-        reset()

@@ -181,7 +181,7 @@ class _Schedule:
 
 def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None = None) -> EpisodeResult:
     """Run one episode. ``brain`` defaults to the spec's controller; ``scene`` to the scenario's."""
-    from .controllers import make_brain, nmpc_config
+    from .controllers import make_brain
     from .scenarios import build_scene, check_scene_task
 
     spec.validate()
@@ -201,7 +201,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
     monitor = OutcomeMonitor(scene, goal, spec.drone_radius, spec.goal_radius)
     max_time = spec.max_time or (2.5 * float(np.linalg.norm(goal - start.p)) / spec.speed + 10.0)
     brain.reset(goal, spec.speed)
-    bound = score_bound(nmpc_config(spec))
+    bound = score_bound(brain.ctrl.cfg)
 
     log = EpisodeLog()
     ctrl_s, odom_s = _Schedule(spec.control_rate_hz), _Schedule(spec.odometry.rate_hz)

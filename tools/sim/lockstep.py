@@ -35,8 +35,7 @@ from colpred_daemon.geometry import Pose, quat_to_euler
 from colpred_daemon.runtime.pose_history import PoseSample
 
 from .camera import SimDepthCamera, SimDepthSource
-from .controllers import (ORACLE_SLOTS, load_shipped_model, nmpc_config, oracle_head, oracle_obstacles,
-                          shared_renderer)
+from .controllers import ORACLE_SLOTS, episode_solver, oracle_obstacles, shared_renderer
 from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict, score_bound
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Odometry, Quadrotor
@@ -150,28 +149,11 @@ def mission_for(spec: EpisodeSpec, goal: np.ndarray, nmpc: Any, url: str | None 
     )
 
 
-_SOLVERS: dict[tuple, Any] = {}
-
-
 def episode_controller(spec: EpisodeSpec) -> tuple[Any, Any, Any]:
-    """(NeuralNMPC (cached per process), encoder or None, nmpc config) for the spec."""
-    from colpred_daemon.control.controller import NeuralNMPC
-
-    cfg = nmpc_config(spec)
-    if spec.controller in ("oracle", "no-avoidance"):
-        head = oracle_head(spec, cfg)
-        key = ("oracle", cfg, head.fingerprint())
-        if key not in _SOLVERS:
-            _SOLVERS[key] = NeuralNMPC.from_config(cfg, head, spec.mount)
-        encoder = _NullEncoder(ORACLE_SLOTS * 10)
-    else:
-        model, encoder = load_shipped_model(spec.model_dir, spec.camera_model)
-        key = ("network", cfg, str(model.path))
-        if key not in _SOLVERS:
-            _SOLVERS[key] = NeuralNMPC.from_config(cfg, model, spec.mount)
-    ctrl = _SOLVERS[key]
-    ctrl.reset()
-    return ctrl, encoder, cfg
+    """(NeuralNMPC (cached per process), encoder, nmpc config) for the spec; oracle and
+    no-avoidance get a null encoder (the daemon's perception still runs its gates)."""
+    ctrl, cfg, encoder = episode_solver(spec)
+    return ctrl, encoder if encoder is not None else _NullEncoder(ORACLE_SLOTS * 10), cfg
 
 
 class _NullEncoder:
