@@ -158,6 +158,21 @@ class Pose:
         return Pose(a[:3].copy(), a[3:7].copy())
 
 
+@dataclass(frozen=True)
+class PoseSample:
+    """A stamped body pose with velocity, W_T_B: p (ENU, m), q (W_q_B, FLU body, [w,x,y,z]),
+    v (ENU, m/s), stamp (s, the daemon clock). What pose sources and autopilot links produce."""
+
+    stamp: float
+    p: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(self.p, self.q)
+
+
 # Optical camera axes expressed in the FLU body frame: x_C = -y_B, y_C = -z_B, z_C = x_B.
 R_FLU_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 

@@ -1,4 +1,6 @@
-"""Time bases for the daemon: every task reads time and sleeps through an injected :class:`Clock`.
+"""Time bases for the daemon: every task reads time and sleeps through an injected
+:class:`~colpred_daemon.timebase.Clock` (the protocol lives a floor lower, so sources and
+vehicle links can take a clock without importing the runtime).
 
 * :class:`WallClock` - the drone: ``time.monotonic`` plus the asyncio loop; blocking work (hole
   filling, encoding, NMPC steps) runs in a thread pool so the event loop stays responsive.
@@ -18,26 +20,13 @@ import itertools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Callable, Protocol, TypeVar, runtime_checkable
+from typing import Any, Callable, TypeVar
+
+from ..timebase import Clock
+
+__all__ = ["Clock", "SimClock", "WallClock", "lower_thread_priority"]
 
 T = TypeVar("T")
-
-
-@runtime_checkable
-class Clock(Protocol):
-    def now(self) -> float:
-        """Seconds on a monotonic time base."""
-
-    async def sleep_until(self, t: float) -> None:
-        """Return once ``now() >= t`` (immediately, after one loop turn, if already past)."""
-
-    async def sleep(self, dt: float) -> None: ...
-
-    async def run_blocking(self, fn: Callable[..., T], *args: Any, lane: str = "control") -> T:
-        """Run CPU-bound ``fn(*args)`` without stalling the time base's other tasks.
-
-        ``lane`` = "control" (the NMPC step: latency-critical) or "background" (decoding,
-        preprocessing, encoding: lower CPU priority so it never delays the control loop)."""
 
 
 def lower_thread_priority(nice: int) -> None:

@@ -41,7 +41,7 @@ from ..perception.filling import DepthPreprocessor
 from ..sources.base import DepthFrame, DepthSource, PoseSource
 from ..vehicle.base import ZERO, LinkError, VehicleLink, VelocitySetpoint
 from . import control_socket
-from .clock import Clock
+from ..timebase import Clock
 from .failsafe import SolverGate, Verdict, stale_reason
 from .notify import Notifier
 from .pose_history import PoseHistory, PoseSample

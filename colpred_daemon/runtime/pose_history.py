@@ -5,30 +5,18 @@ that image), so the daemon pairs each latent with the pose interpolated at the f
 linear in position and velocity, slerp in attitude. Beyond the newest sample it extrapolates with
 the last velocity for at most ``max_extrapolation`` seconds; older than the oldest kept sample, or
 further ahead than that, the lookup fails (None) and the frame is not used.
+:class:`~colpred_daemon.geometry.PoseSample` lives in geometry (sources and links produce it).
 """
 from __future__ import annotations
 
 import bisect
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import Pose, quat_normalize
+from ..geometry import PoseSample, quat_normalize
 
-
-@dataclass(frozen=True)
-class PoseSample:
-    """W_T_B with velocity: p (ENU, m), q (W_q_B, FLU body, [w,x,y,z]), v (ENU, m/s), stamp (s)."""
-
-    stamp: float
-    p: np.ndarray
-    q: np.ndarray
-    v: np.ndarray
-
-    @property
-    def pose(self) -> Pose:
-        return Pose(self.p, self.q)
+__all__ = ["PoseHistory", "PoseSample", "slerp"]
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:

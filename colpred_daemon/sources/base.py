@@ -11,9 +11,8 @@ from typing import AsyncIterator, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..geometry import CameraModel
-from ..runtime.clock import Clock
-from ..runtime.pose_history import PoseSample
+from ..geometry import CameraModel, PoseSample
+from ..timebase import Clock
 
 __all__ = ["DepthFrame", "DepthSource", "Intrinsics", "PoseSample", "PoseSource", "SourceError"]
 

@@ -13,7 +13,7 @@ from typing import AsyncIterator, Callable, Sequence
 import numpy as np
 
 from ..geometry import CameraModel, CameraMount, Pose
-from ..runtime.clock import Clock
+from ..timebase import Clock
 from .base import DepthFrame, Intrinsics
 
 
@@ -111,7 +111,7 @@ class StaticPoseSource:
         return self._gen(clock)
 
     async def _gen(self, clock: Clock):
-        from ..runtime.pose_history import PoseSample
+        from ..geometry import PoseSample
 
         t = clock.now()
         while True:

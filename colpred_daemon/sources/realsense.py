@@ -10,8 +10,8 @@ from typing import Any, AsyncIterator
 
 import numpy as np
 
-from ..runtime.clock import Clock
-from ..runtime.pose_history import PoseSample
+from ..geometry import PoseSample
+from ..timebase import Clock
 from .base import DepthFrame, Intrinsics, SourceError
 
 

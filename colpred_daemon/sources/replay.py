@@ -13,8 +13,8 @@ from typing import Any, AsyncIterator
 
 from ..recording import reader as R
 from ..recording import schemas as S
-from ..runtime.clock import Clock
-from ..runtime.pose_history import PoseSample
+from ..geometry import PoseSample
+from ..timebase import Clock
 from .base import DepthFrame, Intrinsics
 
 

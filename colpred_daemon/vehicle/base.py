@@ -17,9 +17,8 @@ from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..geometry import flu_to_frd
-from ..runtime.clock import Clock
-from ..runtime.pose_history import PoseSample
+from ..geometry import PoseSample, flu_to_frd
+from ..timebase import Clock
 
 
 class LinkError(RuntimeError):

@@ -18,9 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from ..geometry import quat_to_rot, rot_to_quat
-from ..runtime.clock import Clock
-from ..runtime.pose_history import PoseSample
+from ..geometry import PoseSample, quat_to_rot, rot_to_quat
+from ..timebase import Clock
 from .base import LinkError, PoseCallback, VehicleStatus, VelocitySetpoint
 
 log = logging.getLogger("colpred.vehicle")

@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
-from colpred_daemon.geometry import CameraModel, CameraMount, Pose, quat_to_euler, quat_to_rot
-from colpred_daemon.runtime.pose_history import PoseHistory, PoseSample
+from colpred_daemon.geometry import (CameraModel, CameraMount, Pose, PoseSample, quat_to_euler,
+                                     quat_to_rot)
+from colpred_daemon.runtime.pose_history import PoseHistory
 
 from .camera import SimFrame, device_depth_m
 from .vehicle import OdometrySample

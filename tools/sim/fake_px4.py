@@ -486,7 +486,7 @@ class CoreLink:
         self._mode_stamp = self._clock.now()
 
     async def run(self, clock: Any, on_pose: Any) -> None:
-        from colpred_daemon.runtime.pose_history import PoseSample
+        from colpred_daemon.geometry import PoseSample
 
         t = clock.now()
         next_hb = t

@@ -31,8 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from colpred_daemon.geometry import Pose, quat_to_euler
-from colpred_daemon.runtime.pose_history import PoseSample
+from colpred_daemon.geometry import Pose, PoseSample, quat_to_euler
 
 from .camera import SimDepthCamera, SimDepthSource
 from .controllers import ORACLE_SLOTS, episode_solver, oracle_obstacles, shared_renderer

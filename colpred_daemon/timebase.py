@@ -1,0 +1,27 @@
+"""The clock protocol every part of the daemon reads time through (no dependencies).
+
+It sits below sources, vehicle and runtime so that all of them can take a clock; the
+implementations (``WallClock``, ``SimClock``) are the runtime's (``colpred_daemon.runtime.clock``).
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Protocol, TypeVar, runtime_checkable
+
+T = TypeVar("T")
+
+
+@runtime_checkable
+class Clock(Protocol):
+    def now(self) -> float:
+        """Seconds on a monotonic time base."""
+
+    async def sleep_until(self, t: float) -> None:
+        """Return once ``now() >= t`` (immediately, after one loop turn, if already past)."""
+
+    async def sleep(self, dt: float) -> None: ...
+
+    async def run_blocking(self, fn: Callable[..., T], *args: Any, lane: str = "control") -> T:
+        """Run CPU-bound ``fn(*args)`` without stalling the time base's other tasks.
+
+        ``lane`` = "control" (the NMPC step: latency-critical) or "background" (decoding,
+        preprocessing, encoding: lower CPU priority so it never delays the control loop)."""
