@@ -16,7 +16,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from .episode import CONTROLLERS, EpisodeSpec
+from .spec import CONTROLLERS, EpisodeSpec
 from .scenarios import SCENARIOS
 
 

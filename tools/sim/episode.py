@@ -7,154 +7,30 @@ control grid) from the true pose, and the controller sees odometry at its own ra
 (encoding, NMPC solving) takes zero simulated time here, like the daemon's ``SimClock``; its wall
 time is measured and reported.
 
-The controller side is a :class:`tools.sim.controllers.Brain`; the daemon mode
-(:mod:`tools.sim.daemon_link`) replaces it with the real daemon's task graph.
+This is the "direct" engine: the controller side is a :class:`tools.sim.controllers.NMPCBrain`.
+The "daemon" engine (:mod:`tools.sim.lockstep`) replaces it with the real daemon's task graph;
+:func:`simulate` picks the spec's engine. The spec and result types are in :mod:`tools.sim.spec`
+(re-exported here).
 """
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-from colpred_daemon.geometry import CameraModel, CameraMount, Pose, quat_to_euler
+from colpred_daemon.geometry import quat_to_euler
 
-from .camera import SimCameraParams, SimDepthCamera
-from .outcome import (COLLISION, FAILSAFE_STOP, LMF_RADIUS, SOLVER_FAILURE, SUCCESS, TIMEOUT,
-                      OutcomeMonitor, Verdict)
-from .vehicle import Odometry, OdometryParams, Quadrotor, QuadrotorParams, VelocitySetpoint
+from .camera import SimDepthCamera
+from .lockstep import run_daemon_episode
+from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
+from .spec import (CONTROLLERS, ENGINES, EpisodeLog, EpisodeResult, EpisodeSpec, score_bound,
+                   spec_dict)
+from .vehicle import Odometry, Quadrotor, VelocitySetpoint
 
-CONTROLLERS = ("nmpc", "no-avoidance", "oracle")
-# "daemon": the real daemon on SimClock (tools.sim.lockstep, the default); "direct": the same
-# chain (preprocessing, encoder, NMPC, stale-depth rule) driven without the daemon's task graph.
-ENGINES = ("daemon", "direct")
-
-
-def score_bound(cfg: Any) -> float:
-    """The NMPC constraint exp(logit)/2 <= collision_bound as a bound on the sigmoid score
-    (0.5 for the paper's bound 0.5, eq. 7): the horizon "violates" above it."""
-    e = 2.0 * float(cfg.collision_bound)
-    return e / (1.0 + e)
-
-
-@dataclass(frozen=True)
-class EpisodeSpec:
-    """Everything that defines an episode; same spec, same result (up to wall-time figures)."""
-
-    scenario: str = "corridor"
-    seed: int = 0
-    controller: str = "nmpc"
-    speed: float = 1.5
-    scene_file: str | None = None
-    model_dir: str = "models/default"
-    max_time: float | None = None  # default: 2.5 x straight-line time + 10 s
-    goal_radius: float = 0.5
-    drone_radius: float = LMF_RADIUS
-    control_rate_hz: float = 100.0
-    max_consecutive_failures: int = 10  # the daemon's K: then Hold -> solver_failure
-    stop_timeout_s: float = 8.0  # commanded ~zero motion this long (not at goal) -> failsafe_stop
-    stale_depth_s: float = 0.5  # no usable image for this long -> zero setpoints (daemon rule)
-    vehicle: QuadrotorParams = field(default_factory=QuadrotorParams)
-    odometry: OdometryParams = field(default_factory=OdometryParams)
-    camera: SimCameraParams = field(default_factory=SimCameraParams)
-    camera_model: CameraModel = field(default_factory=CameraModel)
-    mount: CameraMount = field(default_factory=CameraMount)
-    log: bool = True
-    engine: str = "daemon"
-    # The daemon's IP-Basic hole filling of each frame (as in flight). Off: no-return pixels stay
-    # no-return (the training images' convention); for diagnosing perception vs control.
-    hole_filling: bool = True
-    # NMPC settings: a YAML with an ``nmpc:`` section (a mission file or config/nmpc.yaml);
-    # None = the daemon's defaults, config/nmpc.yaml.
-    nmpc_file: str | None = None
-
-    def validate(self) -> None:
-        if self.engine not in ENGINES:
-            raise ValueError(f"unknown engine {self.engine!r} (choose {', '.join(ENGINES)})")
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"unknown controller {self.controller!r} (choose {', '.join(CONTROLLERS)})")
-        for name in ("speed", "goal_radius", "drone_radius", "control_rate_hz", "stop_timeout_s",
-                     "stale_depth_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number, got {v}")
-        if self.max_time is not None and not (math.isfinite(self.max_time) and self.max_time > 0):
-            raise ValueError(f"max_time must be > 0 s, got {self.max_time}")
-        self.vehicle.validate()
-        self.odometry.validate()
-        self.camera.validate()
-
-
-@dataclass
-class EpisodeLog:
-    """Per control tick (true state, reference, command, predictions) for metrics and plots."""
-
-    t: list[float] = field(default_factory=list)
-    p: list[np.ndarray] = field(default_factory=list)
-    v: list[np.ndarray] = field(default_factory=list)
-    yaw: list[float] = field(default_factory=list)
-    tilt: list[float] = field(default_factory=list)
-    v_ref: list[np.ndarray] = field(default_factory=list)
-    cmd: list[tuple[float, float, float, float]] = field(default_factory=list)
-    status: list[str] = field(default_factory=list)
-    score_first: list[float] = field(default_factory=list)
-    score_last: list[float] = field(default_factory=list)
-    horizon_violation: list[bool] = field(default_factory=list)
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {
-            "t": np.asarray(self.t), "p": np.asarray(self.p).reshape(-1, 3),
-            "v": np.asarray(self.v).reshape(-1, 3), "yaw": np.asarray(self.yaw),
-            "tilt": np.asarray(self.tilt), "v_ref": np.asarray(self.v_ref).reshape(-1, 3),
-            "cmd": np.asarray(self.cmd).reshape(-1, 4),
-            "score_first": np.asarray(self.score_first, dtype=float),
-            "score_last": np.asarray(self.score_last, dtype=float),
-            "horizon_violation": np.asarray(self.horizon_violation, dtype=bool),
-        }
-
-
-@dataclass
-class EpisodeResult:
-    spec: dict[str, Any]
-    scene_name: str
-    outcome: str
-    detail: str
-    t_end: float
-    time_to_goal: float | None
-    path_length: float
-    min_clearance: float
-    mean_speed: float
-    solve_times_s: list[float]
-    n_steps: int
-    violation_steps: int  # ticks whose predicted horizon had a node above the bound
-    max_score: float
-    frames: int
-    wall_s: float
-    start: list[float]
-    goal: list[float]
-    log: EpisodeLog | None = None
-    obstacles: Any = None  # the Scene, for plots (not serialized)
-    score_bound: float = 0.5  # the sigmoid-score bound of the run's NMPC (see score_bound())
-
-    def summary(self) -> dict[str, Any]:
-        st = np.asarray(self.solve_times_s) * 1e3
-        return {
-            "scenario": self.spec.get("scenario"), "scene": self.scene_name,
-            "seed": self.spec.get("seed"), "controller": self.spec.get("controller"),
-            "speed": self.spec.get("speed"), "outcome": self.outcome, "detail": self.detail,
-            "t_end": round(self.t_end, 3),
-            "time_to_goal": None if self.time_to_goal is None else round(self.time_to_goal, 3),
-            "path_length": round(self.path_length, 3),
-            "min_clearance": round(self.min_clearance, 4),
-            "mean_speed": round(self.mean_speed, 3), "n_steps": self.n_steps,
-            "nmpc_p50_ms": float(np.percentile(st, 50)) if st.size else None,
-            "nmpc_p99_ms": float(np.percentile(st, 99)) if st.size else None,
-            "violation_steps": self.violation_steps,
-            "violation_frac": self.violation_steps / self.n_steps if self.n_steps else 0.0,
-            "max_score": self.max_score, "frames": self.frames, "wall_s": round(self.wall_s, 2),
-        }
+__all__ = ["CONTROLLERS", "ENGINES", "EpisodeLog", "EpisodeResult", "EpisodeSpec", "reference_velocity",
+           "run_episode", "score_bound", "simulate"]
 
 
 def reference_velocity(p: np.ndarray, goal: np.ndarray, speed: float) -> np.ndarray:
@@ -280,7 +156,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
             np.linalg.norm(p_arr[0] - start.p))
     t_end = verdict.t
     return EpisodeResult(
-        spec=_spec_dict(spec), scene_name=getattr(scene, "name", "") or spec.scenario,
+        spec=spec_dict(spec), scene_name=getattr(scene, "name", "") or spec.scenario,
         outcome=verdict.outcome, detail=verdict.detail, t_end=t_end,
         time_to_goal=t_end if verdict.outcome == SUCCESS else None,
         path_length=path, min_clearance=monitor.min_clearance,
@@ -295,14 +171,5 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
 def simulate(spec: EpisodeSpec, scene: Any | None = None) -> EpisodeResult:
     """One episode with the spec's engine."""
     if spec.engine == "daemon":
-        from .lockstep import run_daemon_episode
-
         return run_daemon_episode(spec, scene)
     return run_episode(spec, scene=scene)
-
-
-def _spec_dict(spec: EpisodeSpec) -> dict[str, Any]:
-    d = asdict(spec)
-    d["camera_model"] = spec.camera_model.to_dict()
-    d["mount"] = {"position": list(spec.mount.position), "pitch": spec.mount.pitch}
-    return d

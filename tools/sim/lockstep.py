@@ -35,7 +35,7 @@ from colpred_daemon.geometry import Pose, PoseSample, quat_to_euler
 
 from .camera import SimDepthCamera, SimDepthSource
 from .controllers import ORACLE_SLOTS, episode_solver, oracle_obstacles, shared_renderer
-from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict, score_bound
+from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, score_bound, spec_dict
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Odometry, Quadrotor
 
@@ -281,7 +281,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     used = [s for s in steps if s[0] <= t_end + 1e-9]
     st_used = probe.solve_times[: len(used)]
     return EpisodeResult(
-        spec=_spec_dict(spec), scene_name=getattr(scene, "name", "") or spec.scenario,
+        spec=spec_dict(spec), scene_name=getattr(scene, "name", "") or spec.scenario,
         outcome=verdict.outcome, detail=verdict.detail, t_end=t_end,
         time_to_goal=t_end if verdict.outcome == SUCCESS else None, path_length=path,
         min_clearance=monitor.min_clearance, mean_speed=path / t_end if t_end > 0 else 0.0,

@@ -17,7 +17,7 @@ import numpy as np
 
 from tools.worlds.clearance import clearance
 
-from .episode import EpisodeResult
+from .spec import EpisodeResult
 
 
 def _plt():

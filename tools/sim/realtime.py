@@ -21,7 +21,7 @@ from colpred_daemon.sources.base import DepthFrame
 
 from .camera import SimDepthCamera, SimSourceBase, device_depth_m
 from .controllers import oracle_obstacles, shared_renderer
-from .episode import EpisodeLog, EpisodeResult, EpisodeSpec, _spec_dict, score_bound
+from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, score_bound, spec_dict
 from .lockstep import ProbedController, episode_controller, mission_for
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Quadrotor
@@ -145,7 +145,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     path = float(np.linalg.norm(np.diff(np.vstack([start.p[None], p_arr]), axis=0), axis=1).sum())
     steps = probe.steps
     return EpisodeResult(
-        spec=_spec_dict(spec), scene_name=getattr(scene, "name", "") or spec.scenario,
+        spec=spec_dict(spec), scene_name=getattr(scene, "name", "") or spec.scenario,
         outcome=verdict.outcome, detail=verdict.detail, t_end=verdict.t,
         time_to_goal=verdict.t if verdict.outcome == SUCCESS else None, path_length=path,
         min_clearance=monitor.min_clearance, mean_speed=path / verdict.t if verdict.t > 0 else 0.0,
