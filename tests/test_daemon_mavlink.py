@@ -147,3 +147,127 @@ def test_connect_timeout_is_a_link_error():
 
     with pytest.raises(LinkError, match="no autopilot answered"):
         asyncio.run(main())
+
+
+# -- hand-off: once the daemon leaves `engaged`, the autopilot is never held by our stream -------
+STREAM_END_S = 0.1  # our stream must end within this after the daemon leaves `engaged`
+
+
+def _left_engaged_at(d) -> float:
+    """Daemon-clock time (monotonic) of the last engaged -> something transition."""
+    return max(e["t"] for e in d.stats.events
+               if e["kind"] == "state" and e["detail"].startswith("engaged->"))
+
+
+async def _engaged(fake, d, settle_s=1.0):
+    task = asyncio.create_task(d.run())
+    assert await _wait(lambda: d.state == ENGAGED and fake.mode == "OFFBOARD", 8.0), \
+        d.stats.events
+    await asyncio.sleep(settle_s)
+    return task
+
+
+@pytest.mark.slow
+def test_link_glitch_shorter_than_loss_timeout_ends_stream_so_px4_failsafe_acts():
+    port = free_udp_port()
+    with FakePX4(port, offboard_loss_timeout=1.0) as fake:  # COM_OF_LOSS_T
+        d = _daemon(port)
+
+        async def main():
+            task = await _engaged(fake, d)
+            fake.link_lost = True
+            t_lost = time.monotonic()
+            assert await _wait(lambda: d.state == DISENGAGED, 0.9)  # link_timeout_s 0.5
+            await asyncio.sleep(max(0.0, t_lost + 0.65 - time.monotonic()))
+            fake.link_lost = False  # back before PX4's loss timeout: PX4 still in OFFBOARD
+            assert time.monotonic() - t_lost < 0.95 and fake.mode == "OFFBOARD"
+            n = fake.core.setpoints_received
+            # nothing of ours reaches it any more, so its offboard-loss failsafe acts
+            assert await _wait(lambda: fake.mode == "HOLD", 1.5), fake.core.mode_log
+            assert fake.core.mode_log[-1][2] == "offboard_loss"
+            assert fake.core.setpoints_received == n
+            d.request_shutdown("test")
+            return await task
+
+        assert asyncio.run(main()) == 0
+        assert fake.error is None
+
+
+@pytest.mark.slow
+def test_pilot_takeover_ends_stream_within_100ms_and_requests_no_mode():
+    from tools.sim.fake_px4 import MAV_CMD_DO_SET_MODE
+
+    port = free_udp_port()
+    with FakePX4(port) as fake:
+        d = _daemon(port)
+
+        async def main():
+            task = await _engaged(fake, d)
+            modes_asked = len(fake.commands(MAV_CMD_DO_SET_MODE))
+            fake.pilot_set_mode("POSCTL")
+            assert await _wait(lambda: d.state == DISENGAGED, 1.5)
+            await asyncio.sleep(1.0)
+            assert fake.last_setpoint_monotonic <= _left_engaged_at(d) + STREAM_END_S
+            assert fake.core.last_setpoint.forward == 0.0  # the one it keeps is a zero
+            assert fake.mode == "POSCTL"  # the pilot's mode, untouched
+            assert len(fake.commands(MAV_CMD_DO_SET_MODE)) == modes_asked
+            d.request_shutdown("test")
+            return await task
+
+        assert asyncio.run(main()) == 0
+        assert fake.error is None
+
+
+@pytest.mark.slow
+def test_pilot_takeback_within_3s_is_not_held_by_our_stream():
+    port = free_udp_port()
+    with FakePX4(port, offboard_loss_timeout=1.0) as fake:
+        d = _daemon(port)
+
+        async def main():
+            task = await _engaged(fake, d)
+            fake.pilot_set_mode("POSCTL")
+            assert await _wait(lambda: d.state == DISENGAGED, 1.5)
+            await asyncio.sleep(0.3)
+            fake.pilot_set_mode("OFFBOARD")  # back within MAVSDK's 3 s grace
+            # no stream holds it there: PX4 falls out of OFFBOARD (offboard loss)
+            assert await _wait(lambda: fake.mode == "HOLD", 2.0), fake.core.mode_log
+            assert fake.core.mode_log[-1][2] == "offboard_loss"
+            assert fake.last_setpoint_monotonic <= _left_engaged_at(d) + STREAM_END_S
+            assert d.state == DISENGAGED  # re-engaging needs a start command
+            d.request_shutdown("test")
+            return await task
+
+        assert asyncio.run(main()) == 0
+        assert fake.error is None
+
+
+@pytest.mark.slow
+def test_disarmed_start_refused_at_once_and_nothing_streamed(tmp_path):
+    from colpred_daemon.runtime import control_socket
+
+    port = free_udp_port()
+    sock = tmp_path / "ctl.sock"
+    with FakePX4(port, armed=False) as fake:
+        d = _daemon(port, {"vehicle": {"auto_start": False},
+                           "control": {"enabled": True, "socket_path": str(sock)}})
+
+        async def main():
+            task = asyncio.create_task(d.run())
+            assert await _wait(lambda: sock.exists() and
+                               d.link.status().flight_mode != "UNKNOWN", 8.0)
+            await asyncio.sleep(0.3)  # armed state reported with the heartbeat
+            t0 = time.monotonic()
+            reply = await asyncio.to_thread(control_socket.request, sock, ["start"])
+            answered_s = time.monotonic() - t0
+            await asyncio.sleep(1.5)
+            d.request_shutdown("test")
+            return reply, answered_s, await task
+
+        reply, answered_s, code = asyncio.run(main())
+        assert code == 0
+        assert reply["ok"] is False and "allow_arm is false" in reply["error"], reply
+        assert answered_s < 0.5
+        assert fake.core.setpoints_received == 0  # checked before streaming: nothing sent
+        assert not fake.core.armed and not fake.commands(MAV_CMD_COMPONENT_ARM_DISARM)
+        assert fake.error is None

@@ -221,6 +221,7 @@ def test_link_lost_disengages_and_sends_nothing():
         h.link.link_lost = False
         await h.until(t0 + 3.0)
         assert h.core.setpoints_received == before  # re-engage only on command
+        assert h.link.releases == 1  # the stream was ended, once
 
     run(h, body)
 
@@ -296,6 +297,8 @@ def test_pilot_leaving_offboard_stops_commands_until_start():
         n = len(h.link.log)
         await h.until(t0 + 3.0)
         assert len(h.link.log) == n
+        assert h.link.releases == 1  # the stream was ended, no mode requested
+        assert [c for c in h.core.commands if c.t > t0] == []
 
     run(h, body)
 

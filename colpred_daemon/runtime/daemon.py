@@ -18,9 +18,11 @@ Tasks (one ``asyncio.TaskGroup``; any task failing cancels the others, then shut
 * ``supervisor`` 20 Hz: flight mode / link watch, auto start, status
 * ``socket``     local control (optional)
 
-Offboard state machine: IDLE -start-> ENGAGING (stream zeros, arm only if allowed, request
-OFFBOARD) -> ENGAGED; pilot leaves offboard / link lost -> DISENGAGED; K solver failures ->
-FAILSAFE (Hold requested); DISENGAGED/FAILSAFE/IDLE re-engage only on a start command.
+Offboard state machine: IDLE -start-> ENGAGING (armed checked first, arm only if allowed, then
+stream zeros, request OFFBOARD) -> ENGAGED; pilot leaves offboard / link lost -> DISENGAGED;
+K solver failures -> FAILSAFE (Hold requested); DISENGAGED/FAILSAFE/IDLE re-engage only on a start
+command. Leaving ENGAGED or ENGAGING always ends our setpoint stream (one zero, then
+``link.release()``), so the autopilot is never held by a stream we no longer control.
 """
 from __future__ import annotations
 
@@ -136,6 +138,7 @@ class Daemon:
         self._auto_started = False
         self._stop = asyncio.Event()
         self._engage_task: asyncio.Task | None = None
+        self._streaming = False  # the offboard task may send (set once engaging checks passed)
         self._exit_reason = ""
         self.ready = False
 
@@ -160,15 +163,27 @@ class Daemon:
         self._stop.set()
 
     def request_start(self) -> str:
+        """Begin engaging; ValueError (the `ctl` reply) if the vehicle refuses it already."""
         if self.state in (ENGAGED, ENGAGING):
             return f"already {self.state}"
+        refusal = self._arm_refusal()
+        if refusal is not None:
+            self.event("engage_failed", refusal)
+            raise ValueError(refusal)
         self._engage_task = asyncio.get_running_loop().create_task(self._engage("command"))
         return "engaging"
+
+    def _arm_refusal(self) -> str | None:
+        """Why engaging must not even start: a disarmed vehicle we may not arm."""
+        vs = self.link.status()
+        if vs.armed_stamp > 0 and not vs.armed and not self.cfg.vehicle.allow_arm:
+            return "vehicle is disarmed and vehicle.allow_arm is false"
+        return None
 
     async def request_stop(self) -> str:
         if self.state not in (ENGAGED, ENGAGING):
             return f"not engaged ({self.state})"
-        await self._leave(IDLE, "stop command")
+        await self._leave(IDLE, "stop command", stop=True)
         return "stopped"
 
     def set_goal_relative(self, xyz: Any) -> None:
@@ -303,8 +318,8 @@ class Daemon:
         """Zero setpoints, leave offboard (if engaged), close the recorder; bounded in time."""
         if self.parts.notifier is not None:
             self.parts.notifier.stopping()
-        was = self.state
-        self.state = STOPPED
+        was, streaming = self.state, self._streaming
+        self.state, self._streaming = STOPPED, False
         if self._engage_task is not None and not self._engage_task.done():
             self._engage_task.cancel()
         # One budget for everything (SIGTERM -> exit within 2 s): zero + leave offboard first,
@@ -312,10 +327,10 @@ class Daemon:
         t_end = time.monotonic() + self.cfg.failsafe.shutdown_timeout_s
         try:
             async with asyncio.timeout(max(0.1, t_end - time.monotonic() - 0.25)):
-                if was in (ENGAGED, ENGAGING):
+                if was == ENGAGED or (was == ENGAGING and streaming):
                     for _ in range(3):
                         await self.link.send_velocity(ZERO)
-                    await self.link.stop_offboard()
+                    await self.link.stop_offboard()  # ends the stream, then Hold
         except (TimeoutError, LinkError, Exception) as e:  # best effort: exit in time regardless
             log.warning("event=shutdown_incomplete detail=%r", e)
         self.event("shutdown", f"from {was} ({self._exit_reason or 'end'})", logging.INFO)
@@ -491,7 +506,7 @@ class Daemon:
         while True:
             item = await self.setpoint_slot.wait_newer(seq)
             seq = item.seq
-            if self.state not in (ENGAGED, ENGAGING):
+            if self.state not in (ENGAGED, ENGAGING) or not self._streaming:
                 continue  # not our vehicle to command: send nothing
             sp = item.value.setpoint if self.state == ENGAGED and item.value.motion else ZERO
             try:
@@ -511,15 +526,16 @@ class Daemon:
             vs = self.link.status()
             if self.state == ENGAGED:
                 pose = self.pose_slot.latest()
+                # No mode request on either: after a link loss PX4's offboard-loss failsafe
+                # (COM_OF_LOSS_T) acts once our stream has ended; after a takeover the pilot owns
+                # the mode.
                 if not vs.connected:
-                    await self._leave(DISENGAGED, "link lost (autopilot disconnected)",
-                                      stop=False)
+                    await self._leave(DISENGAGED, "link lost (autopilot disconnected)")
                 elif pose is None or now - pose.stamp > fs.link_timeout_s:
                     await self._leave(DISENGAGED, "link lost (no telemetry for "
-                                      f"{fs.link_timeout_s:g} s)", stop=False)
+                                      f"{fs.link_timeout_s:g} s)")
                 elif vs.flight_mode != "OFFBOARD" and vs.mode_stamp > self._engaged_at:
-                    await self._leave(DISENGAGED, f"pilot left offboard (mode {vs.flight_mode})",
-                                      stop=False)
+                    await self._leave(DISENGAGED, f"pilot left offboard (mode {vs.flight_mode})")
             elif (self.state == IDLE and self.cfg.vehicle.auto_start and not self._auto_started
                   and self._inputs_fresh(now)):
                 self._auto_started = True
@@ -536,18 +552,22 @@ class Daemon:
         try:
             # The autopilot's state (mode, armed) arrives with its heartbeat: wait for one.
             t_end = self.clock.now() + 3.0
-            while self.link.status().flight_mode == "UNKNOWN" and self.clock.now() < t_end:
+            while self.clock.now() < t_end and (self.link.status().flight_mode == "UNKNOWN" or
+                                                self.link.status().armed_stamp <= 0):
                 await self.clock.sleep(0.05)
             vs = self.link.status()
-            if not vs.connected or vs.flight_mode == "UNKNOWN":
+            if not vs.connected or vs.flight_mode == "UNKNOWN" or vs.armed_stamp <= 0:
                 raise LinkError("autopilot not connected (no heartbeat)")
-            # PX4 only accepts OFFBOARD while setpoints stream: the offboard task sends zeros.
-            await self.clock.sleep(self.cfg.failsafe.stream_before_offboard_s)
-            if not self.link.status().armed:
-                if not self.cfg.vehicle.allow_arm:
-                    raise LinkError("vehicle is disarmed and vehicle.allow_arm is false")
+            # Armed is checked before anything streams: a refusal sends nothing at all.
+            refusal = self._arm_refusal()
+            if refusal is not None:
+                raise LinkError(refusal)
+            if not vs.armed:
                 self.event("arming", "vehicle.allow_arm is true", logging.INFO)
                 await self.link.arm()
+            # PX4 only accepts OFFBOARD while setpoints stream: the offboard task sends zeros.
+            self._streaming = True
+            await self.clock.sleep(self.cfg.failsafe.stream_before_offboard_s)
             pose = self.history.latest()
             if pose is None or self.clock.now() - pose.stamp > self.cfg.failsafe.pose_max_age_s:
                 raise LinkError("no fresh pose to anchor the goal")
@@ -558,6 +578,7 @@ class Daemon:
             self.event("engage_failed", str(e))
             if self.state == ENGAGING:
                 self._set_state(IDLE, "engage failed")
+                await self._end_stream()  # OFFBOARD was never ours: no mode request
             return
         self.gate.reset()
         self._engaged_at = self.clock.now()
@@ -578,20 +599,35 @@ class Daemon:
         self.controller.set_goal(g, self.cfg.goal.speed)
         self.event("goal", f"world={np.round(g, 2).tolist()}", logging.INFO)
 
-    async def _leave(self, new_state: str, why: str, hold: bool = False, stop: bool = True) -> None:
-        """Stop commanding motion: one zero setpoint, then (optionally) Hold / leave offboard."""
+    async def _leave(self, new_state: str, why: str, hold: bool = False,
+                     stop: bool = False) -> None:
+        """Stop commanding motion: one zero setpoint, end the stream, then request Hold
+        (``hold``, the solver failsafe) or leave offboard into Hold (``stop``, `ctl stop`); with
+        neither, no mode is requested (pilot takeover, link loss: see the supervisor)."""
         if self.state not in (ENGAGED, ENGAGING):
             return
         self._set_state(new_state, why)
+        await self._end_stream()
         try:
             async with asyncio.timeout(2.0):
-                await self.link.send_velocity(ZERO)  # MAVSDK re-sends the last one: make it zero
                 if hold:
                     await self.link.hold()
                 elif stop:
                     await self.link.stop_offboard()
-        except Exception as e:  # link may be gone: nothing more to do than not sending
+        except Exception as e:  # link may be gone: the stream has ended regardless
             self.event("leave_incomplete", repr(e))
+
+    async def _end_stream(self) -> None:
+        """One zero setpoint (what the autopilot keeps flying on until it notices the stream has
+        ended), then release the stream; bounded at 0.1 s."""
+        was_streaming, self._streaming = self._streaming, False
+        try:
+            async with asyncio.timeout(0.1):
+                if was_streaming:
+                    await self.link.send_velocity(ZERO)
+                await self.link.release()
+        except Exception as e:  # cut short: the link still completes the release in order
+            self.event("release_incomplete", repr(e))
 
     # -- control socket -------------------------------------------------------------------------
     async def _handle_command(self, words: list[str]) -> dict[str, Any]:

@@ -57,6 +57,7 @@ class VehicleStatus:
     flight_mode: str = "UNKNOWN"  # PX4 mode name: OFFBOARD, HOLD, POSCTL, ...
     stamp: float = 0.0  # last update of any field (daemon clock)
     mode_stamp: float = 0.0  # when flight_mode was last reported
+    armed_stamp: float = 0.0  # when armed was last reported (0: not yet known)
 
 
 PoseCallback = Callable[[PoseSample], None]
@@ -76,13 +77,19 @@ class VehicleLink(Protocol):
 
     def status(self) -> VehicleStatus: ...
 
-    async def send_velocity(self, sp: VelocitySetpoint) -> None: ...
+    async def send_velocity(self, sp: VelocitySetpoint) -> None:
+        """Send one setpoint now (a library may keep re-sending it until :meth:`release`)."""
+
+    async def release(self) -> None:
+        """End our setpoint stream at once, requesting no mode: after it nothing more reaches
+        the autopilot until the next :meth:`send_velocity` (then the pilot, or the autopilot's
+        own offboard-loss failsafe, decides what the vehicle does)."""
 
     async def start_offboard(self) -> None:
         """Switch to offboard (setpoints must already stream); LinkError if refused."""
 
     async def stop_offboard(self) -> None:
-        """Leave offboard into Hold."""
+        """End the stream and leave offboard into Hold."""
 
     async def hold(self) -> None: ...
 
@@ -104,7 +111,8 @@ class NullLink:
         self.requests: list[str] = []
 
     async def connect(self, clock: Clock) -> None:
-        self._status = VehicleStatus(True, True, "HOLD", clock.now())
+        t = clock.now()
+        self._status = VehicleStatus(True, True, "HOLD", t, t, t)
 
     async def run(self, clock: Clock, on_pose: PoseCallback | None) -> None:
         return None
@@ -116,17 +124,24 @@ class NullLink:
         self.sent += 1
         self.last = sp
 
+    async def release(self) -> None:
+        self.requests.append("release")
+
+    def _mode(self, mode: str) -> None:
+        s = self._status
+        self._status = VehicleStatus(True, True, mode, s.stamp, s.mode_stamp, s.armed_stamp)
+
     async def start_offboard(self) -> None:
         self.requests.append("start_offboard")
-        self._status = VehicleStatus(True, True, "OFFBOARD", self._status.stamp)
+        self._mode("OFFBOARD")
 
     async def stop_offboard(self) -> None:
         self.requests.append("stop_offboard")
-        self._status = VehicleStatus(True, True, "HOLD", self._status.stamp)
+        self._mode("HOLD")
 
     async def hold(self) -> None:
         self.requests.append("hold")
-        self._status = VehicleStatus(True, True, "HOLD", self._status.stamp)
+        self._mode("HOLD")
 
     async def arm(self) -> None:
         self.requests.append("arm")

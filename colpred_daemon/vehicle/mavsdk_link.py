@@ -8,13 +8,21 @@
   observed (arrival - vehicle time) offset, so a delayed link shows up as old poses (and trips the
   stale-pose failsafe) instead of looking fresh.
 * setpoints: ``Offboard.set_velocity_body`` (forward/right/down m/s, yaw speed in deg/s).
+  MAVSDK's offboard plugin re-sends the last setpoint every 50 ms and only stops on
+  ``Offboard.stop()`` (which also requests Hold), when the plugin is destroyed, or on a
+  heartbeat showing another mode more than 3 s after the stream (re)started
+  (cpp/src/mavsdk/plugins/offboard/offboard_impl.cpp: process_heartbeat). :meth:`release`
+  therefore destroys the plugin (its deinit removes the re-send) and makes a fresh one: the
+  stream ends at once without any mode request. Every offboard-plugin call runs in order, one at
+  a time, to completion (a cancelled caller does not cut it short), so a destroy never races a
+  call in flight.
 """
 from __future__ import annotations
 
 import asyncio
 import logging
 import math
-from typing import Any
+from typing import Any, Awaitable, Callable
 
 import numpy as np
 
@@ -71,6 +79,7 @@ class MavsdkLink:
         self._mavsdk: Any = None
         self._pv: Any = None
         self._offset = ClockOffset()
+        self._off_lock = asyncio.Lock()  # serializes offboard-plugin calls (see module doc)
 
     async def connect(self, clock: Clock) -> None:
         import mavsdk
@@ -114,7 +123,19 @@ class MavsdkLink:
         s, now = self._status, clock.now()
         self._status = VehicleStatus(kw.get("connected", s.connected), kw.get("armed", s.armed),
                                      kw.get("flight_mode", s.flight_mode), now,
-                                     now if "flight_mode" in kw else s.mode_stamp)
+                                     now if "flight_mode" in kw else s.mode_stamp,
+                                     now if "armed" in kw else s.armed_stamp)
+
+    def _offboard_call(self, make: Callable[[], Awaitable[Any]]) -> Awaitable[Any]:
+        """Run ``make()`` (an offboard-plugin call) after the ones queued before it; it runs to
+        completion even if the caller is cancelled (shielded), keeping the order."""
+        async def run() -> Any:
+            async with self._off_lock:
+                return await make()
+
+        task = asyncio.ensure_future(run())
+        task.add_done_callback(lambda t: t.cancelled() or t.exception())  # retrieved, no warning
+        return asyncio.shield(task)
 
     async def run(self, clock: Clock, on_pose: PoseCallback | None) -> None:
         async def modes() -> None:
@@ -158,18 +179,29 @@ class MavsdkLink:
     async def send_velocity(self, sp: VelocitySetpoint) -> None:
         from mavsdk.asyncio.plugins.offboard import VelocityBodyYawspeed
 
-        await self._off.set_velocity_body(VelocityBodyYawspeed(
-            float(sp.forward), float(sp.right), float(sp.down), math.degrees(sp.yaw_rate)))
+        v = VelocityBodyYawspeed(float(sp.forward), float(sp.right), float(sp.down),
+                                 math.degrees(sp.yaw_rate))
+        await self._offboard_call(lambda: self._off.set_velocity_body(v))
+
+    async def release(self) -> None:
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+
+        async def renew() -> None:
+            loop = asyncio.get_running_loop()
+            await loop.run_in_executor(None, self._off.destroy)  # deinit: re-send removed
+            self._off = await loop.run_in_executor(None, OffboardAsync, self._system)
+
+        await self._offboard_call(renew)
 
     async def start_offboard(self) -> None:
         try:
-            await self._off.start()
+            await self._offboard_call(lambda: self._off.start())
         except Exception as e:
             raise LinkError(f"offboard start refused ({e})") from None
 
     async def stop_offboard(self) -> None:
-        try:
-            await self._off.stop()
+        try:  # Offboard.stop: the re-send ends first, then Hold is requested
+            await self._offboard_call(lambda: self._off.stop())
         except Exception as e:
             raise LinkError(f"offboard stop failed ({e})") from None
 

@@ -316,6 +316,12 @@ class FakePX4:
     def state(self) -> Any:
         return self.core.state
 
+    @property
+    def last_setpoint_monotonic(self) -> float | None:
+        """When the last setpoint arrived, on ``time.monotonic`` (the daemon's WallClock)."""
+        t = self.core.last_setpoint_t
+        return None if t is None else t + self._t_start
+
     def commands(self, command: int | None = None) -> list[CommandRecord]:
         with self.core.lock:
             return [c for c in self.core.commands if command is None or c.command == command]
@@ -465,6 +471,7 @@ class CoreLink:
         self.telemetry_hz, self.heartbeat_hz = telemetry_hz, heartbeat_hz
         self.link_lost = False
         self.telemetry_paused = False  # poses stop, link stays up (stale-pose fault)
+        self.releases = 0
         self._connected = False
         self._reported_mode = self.core.mode
         self._mode_stamp = 0.0
@@ -479,7 +486,8 @@ class CoreLink:
         from colpred_daemon.vehicle.base import VehicleStatus
 
         return VehicleStatus(self._connected and not self.link_lost, self.core.armed,
-                             self._reported_mode, self._mode_stamp, self._mode_stamp)
+                             self._reported_mode, self._mode_stamp, self._mode_stamp,
+                             self._mode_stamp)  # armed travels in the same heartbeat
 
     def _report_mode(self) -> None:
         self._reported_mode = self.core.mode
@@ -511,6 +519,9 @@ class CoreLink:
         if not self.link_lost:
             self.core.handle_setpoint(self._clock.now(), Setpoint(
                 float(sp.forward), float(sp.right), float(sp.down), float(sp.yaw_rate)))
+
+    async def release(self) -> None:
+        self.releases += 1  # nothing re-sends here: the stream ends with the last send
 
     async def _mode(self, main: int, sub: int) -> None:
         from colpred_daemon.vehicle.base import LinkError
