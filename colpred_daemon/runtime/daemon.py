@@ -176,7 +176,7 @@ class Daemon:
     def _arm_refusal(self) -> str | None:
         """Why engaging must not even start: a disarmed vehicle we may not arm."""
         vs = self.link.status()
-        if vs.armed_stamp > 0 and not vs.armed and not self.cfg.vehicle.allow_arm:
+        if vs.armed_stamp is not None and not vs.armed and not self.cfg.vehicle.allow_arm:
             return "vehicle is disarmed and vehicle.allow_arm is false"
         return None
 
@@ -553,10 +553,10 @@ class Daemon:
             # The autopilot's state (mode, armed) arrives with its heartbeat: wait for one.
             t_end = self.clock.now() + 3.0
             while self.clock.now() < t_end and (self.link.status().flight_mode == "UNKNOWN" or
-                                                self.link.status().armed_stamp <= 0):
+                                                self.link.status().armed_stamp is None):
                 await self.clock.sleep(0.05)
             vs = self.link.status()
-            if not vs.connected or vs.flight_mode == "UNKNOWN" or vs.armed_stamp <= 0:
+            if not vs.connected or vs.flight_mode == "UNKNOWN" or vs.armed_stamp is None:
                 raise LinkError("autopilot not connected (no heartbeat)")
             # Armed is checked before anything streams: a refusal sends nothing at all.
             refusal = self._arm_refusal()

@@ -57,7 +57,7 @@ class VehicleStatus:
     flight_mode: str = "UNKNOWN"  # PX4 mode name: OFFBOARD, HOLD, POSCTL, ...
     stamp: float = 0.0  # last update of any field (daemon clock)
     mode_stamp: float = 0.0  # when flight_mode was last reported
-    armed_stamp: float = 0.0  # when armed was last reported (0: not yet known)
+    armed_stamp: float | None = None  # when armed was last reported (None: not yet known)
 
 
 PoseCallback = Callable[[PoseSample], None]
