@@ -182,12 +182,19 @@ def cmd_run(argv: Sequence[str]) -> int:
     from .runtime.notify import Notifier
     from .vehicle.base import LinkError
 
+    from .runtime.instance_lock import InstanceLock
+
+    instance: InstanceLock | None = None
     try:
         cfg = load_mission(a.config)
         setup_logging(a.log_level or cfg.log_level)
+        if not a.dry_run:  # a flight: one per control socket and MAVLink port, before any opens
+            instance = InstanceLock.acquire(cfg)
         asm = assemble(cfg, dry_run=a.dry_run, fast=a.fast, out=a.out,
                        notifier=Notifier.from_env())
     except (ConfigError, ValueError, OSError) as e:
+        if instance is not None:
+            instance.release()
         return _fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
     code = EXIT_OK
     try:
@@ -199,6 +206,8 @@ def cmd_run(argv: Sequence[str]) -> int:
     except* Exception as eg:
         logging.getLogger("colpred.daemon").exception("event=crash")
         code = _fail(f"runtime failure: {eg.exceptions[0]!r}", EXIT_FAILURE)
+    if instance is not None:
+        instance.release()
     if a.dry_run:
         s = asm.daemon.stats.summary()
         s["fast"] = a.fast

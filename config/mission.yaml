@@ -82,3 +82,4 @@ runtime:
   spin_s: 0.002                    # last 2 ms before each tick: precise blocking sleep (sharper 100 Hz)
   background_nice: 5               # decoding/filling/encoding threads yield to the control loop
   workers: 2
+  lock_dir: ""                     # instance lock for the MAVLink port ("" = control socket's dir)

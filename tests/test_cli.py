@@ -31,7 +31,8 @@ def _mission(tmp_path, **sections):
     raw = {"connection": {"url": f"udpin://127.0.0.1:{free_udp_port()}",
                           "connect_timeout_s": 2.0},
            "recording": {"path": str(tmp_path / "rec.mcap")},
-           "control": {"enabled": False}}
+           "control": {"enabled": False},
+           "runtime": {"lock_dir": str(tmp_path / "locks")}}
     raw.update(sections)
     p = tmp_path / "mission.yaml"
     p.write_text(yaml.safe_dump(raw))

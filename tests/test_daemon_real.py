@@ -158,10 +158,75 @@ def test_url_that_never_answers_is_one_line_exit_2(tmp_path, tiny_model):
         "connection": {"url": f"udpin://127.0.0.1:{free_udp_port()}", "connect_timeout_s": 1.0},
         "source": {"camera": "mock"}, "model": {"path": str(tiny_model), "device": "cpu"},
         "nmpc": NMPC, "control": {"enabled": False}, "recording": {"enabled": False},
-        "log_level": "error"}))
+        "runtime": {"lock_dir": str(tmp_path / "locks")}, "log_level": "error"}))
     res = subprocess.run([sys.executable, "-m", "colpred_daemon.cli", "--config", str(cfg)],
                          capture_output=True, text=True, timeout=120, cwd=ROOT, env=_env())
     assert res.returncode == 2
     lines = [ln for ln in res.stderr.strip().splitlines() if ln.startswith("colpred-daemon:")]
     assert lines == [lines[0]] and "no autopilot answered" in lines[0]
     assert "Traceback" not in res.stderr
+
+
+@pytest.mark.slow
+def test_second_instance_exits_2_naming_pid_and_leaves_the_first_alone(tmp_path, tiny_model):
+    from colpred_daemon.runtime import control_socket
+
+    port = free_udp_port()
+    sock = tmp_path / "c.sock"
+
+    def config(name, socket_path):
+        p = tmp_path / name
+        p.write_text(yaml.safe_dump({
+            "connection": {"url": f"udpin://127.0.0.1:{port}", "connect_timeout_s": 10.0},
+            "source": {"camera": "mock", "pose": "mavlink", "fps": 10},
+            "model": {"path": str(tiny_model), "device": "cpu"}, "nmpc": NMPC,
+            "control": {"enabled": True, "socket_path": str(socket_path)},
+            "runtime": {"lock_dir": str(tmp_path / "locks")},
+            "recording": {"path": str(tmp_path / f"{name}.mcap")}, "log_level": "info"}))
+        return p
+
+    def daemon(cfg, **kw):
+        return subprocess.Popen([sys.executable, "-m", "colpred_daemon.cli", "--config", str(cfg)],
+                                cwd=ROOT, env=_env(), stderr=subprocess.PIPE, text=True, **kw)
+
+    same, other_socket = config("m.yaml", sock), config("m2.yaml", tmp_path / "other.sock")
+    with FakePX4(port) as fake:
+        first = daemon(same, stdout=subprocess.DEVNULL)
+        try:
+            t_end = time.monotonic() + 60
+            while first.poll() is None and time.monotonic() < t_end:
+                try:
+                    if control_socket.request(sock, ["status"], timeout=1.0)["vehicle"]["connected"]:
+                        break
+                except OSError:
+                    pass
+                time.sleep(0.1)
+            assert first.poll() is None and sock.exists()
+            inode = os.stat(sock).st_ino
+            rec_inode = os.stat(tmp_path / "m.yaml.mcap").st_ino
+            for cfg in (same, other_socket):  # the same socket; another socket, same port
+                second = daemon(cfg, stdout=subprocess.PIPE)
+                try:
+                    out, err = second.communicate(timeout=30)
+                finally:
+                    if second.poll() is None:
+                        second.kill()
+                        second.wait()
+                lines = [ln for ln in err.strip().splitlines() if ln]
+                assert second.returncode == 2, err[-2000:]
+                assert len(lines) == 1 and f"pid {first.pid}" in lines[0], lines
+                assert ("control socket" if cfg == same else "MAVLink udp port") in lines[0]
+                assert "Traceback" not in err and out == ""
+                # it opened nothing: no recording of its own, the first's one untouched
+                assert not (tmp_path / "m2.yaml.mcap").exists()
+                assert os.stat(tmp_path / "m.yaml.mcap").st_ino == rec_inode
+            # the first still owns its socket and answers on it
+            assert os.stat(sock).st_ino == inode
+            assert control_socket.request(sock, ["status"])["ok"]
+            assert fake.messages_in.get("HEARTBEAT", 0) > 0
+            first.send_signal(signal.SIGTERM)
+            assert first.wait(timeout=5) == 0
+        finally:
+            if first.poll() is None:
+                first.kill()
+    assert not sock.exists()  # removed by its owner on exit

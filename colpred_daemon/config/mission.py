@@ -165,6 +165,9 @@ class RuntimeConfig:
     # event loop and the NMPC step.
     background_nice: int = 5
     workers: int = 2
+    # Where the MAVLink-port instance lock lives ("" = the control socket's directory, the
+    # service's RuntimeDirectory); see runtime/instance_lock.py.
+    lock_dir: str = ""
 
     def validate(self) -> None:
         if not 0.0 <= self.spin_s <= 0.005:

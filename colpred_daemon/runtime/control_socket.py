@@ -18,7 +18,8 @@ COMMANDS = ("status", "start", "stop", "goto", "avoidance")
 
 
 async def serve(path: str | Path, handler: Handler) -> None:
-    """Serve until cancelled; removes the socket file on exit."""
+    """Serve until cancelled; removes the socket file on exit (if it is still ours). Only one
+    daemon gets here per path (runtime/instance_lock.py), so a socket found is a stale one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists() or path.is_symlink():
@@ -30,6 +31,7 @@ async def serve(path: str | Path, handler: Handler) -> None:
     finally:
         os.umask(old)
     os.chmod(path, 0o600)
+    ours = os.stat(path).st_ino
     sock.listen(4)
     sock.setblocking(False)
 
@@ -53,8 +55,9 @@ async def serve(path: str | Path, handler: Handler) -> None:
         async with server:
             await server.serve_forever()
     finally:
-        try:
-            path.unlink()
+        try:  # only the socket we bound: never one that another process put there since
+            if os.stat(path).st_ino == ours:
+                path.unlink()
         except OSError:
             pass
 
