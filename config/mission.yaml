@@ -7,6 +7,8 @@ connection:
   url: udpin://0.0.0.0:14540       # PX4 onboard MAVLink (mavlink-router / SITL default port)
   connect_timeout_s: 30.0          # no autopilot by then: one-line error, exit 2
   telemetry_hz: 50.0               # LOCAL_POSITION_NED + ATTITUDE_QUATERNION rate requested
+  system_id: 0                     # autopilot to follow (1..255); 0 = the first autopilot seen
+  signing_key_file: ""             # MAVLink 2 signing: not supported by MAVSDK 4, must stay ""
 
 source:
   camera: realsense                # realsense | replay | mock

@@ -19,7 +19,8 @@ from colpred_daemon.runtime.daemon import DISENGAGED, ENGAGED, Daemon, DaemonPar
 from colpred_daemon.sources.mock import MockDepthSource
 from colpred_daemon.vehicle.mavsdk_link import MavsdkLink
 from runtime_doubles import GoalSeeker, MeanEncoder
-from tools.sim.fake_px4 import MAV_CMD_COMPONENT_ARM_DISARM, FakePX4, free_udp_port
+from tools.sim.fake_px4 import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_REQUEST_MESSAGE,
+                                 MSG_AUTOPILOT_VERSION, FakePX4, free_udp_port)
 
 CFG = {
     "vehicle": {"auto_start": True},
@@ -43,8 +44,9 @@ def _daemon(port, overrides=None):
 
     src = MockDepthSource(camera=CameraModel(120, 68, 0.785, 0.442, 5.0), rate_hz=30.0,
                           body_pose_fn=body_pose)
-    d = Daemon(cfg, DaemonParts(clock, src, MavsdkLink(cfg.connection.url, 5.0), MeanEncoder(),
-                                GoalSeeker, DepthPreprocessor(cfg.camera.model())))
+    link = MavsdkLink(cfg.connection.url, 5.0, system_id=cfg.connection.system_id)
+    d = Daemon(cfg, DaemonParts(clock, src, link, MeanEncoder(), GoalSeeker,
+                                DepthPreprocessor(cfg.camera.model())))
     holder["d"] = d
     return d
 
@@ -271,3 +273,48 @@ def test_disarmed_start_refused_at_once_and_nothing_streamed(tmp_path):
         assert fake.core.setpoints_received == 0  # checked before streaming: nothing sent
         assert not fake.core.armed and not fake.commands(MAV_CMD_COMPONENT_ARM_DISARM)
         assert fake.error is None
+
+
+# -- strangers: only the configured autopilot is followed and addressed --------------------------
+@pytest.mark.slow
+def test_stranger_system_id_is_never_followed_nor_addressed():
+    port = free_udp_port()
+    # the stranger (system 2) heartbeats faster, so it is the first autopilot MAVSDK sees
+    with FakePX4(port, sysid=2, heartbeat_hz=10.0, mode="POSCTL") as stranger, \
+            FakePX4(port, sysid=1) as fake:
+        d = _daemon(port, {"connection": {"url": f"udpin://127.0.0.1:{port}",
+                                          "connect_timeout_s": 5.0, "system_id": 1}})
+
+        async def main():
+            task = await _engaged(fake, d, settle_s=1.0)
+            assert d.link.system_id == 1
+            d.request_shutdown("test")
+            return await task
+
+        assert asyncio.run(main()) == 0
+        assert fake.core.offboard_setpoints > 20 and fake.mode == "HOLD"
+        # the stranger got our traffic on the shared UDP port but none of it was for it: no
+        # setpoint, no mode / arm / rate command. Only MAVSDK's own discovery asks every system
+        # it sees for AUTOPILOT_VERSION (a read-only request the API cannot turn off).
+        assert stranger.core.setpoints_received == 0
+        assert {(c.command, c.params[0]) for c in stranger.commands()} <= {
+            (MAV_CMD_REQUEST_MESSAGE, float(MSG_AUTOPILOT_VERSION))}
+        assert stranger.addressed_to_others > 20 and stranger.mode == "POSCTL"
+        assert stranger.error is None and fake.error is None
+
+
+def test_configured_system_id_that_never_answers_names_the_others():
+    from colpred_daemon.vehicle.base import LinkError
+
+    port = free_udp_port()
+    with FakePX4(port, sysid=2, heartbeat_hz=10.0):
+        link = MavsdkLink(f"udpin://127.0.0.1:{port}", connect_timeout_s=1.5, system_id=7)
+
+        async def main():
+            try:
+                await link.connect(WallClock())
+            finally:
+                await link.close()
+
+        with pytest.raises(LinkError, match=r"system id 7 .*other autopilots seen: \[2\]"):
+            asyncio.run(main())

@@ -2,7 +2,7 @@
 
 Sections (all optional, defaults below and in ``config/mission.yaml``)::
 
-    connection: url, connect_timeout_s, telemetry_hz
+    connection: url, connect_timeout_s, telemetry_hz, system_id, signing_key_file
     source:     camera (realsense | replay | mock), pose (mavlink | t265 | replay), sizes, paths
     camera:     the model camera and the body->camera mount (CameraConfig, config/camera.yaml)
     model:      path of the model directory, encoder device
@@ -36,17 +36,33 @@ except ImportError:  # pragma: no cover - only while the control package is inco
 URL_SCHEMES = ("udp://", "udpin://", "udpout://", "tcp://", "tcpin://", "tcpout://", "serial://")
 
 
+# MAVSDK 4 (the Python binding and the C++ core it wraps) has no MAVLink 2 signing API: a key
+# cannot be applied, so a configured one is refused rather than silently ignored.
+SIGNING_UNSUPPORTED = ("MAVLink 2 signing is not supported by the MAVSDK 4 link (its API has no "
+                       "signing calls); remove the key, or sign on a MAVLink router between the "
+                       "daemon and the autopilot")
+
+
 @dataclass(frozen=True)
 class ConnectionConfig:
     url: str = "udpin://0.0.0.0:14540"
     connect_timeout_s: float = 30.0
     telemetry_hz: float = 50.0
+    # The autopilot to follow (MAVLink system id 1..255); 0 = the first autopilot seen. Every
+    # other system is ignored, and nothing is addressed to it.
+    system_id: int = 0
+    signing_key_file: str = ""  # see SIGNING_UNSUPPORTED
 
     def validate(self) -> None:
         if not self.url.startswith(URL_SCHEMES):
             raise ValueError(f"url must start with one of {', '.join(URL_SCHEMES)}, got {self.url!r}")
         if not self.connect_timeout_s > 0:
             raise ValueError("connect_timeout_s must be > 0")
+        if not 0 <= self.system_id <= 255:
+            raise ValueError(f"system_id must be in 0..255 (0 = first autopilot seen), "
+                             f"got {self.system_id}")
+        if self.signing_key_file:
+            raise ValueError(f"signing_key_file: {SIGNING_UNSUPPORTED}")
 
 
 @dataclass(frozen=True)

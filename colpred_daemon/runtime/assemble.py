@@ -116,7 +116,7 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
         from ..vehicle.mavsdk_link import MavsdkLink
 
         link = MavsdkLink(cfg.connection.url, cfg.connection.connect_timeout_s,
-                          cfg.connection.telemetry_hz)
+                          cfg.connection.telemetry_hz, cfg.connection.system_id)
         rec_path = Path(time.strftime(cfg.recording.path)) if cfg.recording.enabled else None
     recorder = None
     if rec_path is not None:

@@ -3,11 +3,16 @@
 Protocol: one command per line, one JSON object per reply line::
 
     status | start | stop | goto X Y Z | avoidance on|off
+
+A malformed request (unknown command, bad arguments, not UTF-8) gets ``{"ok": false, "error": ...}``
+and the connection stays usable; a line longer than :data:`MAX_LINE` bytes gets that error reply,
+then the connection is closed (the rest of the line is not read).
 """
 from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import socket
 from pathlib import Path
@@ -15,6 +20,8 @@ from typing import Any, Awaitable, Callable
 
 Handler = Callable[[list[str]], Awaitable[dict[str, Any]]]
 COMMANDS = ("status", "start", "stop", "goto", "avoidance")
+MAX_LINE = 4096  # bytes per request line; the longest real command is ~60
+log = logging.getLogger("colpred.control")
 
 
 async def serve(path: str | Path, handler: Handler) -> None:
@@ -35,22 +42,31 @@ async def serve(path: str | Path, handler: Handler) -> None:
     sock.listen(4)
     sock.setblocking(False)
 
+    async def reply(writer: asyncio.StreamWriter, obj: dict[str, Any]) -> None:
+        writer.write((json.dumps(obj) + "\n").encode())
+        await writer.drain()
+
     async def on_client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
-            while line := await reader.readline():
-                words = line.decode("utf-8", "replace").split()
+            while True:
                 try:
-                    reply = await handler(words) if words else {"ok": False, "error": "empty"}
-                except ValueError as e:
-                    reply = {"ok": False, "error": str(e)}
-                writer.write((json.dumps(reply) + "\n").encode())
-                await writer.drain()
-        except (ConnectionError, asyncio.IncompleteReadError):
+                    line = await reader.readuntil(b"\n")
+                except asyncio.IncompleteReadError as e:  # EOF: a last line without newline
+                    line = e.partial
+                except asyncio.LimitOverrunError:
+                    log.warning("event=control_line_too_long limit=%d", MAX_LINE)
+                    await reply(writer, {"ok": False,
+                                         "error": f"request longer than {MAX_LINE} bytes"})
+                    return
+                if not line:
+                    return
+                await reply(writer, await _answer(handler, line))
+        except ConnectionError:
             pass
         finally:
             writer.close()
 
-    server = await asyncio.start_unix_server(on_client, sock=sock)
+    server = await asyncio.start_unix_server(on_client, sock=sock, limit=MAX_LINE)
     try:
         async with server:
             await server.serve_forever()
@@ -60,6 +76,23 @@ async def serve(path: str | Path, handler: Handler) -> None:
                 path.unlink()
         except OSError:
             pass
+
+
+async def _answer(handler: Handler, line: bytes) -> dict[str, Any]:
+    """One request line -> one reply; never raises (a failing handler is an error reply)."""
+    try:
+        words = line.decode("utf-8").split()
+    except UnicodeDecodeError:
+        return {"ok": False, "error": "request is not UTF-8 text"}
+    if not words:
+        return {"ok": False, "error": "empty request"}
+    try:
+        return await handler(words)
+    except ValueError as e:
+        return {"ok": False, "error": str(e).splitlines()[0] if str(e) else "invalid request"}
+    except Exception as e:  # a bug must not kill the connection task unseen
+        log.exception("event=control_handler_failed words=%r", words[:4])
+        return {"ok": False, "error": f"internal error ({type(e).__name__})"}
 
 
 def parse_command(words: list[str]) -> tuple[str, Any]:

@@ -1,7 +1,13 @@
 """Production autopilot link: MAVSDK 4 (native binding, ``mavsdk.asyncio``) offboard control.
 
-* connect: ``Mavsdk(Configuration(COMPANION_COMPUTER))``, ``add_any_connection(url)``,
-  ``first_autopilot(timeout)``; nothing is sent before the daemon's startup checks passed.
+* connect: ``Mavsdk(Configuration(COMPANION_COMPUTER))``, ``add_any_connection(url)``, then the
+  autopilot with ``system_id`` (0: ``first_autopilot``); nothing is sent before the daemon's
+  startup checks passed. Telemetry, setpoints and commands all go through that one system's
+  plugins, so every message we address carries its id; other systems are logged and ignored.
+  (Over UDP, MAVSDK writes each datagram to every peer that has sent to the port:
+  cpp/src/mavsdk/core/udp_connection.cpp, send_raw_bytes. A stranger on the port thus sees our
+  traffic, addressed to our autopilot, which PX4 honours; keep strangers off the link with a
+  router.)
 * telemetry: flight mode, armed, connection state, ``position_velocity_ned`` (LOCAL_POSITION_NED)
   and ``attitude_quaternion`` (ATTITUDE_QUATERNION); NED/FRD -> ENU/FLU happens here.
   Pose stamps: the autopilot's ``timestamp_us`` mapped onto the daemon clock with the smallest
@@ -69,10 +75,12 @@ def _mode_name(mode: Any) -> str:
 class MavsdkLink:
     sends_to_vehicle = True
 
-    def __init__(self, url: str, connect_timeout_s: float = 10.0, telemetry_hz: float = 50.0) -> None:
+    def __init__(self, url: str, connect_timeout_s: float = 10.0, telemetry_hz: float = 50.0,
+                 system_id: int = 0) -> None:
         if not url.startswith(URL_SCHEMES):
             raise LinkError(f"connection url {url!r} must start with one of {', '.join(URL_SCHEMES)}")
         self.url = url
+        self.system_id = system_id  # 0: the first autopilot seen; set once connected
         self.connect_timeout_s = connect_timeout_s
         self.telemetry_hz = telemetry_hz
         self._status = VehicleStatus()
@@ -101,11 +109,10 @@ class MavsdkLink:
             await self._mavsdk.add_any_connection(self.url)
         except Exception as e:
             raise LinkError(f"cannot open connection {self.url!r} ({e})") from None
-        system = await self._mavsdk.first_autopilot(timeout_s=self.connect_timeout_s)
-        if system is None:
-            raise LinkError(f"no autopilot answered on {self.url} within "
-                            f"{self.connect_timeout_s:g} s")
+        system = await self._find_autopilot()
         self._system = system
+        self.system_id = await system.get_system_id()
+        log.info("event=following_autopilot system_id=%d url=%s", self.system_id, self.url)
         self._tel = TelemetryAsync(system)
         self._off = OffboardAsync(system)
         self._action = ActionAsync(system)
@@ -115,6 +122,47 @@ class MavsdkLink:
                 await asyncio.wait_for(setter(self.telemetry_hz), 2.0)
             except Exception as e:  # PX4 may refuse; its default rates still work
                 log.info("telemetry rate request refused: %s", e)
+
+    async def _find_autopilot(self) -> Any:
+        if self.system_id == 0:
+            system = await self._mavsdk.first_autopilot(timeout_s=self.connect_timeout_s)
+            if system is None:
+                raise LinkError(f"no autopilot answered on {self.url} within "
+                                f"{self.connect_timeout_s:g} s")
+            return system
+        t_end = asyncio.get_running_loop().time() + self.connect_timeout_s
+        seen: set[int] = set()
+        while True:
+            for s in await self._mavsdk.get_systems():
+                sid = await s.get_system_id()
+                if await s.has_autopilot():
+                    if sid == self.system_id:
+                        return s
+                    seen.add(sid)
+            if asyncio.get_running_loop().time() >= t_end:
+                others = f" (other autopilots seen: {sorted(seen)})" if seen else ""
+                raise LinkError(f"no autopilot with system id {self.system_id} answered on "
+                                f"{self.url} within {self.connect_timeout_s:g} s{others}")
+            await asyncio.sleep(0.1)
+
+    async def _watch_strangers(self) -> None:
+        """Log each other system that shows up; it is never followed nor addressed."""
+        known: set[int] = {self.system_id}
+
+        async def scan() -> None:
+            for s in await self._mavsdk.get_systems():
+                sid = await s.get_system_id()
+                if sid not in known:
+                    known.add(sid)
+                    log.warning("event=stranger_system system_id=%d detail=ignored (following "
+                                "%d)", sid, self.system_id)
+
+        try:
+            await scan()
+            async for _ in self._mavsdk.on_new_system():
+                await scan()
+        except Exception as e:  # a logging aid only: never ends the link
+            log.info("event=stranger_watch_ended detail=%r", e)
 
     def status(self) -> VehicleStatus:
         return self._status
@@ -173,7 +221,7 @@ class MavsdkLink:
                 on_pose(PoseSample(stamp, p, ned_frd_to_enu_flu(qn / np.linalg.norm(qn)), v))
 
         async with asyncio.TaskGroup() as tg:
-            for f in (modes, armed, connected, position, attitude):
+            for f in (modes, armed, connected, position, attitude, self._watch_strangers):
                 tg.create_task(f())
 
     async def send_velocity(self, sp: VelocitySetpoint) -> None:

@@ -14,7 +14,10 @@ What it does, like PX4 as seen from a companion computer:
   PX4) + yaw-rate setpoints through a pluggable :class:`VehicleModel` while in OFFBOARD; in any
   other mode the vehicle holds (zero-velocity setpoint);
 * injects faults: ``link_lost`` (nothing sent, nothing received), ``delay_s`` (outgoing messages
-  delayed), ``pilot_set_mode(mode)`` (the RC switch).
+  delayed), ``pilot_set_mode(mode)`` (the RC switch);
+* like PX4, acts only on setpoints addressed to its ``sysid`` and commands addressed to it or
+  broadcast (target_system 0); others are counted in ``addressed_to_others``. A second FakePX4
+  with another ``sysid`` on the same port is a stranger on the link.
 
 Frames: MAVLink is NED/FRD; the vehicle model works in the project's W = ENU, B = FLU.
 
@@ -268,6 +271,7 @@ class FakePX4:
         self.link_lost = False
         self.delay_s = 0.0
         self.messages_in: dict[str, int] = {}
+        self.addressed_to_others = 0
         self._out: deque[tuple[float, bytes]] = deque()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -385,9 +389,14 @@ class FakePX4:
                 continue
             name = m.get_type()
             self.messages_in[name] = self.messages_in.get(name, 0) + 1
-            if name == "SET_POSITION_TARGET_LOCAL_NED":
+            if name not in ("SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG"):
+                continue
+            target = int(getattr(m, "target_system", 0))
+            if target != self.sysid and not (target == 0 and name == "COMMAND_LONG"):
+                self.addressed_to_others += 1  # PX4 ignores what is not addressed to it
+            elif name == "SET_POSITION_TARGET_LOCAL_NED":
                 self._setpoint(t, m)
-            elif name == "COMMAND_LONG":
+            else:
                 self._command(t, m)
 
     def _setpoint(self, t: float, m: Any) -> None:
