@@ -208,6 +208,9 @@ def cmd_run(argv: Sequence[str]) -> int:
         code = _fail(f"runtime failure: {eg.exceptions[0]!r}", EXIT_FAILURE)
     if instance is not None:
         instance.release()
+    from .control import c_stdout
+
+    c_stdout.report()  # acados' C-level prints: a count and the last status, in the log
     if a.dry_run:
         s = asm.daemon.stats.summary()
         s["fast"] = a.fast

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import c_stdout
 from .acados_env import setup_acados
 from .backend import SolveResult
 from .config import NMPCConfig
@@ -241,6 +242,9 @@ class AcadosBackend:
         setup_acados()
         from acados.acados_template import AcadosOcpSolver
 
+        # acados printf()s failed QPs on fd 1: into the structured log instead (c_stdout.py)
+        self._c_out = c_stdout.install()
+
         self.ocp = ocp
         cfg = ocp.cfg
         self.n_nodes = cfg.nodes
@@ -355,6 +359,8 @@ class AcadosBackend:
         self._set_phase(1)
         status = self._solve(self._capsule)
         self._prepared = status in (0, 2)
+        if not self._prepared and self._c_out is not None:
+            self._c_out.flush()  # its line reaches the log now, not at some later printf
         return int(status)
 
     def solve(self, x0: np.ndarray, params: np.ndarray, iterations: int = 1) -> SolveResult:
@@ -377,6 +383,8 @@ class AcadosBackend:
                 if status not in (0, 2):
                     break
         self._prepared = False
+        if status not in (0, 2) and self._c_out is not None:
+            self._c_out.flush()
         for k in range(self.n_nodes + 1):
             self._out_get(self._cfg_p, self._dims_p, self._out_p, self._stage[k], self._f_x, self._x_ptrs[k])
         for k in range(self.n_nodes):
