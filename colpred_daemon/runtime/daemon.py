@@ -607,6 +607,9 @@ class Daemon:
         if self.state not in (ENGAGED, ENGAGING):
             return
         self._set_state(new_state, why)
+        task = self._engage_task
+        if task is not None and not task.done() and task is not asyncio.current_task():
+            task.cancel()  # stopped while engaging: it must not request OFFBOARD afterwards
         await self._end_stream()
         try:
             async with asyncio.timeout(2.0):
@@ -619,15 +622,17 @@ class Daemon:
 
     async def _end_stream(self) -> None:
         """One zero setpoint (what the autopilot keeps flying on until it notices the stream has
-        ended), then release the stream; bounded at 0.1 s."""
+        ended), then release the stream. Both are queued at once, in that order, and never
+        cancelled: waiting is bounded at 0.1 s, the release itself always happens."""
         was_streaming, self._streaming = self._streaming, False
-        try:
-            async with asyncio.timeout(0.1):
-                if was_streaming:
-                    await self.link.send_velocity(ZERO)
-                await self.link.release()
-        except Exception as e:  # cut short: the link still completes the release in order
-            self.event("release_incomplete", repr(e))
+        ops = ([self.link.send_velocity(ZERO)] if was_streaming else []) + [self.link.release()]
+        tasks = [asyncio.ensure_future(op) for op in ops]
+        done, pending = await asyncio.wait(tasks, timeout=0.1)
+        errors = [repr(t.exception()) for t in done if t.exception() is not None]
+        for t in pending:
+            t.add_done_callback(lambda t: t.cancelled() or t.exception())  # retrieved
+        if pending or errors:
+            self.event("release_incomplete", "; ".join(errors) or "still running after 0.1 s")
 
     # -- control socket -------------------------------------------------------------------------
     async def _handle_command(self, words: list[str]) -> dict[str, Any]:

@@ -173,6 +173,7 @@ class FakePX4Core:
         self.last_setpoint_t: float | None = None
         self.setpoints_received = 0
         self.offboard_setpoints = 0  # received while in OFFBOARD (the ones that move it)
+        self.setpoint_log: deque[tuple[float, Setpoint]] = deque(maxlen=20_000)  # (t, sp)
         self.commands: list[CommandRecord] = []
         self.mode_log: list[tuple[float, str, str]] = [(t0, mode, "initial")]
         self._state = self.model.state()
@@ -183,6 +184,7 @@ class FakePX4Core:
         with self.lock:
             self.last_setpoint, self.last_setpoint_t = sp, t
             self.setpoints_received += 1
+            self.setpoint_log.append((t, sp))
             if self.mode == "OFFBOARD":
                 self.offboard_setpoints += 1
 
@@ -320,11 +322,11 @@ class FakePX4:
     def state(self) -> Any:
         return self.core.state
 
-    @property
-    def last_setpoint_monotonic(self) -> float | None:
-        """When the last setpoint arrived, on ``time.monotonic`` (the daemon's WallClock)."""
-        t = self.core.last_setpoint_t
-        return None if t is None else t + self._t_start
+    def setpoints_since(self, t_monotonic: float) -> list[tuple[float, Setpoint]]:
+        """Setpoints that arrived after ``t_monotonic``, as (monotonic time, setpoint)."""
+        with self.core.lock:
+            log = list(self.core.setpoint_log)
+        return [(t + self._t_start, sp) for t, sp in log if t + self._t_start > t_monotonic]
 
     def commands(self, command: int | None = None) -> list[CommandRecord]:
         with self.core.lock:
