@@ -268,5 +268,8 @@ class MavsdkLink:
     async def close(self) -> None:
         if self._mavsdk is not None:
             m, self._mavsdk = self._mavsdk, None
-            # destroy() joins MAVSDK's threads: off the loop, so a shutdown budget can cut it
-            await asyncio.get_running_loop().run_in_executor(None, m.destroy)
+            # Not under an offboard call still running (destroy would free its plugin); if one
+            # hangs, the shutdown budget ends this wait and process exit cleans up.
+            async with self._off_lock:
+                # destroy() joins MAVSDK's threads: off the loop, so a shutdown budget can cut it
+                await asyncio.get_running_loop().run_in_executor(None, m.destroy)
