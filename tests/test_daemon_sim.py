@@ -104,12 +104,12 @@ def run(h: H, body):
         h.task = asyncio.create_task(h.daemon.run())
         try:
             await body(h)
-        finally:
+        finally:  # (a return in here would swallow the body's failed assertions)
             if not h.task.done():
                 h.daemon.request_shutdown("test end")
                 await h.until(h.clock.now() + 3.0)
             assert h.task.done()
-            return h.task.result()
+        return h.task.result()
 
     return asyncio.run(main())
 
@@ -312,6 +312,7 @@ def test_never_arms_unless_allowed():
         assert not [c for c in h.core.commands if c.command == MAV_CMD_COMPONENT_ARM_DISARM]
         assert any(e["kind"] == "engage_failed" and "allow_arm" in e["detail"]
                    for e in h.daemon.stats.events)
+        assert h.core.setpoints_received == 0  # auto start too: armed checked before streaming
 
     run(h, body)
     h2 = make({"vehicle": {"allow_arm": True}}, armed=False)
@@ -341,7 +342,7 @@ def test_latent_paired_with_pose_at_capture_time():
     h = make()
 
     async def body(h):
-        await h.until(4.0)
+        await h.until(4.02)  # between frames (30 Hz: the last at 4.0), not on one
         d = h.daemon
         # the controller double keeps (z, camera pose) of every set_image; check the last ones
         # against the true camera pose at the frame's capture stamp (vehicle at 1.5 m/s)
