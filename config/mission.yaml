@@ -33,7 +33,8 @@ camera:
 
 model:
   path: models/default
-  device: auto                     # auto (CUDA if present, else onnxruntime CPU) | cpu | cuda | torch
+  device: auto                     # auto (CUDA if onnxruntime-gpu offers it, else CPU) | cpu | cuda | tensorrt
+  device_fallback: false           # true: a missing GPU provider runs on CPU (logged) instead of exit 2
   threads: 1                       # CPU encoder threads (0 = library default)
 
 # Goal relative to the pose when offboard is engaged: x forward / y left / z up along the start

@@ -44,17 +44,43 @@ def test_round_trip(saved):
     assert (path / "weights.pt").stat().st_size < 20e6
 
 
+FILES = ("model.json", "weights.pt", "encoder.onnx", "head.npz")
+
+
+def _copy(path, d, skip=()):
+    d.mkdir()
+    for f in FILES:
+        if f not in skip:
+            (d / f).write_bytes((path / f).read_bytes())
+    return d
+
+
 def test_missing_file(saved, tmp_path):
     _, path = saved
-    for name in ("model.json", "weights.pt", "encoder.onnx"):
-        d = tmp_path / name
-        d.mkdir()
-        for f in ("model.json", "weights.pt", "encoder.onnx"):
-            if f != name:
-                (d / f).write_bytes((path / f).read_bytes())
+    for name in ("model.json", "encoder.onnx", "head.npz"):
+        d = _copy(path, tmp_path / name, skip=(name,))
         with pytest.raises(ModelError, match=f"missing {name}") as e:
             load_model(d)
         assert "\n" not in str(e.value)
+    # weights.pt is for the offline tools only: the daemon's load does not need it
+    assert load_model(_copy(path, tmp_path / "no-pt", skip=("weights.pt",))).n_z == 32
+
+
+def test_head_npz_is_the_torch_head_and_the_converter_rewrites_it(saved, tmp_path):
+    from colpred_daemon.perception.model_file import convert_model_dir
+
+    net, path = saved
+    ref = net.head_weights()
+    d = _copy(path, tmp_path / "old", skip=("head.npz",))
+    with pytest.raises(ModelError, match="python -m tools.convert_model"):
+        load_model(d)
+    convert_model_dir(d)
+    for m in (load_model(path), load_model(d)):
+        for a, b in zip((m.head.w_lift, m.head.b_lift, *m.head.hidden_w, *m.head.hidden_b,
+                         m.head.w_out, m.head.b_out),
+                        (ref.w_lift, ref.b_lift, *ref.hidden_w, *ref.hidden_b, ref.w_out,
+                         ref.b_out)):
+            assert a.dtype == np.float64 and np.array_equal(a, b)
 
 
 def test_not_a_directory(tmp_path):
@@ -73,13 +99,15 @@ def test_camera_mismatch(saved):
 
 def test_corrupt_files(saved, tmp_path):
     _, path = saved
-    d = tmp_path / "bad"
-    d.mkdir()
-    for f in ("model.json", "weights.pt", "encoder.onnx"):
-        (d / f).write_bytes((path / f).read_bytes())
+    d = _copy(path, tmp_path / "bad")
+    (d / "head.npz").write_bytes((path / "head.npz").read_bytes()[:100])  # truncated
+    with pytest.raises(ModelError, match="head.npz: not a head file") as e:
+        load_model(d)
+    assert "\n" not in str(e.value)
+    (d / "head.npz").write_bytes((path / "head.npz").read_bytes())
     (d / "weights.pt").write_bytes(b"garbage")
     with pytest.raises(ModelError, match="cannot load weights"):
-        load_model(d)
+        load_model(d).network()
     (d / "model.json").write_text("{not json")
     with pytest.raises(ModelError, match="unreadable JSON"):
         load_model(d)
@@ -87,7 +115,7 @@ def test_corrupt_files(saved, tmp_path):
     meta["arch"]["hidden"] = [64, 64, 64]  # does not match the stored tensors
     (d / "model.json").write_text(json.dumps(meta))
     (d / "weights.pt").write_bytes((path / "weights.pt").read_bytes())
-    with pytest.raises(ModelError, match="cannot load weights") as e:
+    with pytest.raises(ModelError, match="head has hidden = \\[32, 32, 32\\], model.json says") as e:
         load_model(d)
     assert "\n" not in str(e.value)
 
@@ -106,7 +134,7 @@ def test_shipped_default_model():
     assert (path / "MODEL_CARD.md").is_file()
     assert sum(f.stat().st_size for f in path.iterdir() if f.is_file()) < 20e6
     depth = np.random.default_rng(0).uniform(0.2, 1.0, m.camera.shape).astype(np.float32)
-    z = Encoder.from_model(m, device="onnxruntime", threads=1).encode(depth)
+    z = Encoder.from_model(m, device="cpu", threads=1).encode(depth)
     net = m.network()
     with torch.no_grad():
         mu, _ = net.encoder(torch.from_numpy(depth)[None, None])

@@ -87,7 +87,10 @@ class SourceConfig:
 @dataclass(frozen=True)
 class ModelConfig:
     path: str = "models/default"
-    device: str = "auto"
+    # onnxruntime execution provider: auto (CUDA when onnxruntime-gpu offers it, else CPU) | cpu |
+    # cuda | tensorrt; a missing provider stops the start-up unless device_fallback (then CPU).
+    device: Literal["auto", "cpu", "cuda", "tensorrt"] = "auto"
+    device_fallback: bool = False
     # CPU encoder threads (onnxruntime intra-op / torch); 1 runs it in the calling background
     # worker, so it never competes with the control loop at the loop's priority. 0 = library default.
     threads: int = 1

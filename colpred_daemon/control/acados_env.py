@@ -17,6 +17,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+# comma-deps-acados vendors a slim casadi in the same folder; the real one must have won.
+CASADI_VERSION = "3.8.2"
 # Load order matters: each library's dependencies must already be loaded.
 _PRELOAD = ("libblasfeo.so", "libhpipm.so", "libqpOASES_e.so.3.1", "libacados.so")
 
@@ -46,6 +48,13 @@ def find_acados() -> AcadosPaths:
     for need in (paths.lib / "libacados.so", paths.template / "__init__.py", paths.tera):
         if not need.exists():
             raise AcadosUnavailable(f"acados install is incomplete: missing {need}")
+    import casadi
+
+    if getattr(casadi, "__version__", "?") != CASADI_VERSION:
+        raise AcadosUnavailable(
+            f"casadi {getattr(casadi, '__version__', '?')} is installed (comma-deps-acados' slim "
+            f"copy?); the OCP needs {CASADI_VERSION}: pip install --force-reinstall --no-deps "
+            f"casadi=={CASADI_VERSION}")
     return paths
 
 

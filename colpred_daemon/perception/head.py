@@ -15,6 +15,7 @@ Matrices follow torch's ``nn.Linear`` layout: W has shape (out, in).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -64,3 +65,39 @@ class HeadWeights:
         for w, b in zip(self.hidden_w, self.hidden_b):
             h = np.tanh(h @ w.T + b)
         return (h @ self.w_out.T + self.b_out)[..., 0]
+
+
+HEAD_FORMAT = "colpred-head/1"
+
+
+def save_head(head: HeadWeights, path: str | Path) -> None:
+    """Write the head as a torch-free ``.npz`` (float64 arrays, no pickles)."""
+    arrays = {"format": np.array(HEAD_FORMAT), "w_lift": head.w_lift, "b_lift": head.b_lift,
+              "w_out": head.w_out, "b_out": head.b_out}
+    for k, (w, b) in enumerate(zip(head.hidden_w, head.hidden_b)):
+        arrays[f"hidden_w_{k}"], arrays[f"hidden_b_{k}"] = w, b
+    with open(path, "wb") as f:  # a file object: np.savez must not append ".npz" to the name
+        np.savez(f, **arrays)
+
+
+def load_head(path: str | Path) -> HeadWeights:
+    """Read :func:`save_head`'s file; ValueError (one line) if it is not one or does not chain."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except Exception as e:  # OSError, zipfile.BadZipFile, EOFError, ValueError on broken files
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise ValueError(f"not a head file ({msg})") from None
+    if str(data.get("format", "")) != HEAD_FORMAT:
+        raise ValueError(f"not a {HEAD_FORMAT} file")
+    n = sum(1 for k in data if k.startswith("hidden_w_"))
+    try:
+        head = HeadWeights(
+            w_lift=data["w_lift"].astype(np.float64), b_lift=data["b_lift"].astype(np.float64),
+            hidden_w=tuple(data[f"hidden_w_{k}"].astype(np.float64) for k in range(n)),
+            hidden_b=tuple(data[f"hidden_b_{k}"].astype(np.float64) for k in range(n)),
+            w_out=data["w_out"].astype(np.float64), b_out=data["b_out"].astype(np.float64))
+    except KeyError as e:
+        raise ValueError(f"head file lacks array {e}") from None
+    head.validate()
+    return head

@@ -1,9 +1,13 @@
-"""The model directory: ``model.json`` + ``weights.pt`` + ``encoder.onnx`` + ``MODEL_CARD.md``.
+"""The model directory: ``model.json`` + ``encoder.onnx`` + ``head.npz`` (+ ``weights.pt``,
+``MODEL_CARD.md``).
 
 ``model.json`` holds the format version, the architecture (:class:`NetworkConfig` fields), the
 camera the model was trained for, the drone and safe radii used for labels, and a training summary.
-``weights.pt`` is the torch ``state_dict`` of :class:`CollisionNet`; ``encoder.onnx`` is the
-depth -> mu encoder for onnxruntime (fixed input shape 1x1xHxW of that camera).
+``encoder.onnx`` is the depth -> mu encoder for onnxruntime (fixed input shape 1x1xHxW of that
+camera); ``head.npz`` the head's weights (:func:`~.head.save_head`). Those three are all the daemon
+reads, so it runs without torch. ``weights.pt`` is the torch ``state_dict`` of
+:class:`CollisionNet`, for the offline tools (fine-tuning, evaluation); ``python -m
+tools.convert_model DIR`` writes ``head.npz`` into a model directory saved before it existed.
 """
 from __future__ import annotations
 
@@ -14,14 +18,15 @@ from pathlib import Path
 from typing import Any
 
 from ..geometry import CameraModel
-from .head import HeadWeights
+from .head import HeadWeights, load_head, save_head
 
 FORMAT = "colpred-model/1"
 MODEL_JSON = "model.json"
 WEIGHTS = "weights.pt"
 ONNX = "encoder.onnx"
 CARD = "MODEL_CARD.md"
-REQUIRED = (MODEL_JSON, WEIGHTS, ONNX)
+HEAD = "head.npz"
+REQUIRED = (MODEL_JSON, ONNX, HEAD)  # what the daemon needs; weights.pt only for the tools
 
 
 class ModelError(ValueError):
@@ -47,6 +52,10 @@ class LoadedModel:
     def weights_path(self) -> Path:
         return self.path / WEIGHTS
 
+    @property
+    def head_path(self) -> Path:
+        return self.path / HEAD
+
     def network(self):  # -> CollisionNet (torch import kept lazy for light callers)
         """Rebuild the torch network with the stored weights, in eval mode on CPU."""
         return _build_network(self.path, self.arch)
@@ -66,7 +75,9 @@ def read_meta(path: Path | str) -> dict[str, Any]:
         raise ModelError(f"{path}: model directory not found")
     for name in REQUIRED:
         if not (path / name).is_file():
-            raise ModelError(f"{path}: missing {name}")
+            hint = (" (saved before head.npz existed: python -m tools.convert_model "
+                    f"{path})") if name == HEAD and (path / WEIGHTS).is_file() else ""
+            raise ModelError(f"{path}: missing {name}{hint}")
     try:
         meta = json.loads((path / MODEL_JSON).read_text())
     except (OSError, json.JSONDecodeError) as e:
@@ -109,17 +120,21 @@ def load_model(path: Path | str, expected_camera: CameraModel | None = None) -> 
         why = _camera_mismatch(camera, expected_camera)
         if why:
             raise ModelError(f"{path}: model was trained for another camera: {why}")
-    net = _build_network(path, meta["arch"])
     try:
-        head = net.head_weights()
+        head = load_head(path / HEAD)
     except ValueError as e:
-        raise ModelError(f"{path / WEIGHTS}: bad head ({e})") from None
+        raise ModelError(f"{path / HEAD}: {e}") from None
+    arch = meta["arch"]
+    widths = [int(w.shape[0]) for w in head.hidden_w]
+    for key, got in (("n_z", head.n_z), ("n_lift", head.n_lift), ("hidden", widths)):
+        if key in arch and (list(arch[key]) if key == "hidden" else arch[key]) != got:
+            raise ModelError(f"{path / HEAD}: head has {key} = {got}, model.json says {arch[key]}")
     return LoadedModel(
         path=path,
         camera=camera,
         arch=dict(meta["arch"]),
         head=head,
-        n_z=int(net.cfg.n_z),
+        n_z=int(head.n_z),
         drone_radius=float(meta.get("drone_radius", 0.0)),
         safe_radius=float(meta.get("safe_radius", 0.0)),
         meta=meta,
@@ -159,7 +174,7 @@ def save_model(
     training: dict[str, Any] | None = None,
     card: str | None = None,
 ) -> Path:
-    """Write model.json, weights.pt, encoder.onnx (and MODEL_CARD.md if given) into ``path``."""
+    """Write model.json, weights.pt, encoder.onnx, head.npz (and MODEL_CARD.md if given)."""
     import torch
 
     path = Path(path)
@@ -181,10 +196,30 @@ def save_model(
     torch.save(net_cpu.state_dict(), tmp_w)
     tmp_o = path / (ONNX + ".tmp")
     export_onnx(net_cpu, camera, tmp_o)
+    tmp_h = path / (HEAD + ".tmp")
+    save_head(net_cpu.head_weights(), tmp_h)
     tmp_w.replace(path / WEIGHTS)
     tmp_o.replace(path / ONNX)
+    tmp_h.replace(path / HEAD)
     (path / MODEL_JSON).write_text(json.dumps(meta, indent=2) + "\n")
     if card is not None:
         (path / CARD).write_text(card)
     net.to(was_device)
     return path
+
+
+def convert_model_dir(path: Path | str) -> Path:
+    """Write ``head.npz`` from ``weights.pt`` (needs torch); returns the file written."""
+    path = Path(path)
+    if not (path / WEIGHTS).is_file():
+        raise ModelError(f"{path}: missing {WEIGHTS}")
+    meta = json.loads((path / MODEL_JSON).read_text()) if (path / MODEL_JSON).is_file() else None
+    if not isinstance(meta, dict) or not isinstance(meta.get("arch"), dict):
+        raise ModelError(f"{path / MODEL_JSON}: missing or without 'arch'")
+    net = _build_network(path, meta["arch"])
+    try:
+        head = net.head_weights()
+    except ValueError as e:
+        raise ModelError(f"{path / WEIGHTS}: bad head ({e})") from None
+    save_head(head, path / HEAD)
+    return path / HEAD

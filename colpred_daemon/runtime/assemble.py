@@ -56,7 +56,8 @@ def build_core(cfg: MissionConfig) -> Core:
     from ..perception.encoder import Encoder
 
     model = _load_model(cfg)  # ModelError (ValueError) on a missing/broken model
-    encoder = Encoder.from_model(model, cfg.model.device, threads=cfg.model.threads or None)
+    encoder = Encoder.from_model(model, cfg.model.device, threads=cfg.model.threads or None,
+                                 fallback=cfg.model.device_fallback)
     mount = cfg.camera.mount()
     nmpc_cfg = cfg.nmpc
 

@@ -116,7 +116,7 @@ def _onnx_vs_torch(model, depth: np.ndarray, mu: np.ndarray) -> float:
     """Max |z| difference between the shipped ONNX encoder and torch on one image."""
     from colpred_daemon.perception.encoder import Encoder
 
-    enc = Encoder.from_model(model, device="onnxruntime", threads=1)
+    enc = Encoder.from_model(model, device="cpu", threads=1)
     return float(np.abs(enc.encode(depth.astype(np.float32)) - mu).max())
 
 
