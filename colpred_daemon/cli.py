@@ -1,12 +1,15 @@
 """``colpred-daemon``: run (flight or dry-run), validate a config, or control a running daemon.
 
-    colpred-daemon --config mission.yaml                       # fly (systemd runs this)
-    colpred-daemon --config mission.yaml --dry-run REC [--fast] [--out NEW.mcap] [--summary S.json]
-    colpred-daemon check-config mission.yaml
-    colpred-daemon ctl [--socket PATH | --config mission.yaml] status|start|stop|goto X Y Z|avoidance on|off
+subcommands:
+  colpred-daemon --config mission.yaml                       # fly (systemd runs this)
+  colpred-daemon --config mission.yaml --dry-run REC [--fast] [--out NEW.mcap] [--summary S.json]
+  colpred-daemon check-config mission.yaml [--workdir DIR]   # preflight, before enabling the unit
+  colpred-daemon ctl [--socket PATH | --config mission.yaml] status|start|stop|goto X Y Z|avoidance on|off
 
-Exit codes: 0 success / clean shutdown, 1 runtime failure (systemd restarts), 2 bad input at startup
-(one line on stderr, nothing sent to any vehicle).
+exit codes:
+  0  success / clean shutdown
+  1  runtime failure (systemd restarts the unit)
+  2  bad input at start-up: one line on stderr naming the file and the key; nothing sent to any vehicle
 """
 from __future__ import annotations
 
@@ -17,6 +20,7 @@ import logging
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -58,27 +62,92 @@ def _fail(msg: str, code: int = EXIT_USAGE) -> int:
 
 
 # -- check-config -----------------------------------------------------------------------------
+UNIT_PATHS = ("/etc/systemd/system/colpred-daemon.service", "/lib/systemd/system/colpred-daemon.service")
+DEFAULT_WORKDIR = "/var/lib/colpred"  # WorkingDirectory= of systemd/colpred-daemon.service
+
+
+def service_workdir() -> tuple[str, str]:
+    """The directory the service resolves relative paths from, and where that was read."""
+    for unit in UNIT_PATHS:
+        try:
+            for line in Path(unit).read_text().splitlines():
+                if line.strip().startswith("WorkingDirectory="):
+                    return line.split("=", 1)[1].strip(), f"WorkingDirectory of {unit}"
+        except OSError:
+            continue
+    return DEFAULT_WORKDIR, "the shipped unit's WorkingDirectory"
+
+
+def preflight(cfg: Any, file: str) -> list[str]:
+    """Everything the daemon loads before flying, without a vehicle: model files parse and fit
+    the mission, the encoder's device exists, inputs exist. ConfigError naming file and key."""
+    from .perception.encoder import available_providers, check_session, open_session, \
+        resolve_device
+    from .perception.model_file import load_model
+
+    notes = []
+    try:
+        m = load_model(cfg.model.path, expected_camera=cfg.camera.model())
+        check_session(m, open_session(m.onnx_path, ["CPUExecutionProvider"]))
+    except ValueError as e:
+        raise ConfigError(file, "model.path", str(e).splitlines()[0]) from None
+    radius = getattr(cfg.nmpc, "drone_radius", None)
+    if radius is not None and m.drone_radius > 0 and abs(m.drone_radius - radius) > 1e-6:
+        raise ConfigError(file, "nmpc.drone_radius", f"{radius} m does not match the model's "
+                          f"drone_radius {m.drone_radius} m ({m.path / 'model.json'})")
+    try:
+        dev = resolve_device(cfg.model.device, available_providers(), cfg.model.device_fallback)
+    except ValueError as e:
+        raise ConfigError(file, "model.device", str(e).removeprefix("model.device ")) from None
+    notes.append(f"model {Path(m.path).resolve()} (n_z={m.n_z}, encoder on {dev})")
+    src = cfg.source
+    if "replay" in (src.camera, src.pose):
+        if not Path(src.replay_path).is_file():
+            raise ConfigError(file, "source.replay_path", f"{Path(src.replay_path).resolve()}: "
+                              "no such file")
+        from .recording.reader import RecordingReader
+
+        try:
+            RecordingReader(src.replay_path).close()
+        except ValueError as e:
+            raise ConfigError(file, "source.replay_path", str(e).splitlines()[0]) from None
+    if cfg.recording.enabled:
+        d = Path(time.strftime(cfg.recording.path)).resolve().parent
+        while not d.exists() and d != d.parent:
+            d = d.parent
+        if not os.access(d, os.W_OK):
+            raise ConfigError(file, "recording.path", f"{d} is not writable")
+    return notes
+
+
 def cmd_check_config(argv: Sequence[str]) -> int:
-    ap = argparse.ArgumentParser(prog="colpred-daemon check-config")
+    workdir, origin = service_workdir()
+    ap = argparse.ArgumentParser(
+        prog="colpred-daemon check-config",
+        description="Preflight: validate the mission file and load the model files as the service "
+        "would, without a vehicle. Exit 0 OK, 2 with one line naming the file and the key.")
     ap.add_argument("file")
+    ap.add_argument("--workdir", help="directory relative paths are resolved from (default: "
+                    f"{workdir}, {origin})")
     ap.add_argument("--no-model", action="store_true", help="do not check the model directory")
     a = ap.parse_args(argv)
     from .config.mission import load_mission
 
+    file = os.path.abspath(a.file)  # the file argument is relative to the caller
+    if a.workdir:
+        workdir, origin = a.workdir, "--workdir"
+    if not os.path.isdir(workdir):
+        return _fail(f"{workdir}: working directory ({origin}) does not exist; give --workdir")
     try:
-        cfg = load_mission(a.file)
-        if not a.no_model:
-            from .perception.model_file import load_model
-
-            m = load_model(cfg.model.path, expected_camera=cfg.camera.model())
-            model_line = f"model {m.path} (n_z={m.n_z})"
-        else:
-            model_line = "model not checked"
+        os.chdir(workdir)
+        cfg = load_mission(file)
+        notes = ["model not checked"] if a.no_model else preflight(cfg, file)
     except (ValueError, OSError) as e:
         return _fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
-    print(f"{a.file}: OK ({cfg.source.camera} camera, {cfg.source.pose} pose, "
-          f"{cfg.connection.url}, {model_line}, nmpc backend "
-          f"{getattr(cfg.nmpc, 'backend', '?')}, arm {'allowed' if cfg.vehicle.allow_arm else 'never'})")
+    print(f"{a.file}: OK (paths from {os.getcwd()}, {origin}; {cfg.source.camera} camera, "
+          f"{cfg.source.pose} pose, {cfg.vehicle.autopilot} autopilot at {cfg.connection.url}, "
+          f"{', '.join(notes)}, nmpc backend {getattr(cfg.nmpc, 'backend', '?')}, arm "
+          f"{'allowed' if cfg.vehicle.allow_arm else 'never'})")
     return EXIT_OK
 
 
@@ -166,7 +235,9 @@ async def _run_daemon(asm: Any) -> int:
 
 
 def cmd_run(argv: Sequence[str]) -> int:
-    ap = argparse.ArgumentParser(prog="colpred-daemon", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="colpred-daemon", description=__doc__.split("\n\n")[0],
+                                 epilog=__doc__.split("\n\n", 1)[1],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", required=True, help="mission YAML")
     ap.add_argument("--dry-run", metavar="RECORDING", help="replay a recording; no vehicle")
     ap.add_argument("--fast", action="store_true", help="dry-run as fast as possible "

@@ -63,6 +63,7 @@ failsafe:
   shutdown_timeout_s: 1.5          # SIGTERM: zero + leave offboard within this, then exit 0
 
 vehicle:
+  autopilot: auto                  # auto (from the HEARTBEAT) | px4 | ardupilot (Copter GUIDED)
   allow_arm: false                 # the daemon never arms unless this is true
   auto_start: false                # false: engage only on `colpred-daemon ctl start`
 

@@ -45,31 +45,36 @@ def _run(*args, timeout=60):
                           text=True, timeout=timeout, cwd=ROOT, env=env)
 
 
-def test_shipped_configs_validate():
-    assert main(["check-config", str(ROOT / "config/mission.yaml"), "--no-model"]) == 0
-    assert main(["check-config", str(ROOT / "config/mission_dryrun.yaml"), "--no-model"]) == 0
+def test_shipped_configs_validate(monkeypatch):
+    monkeypatch.chdir(ROOT)  # check-config changes into --workdir
+    assert main(["check-config", str(ROOT / "config/mission.yaml"), "--no-model",
+                 "--workdir", str(ROOT)]) == 0
+    assert main(["check-config", str(ROOT / "config/mission_dryrun.yaml"),
+                 "--workdir", str(ROOT)]) == 0  # models/default and the sample, as shipped
 
 
-def test_check_config_with_model(tmp_path, tiny_model, capsys):
+def test_check_config_with_model(tmp_path, tiny_model, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     p = _mission(tmp_path, model={"path": str(tiny_model)})
-    assert main(["check-config", str(p)]) == 0
+    assert main(["check-config", str(p), "--workdir", str(tmp_path)]) == 0
     assert "OK" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("section, match", [
-    ({"goal": {"speed": -1.0}}, "goal: speed must be > 0"),
+    ({"goal": {"speed": -1.0}}, "goal.speed: must be > 0"),
     ({"limits": {"forwrd_max": 1.0}}, "limits.forwrd_max: unknown key"),
-    ({"connection": {"url": "http://x"}}, "connection: url must start with"),
-    ({"nmpc": {"backend": "magic"}}, "nmpc: backend must be one of"),
+    ({"connection": {"url": "http://x"}}, "connection.url: scheme 'http' is not one of"),
+    ({"nmpc": {"backend": "magic"}}, "nmpc.backend: must be one of"),
     ({"goal": {"speed": 2.5}}, "goal.speed: 2.5 exceeds nmpc.v_max"),
     ({"connection": {"system_id": 300}}, "connection: system_id must be in 0..255"),
     ({"connection": {"signing_key_file": "/etc/colpred/key"}},
      "connection: signing_key_file: MAVLink 2 signing is not supported by the MAVSDK 4 link"),
     ({"runtime": {"lock_dir": 3}}, "runtime.lock_dir: expected a string"),
 ])
-def test_check_config_errors_one_line_exit_2(tmp_path, capsys, section, match):
+def test_check_config_errors_one_line_exit_2(tmp_path, capsys, section, match, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     p = _mission(tmp_path, **section)
-    assert main(["check-config", str(p), "--no-model"]) == 2
+    assert main(["check-config", str(p), "--no-model", "--workdir", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert match in err and len(err.splitlines()) == 1 and str(p) in err
 

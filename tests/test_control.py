@@ -146,7 +146,7 @@ def test_obstacle_set_head_distances_and_params():
 def test_nmpc_yaml_matches_defaults_and_rejects_bad_values():
     data = read_yaml(ROOT / "config" / "nmpc.yaml")["nmpc"]
     assert load_section(NMPCConfig, data, file="nmpc.yaml", prefix="nmpc") == NMPCConfig()
-    with pytest.raises(ConfigError, match="nmpc: backend must be one of acados, casadi"):
+    with pytest.raises(ConfigError, match="nmpc.backend: must be one of acados, casadi"):
         load_section(NMPCConfig, {**data, "backend": "osqp"}, file="nmpc.yaml", prefix="nmpc")
     with pytest.raises(ConfigError, match="nmpc.horizon_s"):
         load_section(NMPCConfig, {"horizon_s": "four"}, file="nmpc.yaml", prefix="nmpc")

@@ -3,11 +3,15 @@
 A schema is a (possibly nested) frozen dataclass whose fields have defaults. ``load_section``
 turns a mapping into that dataclass, checking every key and type, and raises :class:`ConfigError`
 with ``file: key: expected ..., got ...`` on the first problem. Unknown keys are errors too
-(a typo must never silently fall back to a default).
+(a typo must never silently fall back to a default). A duplicate key anywhere in a file and an
+empty file are errors as well (YAML itself would keep the last value / read "nothing").
+A ``validate()`` message that starts with one of the section's field names is reported against
+that key (``nmpc.rate_hz: must be ...``).
 """
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from pathlib import Path
@@ -36,16 +40,36 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     except OSError as e:
         raise ConfigError(p, "", f"cannot read file ({e.strerror or e})") from None
     try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        if root is not None:
+            _check_duplicates(root, p, "")
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(p, "", f"invalid YAML{where}") from None
     if data is None:
-        data = {}
+        raise ConfigError(p, "", "empty file (expected a mapping of sections)")
     if not isinstance(data, dict):
         raise ConfigError(p, "", f"expected a mapping at top level, got {type(data).__name__}")
     return data
+
+
+def _check_duplicates(node: yaml.Node, file: Path, path: str) -> None:
+    """ConfigError on the first key given twice in one mapping (YAML would keep the last)."""
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[Any, int] = {}
+        for k, v in node.value:
+            name = k.value if isinstance(k, yaml.ScalarNode) else str(k)
+            key = f"{path}.{name}" if path else str(name)
+            if name in seen:
+                raise ConfigError(file, key, f"duplicate key (lines {seen[name] + 1} and "
+                                  f"{k.start_mark.line + 1}); give each key once")
+            seen[name] = k.start_mark.line
+            _check_duplicates(v, file, key)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, v in enumerate(node.value):
+            _check_duplicates(v, file, f"{path}[{i}]")
 
 
 def _type_name(tp: Any) -> str:
@@ -147,7 +171,12 @@ def load_section(cls: type[T], data: dict[str, Any] | None, file: Any = None, pr
     except ValueError as e:
         if isinstance(e, ConfigError):
             raise
-        raise ConfigError(file, prefix, str(e)) from None
+        msg = str(e)
+        m = re.match(r"(\w+) (.+)", msg, re.S)
+        if m and m.group(1) in fields:  # "rate_hz must be > 0" -> key prefix.rate_hz
+            key = f"{prefix}.{m.group(1)}" if prefix else m.group(1)
+            raise ConfigError(file, key, m.group(2)) from None
+        raise ConfigError(file, prefix, msg) from None
     return obj
 
 

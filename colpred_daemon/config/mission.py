@@ -27,14 +27,12 @@ from typing import Any, Literal
 
 from .camera import CameraConfig
 from .loader import ConfigError, load_section, read_yaml
+from .url import parse_url
 
 try:  # owned by the NMPC engineer; the mission loader must not break without it
     from ..control.config import NMPCConfig
 except ImportError:  # pragma: no cover - only while the control package is incomplete
     NMPCConfig = None  # type: ignore[assignment,misc]
-
-URL_SCHEMES = ("udp://", "udpin://", "udpout://", "tcp://", "tcpin://", "tcpout://", "serial://")
-
 
 # MAVSDK 4 (the Python binding and the C++ core it wraps) has no MAVLink 2 signing API: a key
 # cannot be applied, so a configured one is refused rather than silently ignored.
@@ -54,10 +52,14 @@ class ConnectionConfig:
     signing_key_file: str = ""  # see SIGNING_UNSUPPORTED
 
     def validate(self) -> None:
-        if not self.url.startswith(URL_SCHEMES):
-            raise ValueError(f"url must start with one of {', '.join(URL_SCHEMES)}, got {self.url!r}")
+        try:
+            parse_url(self.url)
+        except ValueError as e:
+            raise ValueError(f"url {e}") from None
         if not self.connect_timeout_s > 0:
-            raise ValueError("connect_timeout_s must be > 0")
+            raise ValueError(f"connect_timeout_s must be > 0, got {self.connect_timeout_s}")
+        if not 1.0 <= self.telemetry_hz <= 400.0:
+            raise ValueError(f"telemetry_hz must be in [1, 400] Hz, got {self.telemetry_hz}")
         if not 0 <= self.system_id <= 255:
             raise ValueError(f"system_id must be in 0..255 (0 = first autopilot seen), "
                              f"got {self.system_id}")
@@ -79,9 +81,14 @@ class SourceConfig:
 
     def validate(self) -> None:
         if (self.camera == "replay" or self.pose == "replay") and not self.replay_path:
-            raise ValueError("replay sources need replay_path")
-        if self.width <= 0 or self.height <= 0 or self.fps <= 0:
-            raise ValueError("width, height and fps must be > 0")
+            raise ValueError("replay_path is needed by the replay sources")
+        for name in ("width", "height"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 1 <= self.fps <= 300:
+            raise ValueError(f"fps must be in 1..300, got {self.fps}")
+        if not (math.isfinite(self.replay_speed) and self.replay_speed > 0):
+            raise ValueError(f"replay_speed must be > 0 (1 = recorded pace), got {self.replay_speed}")
 
 
 @dataclass(frozen=True)
@@ -152,6 +159,10 @@ class FailsafeConfig:
 
 @dataclass(frozen=True)
 class VehicleConfig:
+    # Which autopilot rules the link speaks: px4 (MAVSDK offboard: OFFBOARD to engage, Hold to
+    # leave), ardupilot (Copter GUIDED to engage, LOITER / BRAKE to leave, GUID_TIMEOUT), or auto:
+    # the first HEARTBEAT's autopilot field decides.
+    autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
     # The daemon arms the vehicle only if this is explicitly true (and only on start).
     allow_arm: bool = False
     # Engage offboard by itself once inputs are fresh (otherwise wait for `ctl start`).
