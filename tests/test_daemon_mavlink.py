@@ -1,7 +1,9 @@
-"""The real daemon against the fake PX4 over MAVLink/UDP on 127.0.0.1 (MAVSDK 4, wall clock).
+"""The real daemon against the fake autopilots over MAVLink/UDP on 127.0.0.1 (wall clock): PX4
+through MAVSDK 4, ArduPilot Copter through the pymavlink link (picked by vehicle.autopilot: auto
+from its HEARTBEAT).
 
 Encoder and controller are the test-only doubles (the real ones: test_daemon_real.py), so these
-tests check the transport, PX4 mode rules and failsafes end to end in real time.
+tests check the transport, each autopilot's mode rules and the failsafes end to end in real time.
 """
 from __future__ import annotations
 
@@ -17,10 +19,15 @@ from colpred_daemon.perception.filling import DepthPreprocessor
 from colpred_daemon.runtime.clock import WallClock
 from colpred_daemon.runtime.daemon import DISENGAGED, ENGAGED, Daemon, DaemonParts
 from colpred_daemon.sources.mock import MockDepthSource
+from colpred_daemon.vehicle.ardupilot_link import ArduPilotLink
+from colpred_daemon.vehicle.autopilot import make_link
 from colpred_daemon.vehicle.mavsdk_link import MavsdkLink
 from runtime_doubles import GoalSeeker, MeanEncoder
+from tools.sim.fake_ardupilot import FakeArduCopter
 from tools.sim.fake_px4 import (MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_REQUEST_MESSAGE,
                                  MSG_AUTOPILOT_VERSION, FakePX4, Setpoint, free_udp_port)
+
+AUTOPILOTS = ["px4", "ardupilot"]
 
 CFG = {
     "vehicle": {"auto_start": True},
@@ -31,7 +38,11 @@ CFG = {
 }
 
 
-def _daemon(port, overrides=None):
+def _fake(autopilot, port, **kw):
+    return FakePX4(port, **kw) if autopilot == "px4" else FakeArduCopter(port, guid_timeout=1.0, **kw)
+
+
+def _daemon(port, overrides=None, autopilot="px4"):
     raw = dict(CFG, connection={"url": f"udpin://127.0.0.1:{port}", "connect_timeout_s": 5.0})
     raw.update(overrides or {})
     cfg = mission_from_mapping(raw)
@@ -44,7 +55,10 @@ def _daemon(port, overrides=None):
 
     src = MockDepthSource(camera=CameraModel(120, 68, 0.785, 0.442, 5.0), rate_hz=30.0,
                           body_pose_fn=body_pose)
-    link = MavsdkLink(cfg.connection.url, 5.0, system_id=cfg.connection.system_id)
+    # PX4: MAVSDK directly; ArduPilot: through `auto`, so the detection is covered too
+    link = (MavsdkLink(cfg.connection.url, 5.0, system_id=cfg.connection.system_id)
+            if autopilot == "px4" else make_link("auto", cfg.connection.url, 5.0, 50.0,
+                                                 cfg.connection.system_id))
     d = Daemon(cfg, DaemonParts(clock, src, link, MeanEncoder(), GoalSeeker,
                                 DepthPreprocessor(cfg.camera.model())))
     holder["d"] = d
@@ -61,14 +75,16 @@ async def _wait(cond, timeout):
 
 
 @pytest.mark.slow
-def test_connects_streams_offboard_moves_and_shuts_down_cleanly():
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_connects_streams_offboard_moves_and_shuts_down_cleanly(autopilot):
     port = free_udp_port()
-    with FakePX4(port) as fake:
-        d = _daemon(port)
+    with _fake(autopilot, port) as fake:
+        d = _daemon(port, autopilot=autopilot)
+        engage = fake.core.OFFBOARD_MODE
 
         async def main():
             task = asyncio.create_task(d.run())
-            assert await _wait(lambda: fake.mode == "OFFBOARD", 8.0), d.stats.events
+            assert await _wait(lambda: fake.mode == engage, 8.0), d.stats.events
             # streaming started before the switch (PX4 would have refused otherwise)
             assert fake.core.setpoints_received > fake.core.offboard_setpoints
             x0 = fake.state.p[0]
@@ -83,17 +99,19 @@ def test_connects_streams_offboard_moves_and_shuts_down_cleanly():
 
         code, dt = asyncio.run(main())
         assert code == 0 and dt < 2.0
-        assert fake.mode == "HOLD"  # left offboard
+        assert fake.mode == fake.core.HOLD_MODE  # left offboard (PX4 Hold, ArduPilot LOITER)
         assert fake.core.last_setpoint.forward == 0.0  # last setpoint was zero
         assert not fake.commands(MAV_CMD_COMPONENT_ARM_DISARM)  # never armed by itself
         assert fake.error is None
 
 
 @pytest.mark.slow
-def test_pilot_mode_change_link_loss_and_delay_over_udp():
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_pilot_mode_change_link_loss_and_delay_over_udp(autopilot):
     port = free_udp_port()
-    with FakePX4(port) as fake:
-        d = _daemon(port)
+    with _fake(autopilot, port) as fake:
+        d = _daemon(port, autopilot=autopilot)
+        pilot = fake.core.PILOT_MODE
 
         async def main():
             task = asyncio.create_task(d.run())
@@ -107,17 +125,19 @@ def test_pilot_mode_change_link_loss_and_delay_over_udp():
             assert d.state == ENGAGED
             fake.delay_s = 0.0
             await asyncio.sleep(0.8)
-            # 2) the pilot flips to POSCTL: disengage, no more motion setpoints
-            fake.pilot_set_mode("POSCTL")
+            # 2) the pilot flips to POSCTL / ALT_HOLD: disengage, no more motion setpoints
+            fake.pilot_set_mode(pilot)
             assert await _wait(lambda: d.state == DISENGAGED, 1.5)
-            n = fake.core.setpoints_received
+            n, flying = fake.core.setpoints_received, fake.core.offboard_setpoints
             await asyncio.sleep(0.5)
-            # MAVSDK may re-send the last (zero) setpoint at 20 Hz; never a motion one
-            assert fake.core.last_setpoint is None or fake.core.last_setpoint.forward == 0.0
-            assert fake.mode == "POSCTL"
+            assert fake.core.offboard_setpoints == flying  # none reached it in its offboard mode
+            if autopilot == "px4":  # MAVSDK may re-send the last (zero) setpoint at 20 Hz
+                assert fake.core.last_setpoint is None or fake.core.last_setpoint.forward == 0.0
+            assert fake.mode == pilot
             # 3) re-engage only on command
             assert d.request_start() == "engaging"
-            assert await _wait(lambda: d.state == ENGAGED and fake.mode == "OFFBOARD", 4.0)
+            assert await _wait(lambda: d.state == ENGAGED and fake.mode == fake.core.OFFBOARD_MODE,
+                               4.0)
             assert fake.core.setpoints_received > n
             # 4) link loss: telemetry stops -> disengage within link_timeout_s + supervisor
             fake.link_lost = True
@@ -135,11 +155,12 @@ def test_pilot_mode_change_link_loss_and_delay_over_udp():
 
 
 @pytest.mark.slow
-def test_connect_timeout_is_a_link_error():
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot", "auto"])
+def test_connect_timeout_is_a_link_error(autopilot):
     from colpred_daemon.vehicle.base import LinkError
 
     port = free_udp_port()  # nobody answers there
-    link = MavsdkLink(f"udpin://127.0.0.1:{port}", connect_timeout_s=1.0)
+    link = make_link(autopilot, f"udpin://127.0.0.1:{port}", connect_timeout_s=1.0)
 
     async def main():
         try:
@@ -175,7 +196,7 @@ def _left_engaged_at(d) -> float:
 
 async def _engaged(fake, d, settle_s=1.0):
     task = asyncio.create_task(d.run())
-    assert await _wait(lambda: d.state == ENGAGED and fake.mode == "OFFBOARD", 8.0), \
+    assert await _wait(lambda: d.state == ENGAGED and fake.mode == fake.core.OFFBOARD_MODE, 8.0), \
         d.stats.events
     await asyncio.sleep(settle_s)
     return task
@@ -208,21 +229,23 @@ def test_link_glitch_shorter_than_loss_timeout_ends_stream_so_px4_failsafe_acts(
 
 
 @pytest.mark.slow
-def test_pilot_takeover_ends_stream_within_100ms_and_requests_no_mode():
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_pilot_takeover_ends_stream_within_100ms_and_requests_no_mode(autopilot):
     from tools.sim.fake_px4 import MAV_CMD_DO_SET_MODE
 
     port = free_udp_port()
-    with FakePX4(port) as fake:
-        d = _daemon(port)
+    with _fake(autopilot, port) as fake:
+        d = _daemon(port, autopilot=autopilot)
+        pilot = fake.core.PILOT_MODE
 
         async def main():
             task = await _engaged(fake, d)
             modes_asked = len(fake.commands(MAV_CMD_DO_SET_MODE))
-            fake.pilot_set_mode("POSCTL")
+            fake.pilot_set_mode(pilot)
             assert await _wait(lambda: d.state == DISENGAGED, 1.5)
             await asyncio.sleep(1.0)
             _assert_stream_ended(fake, d)
-            assert fake.mode == "POSCTL"  # the pilot's mode, untouched
+            assert fake.mode == pilot  # the pilot's mode, untouched
             assert len(fake.commands(MAV_CMD_DO_SET_MODE)) == modes_asked
             d.request_shutdown("test")
             return await task
@@ -256,14 +279,16 @@ def test_pilot_takeback_within_3s_is_not_held_by_our_stream():
 
 
 @pytest.mark.slow
-def test_disarmed_start_refused_at_once_and_nothing_streamed(tmp_path):
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_disarmed_start_refused_at_once_and_nothing_streamed(tmp_path, autopilot):
     from colpred_daemon.runtime import control_socket
 
     port = free_udp_port()
     sock = tmp_path / "ctl.sock"
-    with FakePX4(port, armed=False) as fake:
+    with _fake(autopilot, port, armed=False) as fake:
         d = _daemon(port, {"vehicle": {"auto_start": False},
-                           "control": {"enabled": True, "socket_path": str(sock)}})
+                           "control": {"enabled": True, "socket_path": str(sock)}},
+                    autopilot=autopilot)
 
         async def main():
             task = asyncio.create_task(d.run())
@@ -328,4 +353,41 @@ def test_configured_system_id_that_never_answers_names_the_others():
                 await link.close()
 
         with pytest.raises(LinkError, match=r"system id 7 .*other autopilots seen: \[2\]"):
+            asyncio.run(main())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_auto_picks_the_link_from_the_heartbeat(autopilot):
+    port = free_udp_port()
+    url = f"udpin://127.0.0.1:{port}"
+    with _fake(autopilot, port) as fake:
+        link = make_link("auto", url, 5.0)
+
+        async def main():
+            try:
+                await link.connect(WallClock())
+                return type(link.inner)
+            finally:
+                await link.close()
+
+        assert asyncio.run(main()) is (MavsdkLink if autopilot == "px4" else ArduPilotLink)
+        assert fake.error is None
+
+
+@pytest.mark.slow
+def test_ardupilot_link_refuses_a_px4_autopilot():
+    from colpred_daemon.vehicle.base import LinkError
+
+    port = free_udp_port()
+    with FakePX4(port):
+        link = ArduPilotLink(f"udpin://127.0.0.1:{port}", connect_timeout_s=3.0)
+
+        async def main():
+            try:
+                await link.connect(WallClock())
+            finally:
+                await link.close()
+
+        with pytest.raises(LinkError, match="not ArduPilot .*autopilot 12"):
             asyncio.run(main())

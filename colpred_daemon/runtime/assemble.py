@@ -114,10 +114,11 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
             pose_source = T265PoseSource()
         elif src.pose == "replay":
             pose_source = Replay(src.replay_path, src.replay_speed).pose_source()
-        from ..vehicle.mavsdk_link import MavsdkLink
+        from ..vehicle.autopilot import make_link
 
-        link = MavsdkLink(cfg.connection.url, cfg.connection.connect_timeout_s,
-                          cfg.connection.telemetry_hz, cfg.connection.system_id)
+        link = make_link(cfg.vehicle.autopilot, cfg.connection.url,
+                         cfg.connection.connect_timeout_s, cfg.connection.telemetry_hz,
+                         cfg.connection.system_id)
         rec_path = Path(time.strftime(cfg.recording.path)) if cfg.recording.enabled else None
     recorder = None
     if rec_path is not None:

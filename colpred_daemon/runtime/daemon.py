@@ -534,7 +534,7 @@ class Daemon:
                 elif pose is None or now - pose.stamp > fs.link_timeout_s:
                     await self._leave(DISENGAGED, "link lost (no telemetry for "
                                       f"{fs.link_timeout_s:g} s)")
-                elif vs.flight_mode != "OFFBOARD" and vs.mode_stamp > self._engaged_at:
+                elif not vs.in_offboard and vs.mode_stamp > self._engaged_at:
                     await self._leave(DISENGAGED, f"pilot left offboard (mode {vs.flight_mode})")
             elif (self.state == IDLE and self.cfg.vehicle.auto_start and not self._auto_started
                   and self._inputs_fresh(now)):

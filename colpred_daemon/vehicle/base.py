@@ -5,8 +5,9 @@ MAV_FRAME_BODY_NED: body axes rotated by yaw only) and yaw rate (rad/s, FRD sens
 right). That is the NMPC's ``ControlCommand`` convention, so commands pass through unchanged;
 :func:`setpoint_from_flu` converts from the project's FLU convention where needed.
 
-Implementations: :class:`~colpred_daemon.vehicle.mavsdk_link.MavsdkLink` (production, MAVSDK 4
-offboard), :class:`NullLink` (``--dry-run``: sends nothing, reports an engaged vehicle) and, for
+Implementations: :class:`~colpred_daemon.vehicle.mavsdk_link.MavsdkLink` (production PX4, MAVSDK 4
+offboard), :class:`~colpred_daemon.vehicle.ardupilot_link.ArduPilotLink` (ArduPilot Copter GUIDED,
+pymavlink), picked by :func:`~colpred_daemon.vehicle.autopilot.make_link`; :class:`NullLink` (``--dry-run``: sends nothing, reports an engaged vehicle) and, for
 simulation, ``tools.sim.fake_px4.CoreLink`` (in-process PX4 rules on the daemon's clock).
 """
 from __future__ import annotations
@@ -54,10 +55,15 @@ def setpoint_from_flu(v_flu: np.ndarray, yaw_rate_flu: float) -> VelocitySetpoin
 class VehicleStatus:
     connected: bool = False
     armed: bool = False
-    flight_mode: str = "UNKNOWN"  # PX4 mode name: OFFBOARD, HOLD, POSCTL, ...
+    flight_mode: str = "UNKNOWN"  # the autopilot's mode name: OFFBOARD, HOLD, POSCTL / GUIDED, ...
     stamp: float = 0.0  # last update of any field (daemon clock)
     mode_stamp: float = 0.0  # when flight_mode was last reported
     armed_stamp: float | None = None  # when armed was last reported (None: not yet known)
+    offboard_mode: str = "OFFBOARD"  # the mode in which our setpoints fly it (ArduPilot: GUIDED)
+
+    @property
+    def in_offboard(self) -> bool:
+        return self.flight_mode == self.offboard_mode
 
 
 PoseCallback = Callable[[PoseSample], None]
@@ -86,12 +92,14 @@ class VehicleLink(Protocol):
         own offboard-loss failsafe, decides what the vehicle does)."""
 
     async def start_offboard(self) -> None:
-        """Switch to offboard (setpoints must already stream); LinkError if refused."""
+        """Switch to offboard (PX4 OFFBOARD: setpoints must already stream; ArduPilot GUIDED);
+        LinkError if refused."""
 
     async def stop_offboard(self) -> None:
-        """End the stream and leave offboard into Hold."""
+        """End the stream and leave offboard into position hold (PX4 Hold, ArduPilot LOITER)."""
 
-    async def hold(self) -> None: ...
+    async def hold(self) -> None:
+        """Failsafe stop: PX4 Hold, ArduPilot BRAKE (stops at once, then holds)."""
 
     async def arm(self) -> None: ...
 

@@ -155,13 +155,21 @@ class CommandRecord:
 
 
 class FakePX4Core:
-    """PX4 mode/arming/offboard rules and setpoint integration on explicit time (no I/O)."""
+    """PX4 mode/arming/offboard rules and setpoint integration on explicit time (no I/O).
+
+    The autopilot-specific rules are the class attributes and the ``_``-hooks below, so another
+    autopilot's fake (``tools.sim.fake_ardupilot``) shares the rest and the transport."""
+
+    AUTOPILOT = "PX4"
+    MAV_AUTOPILOT = 12  # HEARTBEAT.autopilot
+    MODES: dict[str, Any] = MODES
+    OFFBOARD_MODE, HOLD_MODE, BRAKE_MODE, PILOT_MODE = "OFFBOARD", "HOLD", "HOLD", "POSCTL"
 
     def __init__(self, model: VehicleModel | None = None, armed: bool = True, mode: str = "POSCTL",
                  offboard_signal_timeout: float = 0.5, offboard_loss_timeout: float = 1.0,
                  t0: float = 0.0) -> None:
-        if mode not in MODES:
-            raise ValueError(f"unknown PX4 mode {mode!r}")
+        if mode not in self.MODES:
+            raise ValueError(f"unknown {self.AUTOPILOT} mode {mode!r}")
         self.model = model if model is not None else KinematicVehicle()
         self.armed = armed
         self.mode = mode
@@ -185,7 +193,7 @@ class FakePX4Core:
             self.last_setpoint, self.last_setpoint_t = sp, t
             self.setpoints_received += 1
             self.setpoint_log.append((t, sp))
-            if self.mode == "OFFBOARD":
+            if self.mode == self.OFFBOARD_MODE:
                 self.offboard_setpoints += 1
 
     def _set_mode(self, t: float, mode: str, why: str) -> None:
@@ -195,8 +203,8 @@ class FakePX4Core:
 
     def pilot_set_mode(self, mode: str) -> None:
         """The pilot flips the mode switch (fault injection: leaving offboard)."""
-        if mode not in MODES:
-            raise ValueError(f"unknown PX4 mode {mode!r}")
+        if mode not in self.MODES:
+            raise ValueError(f"unknown {self.AUTOPILOT} mode {mode!r}")
         with self.lock:
             self._set_mode(self.t, mode, "pilot")
 
@@ -211,11 +219,10 @@ class FakePX4Core:
             self.armed = p[0] > 0.5
             return MAV_RESULT_ACCEPTED
         if command == MAV_CMD_DO_SET_MODE:
-            main, sub = int(round(p[1])), int(round(p[2]))
-            name = mode_name((main << 16) | (sub << 24))
-            if name.startswith("UNKNOWN"):
+            name = self._mode_of_command(p)
+            if name is None:
                 return MAV_RESULT_UNSUPPORTED
-            if name == "OFFBOARD" and not self.offboard_signal_ok(t):
+            if name == self.OFFBOARD_MODE and not self._offboard_allowed(t):
                 return MAV_RESULT_DENIED  # PX4: no offboard signal -> mode switch rejected
             self._set_mode(t, name, "command")
             return MAV_RESULT_ACCEPTED
@@ -223,6 +230,27 @@ class FakePX4Core:
                        MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
             return MAV_RESULT_ACCEPTED
         return MAV_RESULT_UNSUPPORTED
+
+    # -- autopilot rules (PX4 here) ---------------------------------------------------------------
+    def _mode_of_command(self, p: tuple[float, ...]) -> str | None:
+        """DO_SET_MODE params -> mode name (None: unknown)."""
+        name = mode_name((int(round(p[1])) << 16) | (int(round(p[2])) << 24))
+        return None if name.startswith("UNKNOWN") else name
+
+    def mode_command_params(self, mode: str) -> tuple[float, ...]:
+        """DO_SET_MODE params that request ``mode`` (what a ground station would send)."""
+        main, sub = self.MODES[mode]
+        return (1.0, float(main), float(sub), 0.0, 0.0, 0.0, 0.0)
+
+    def _offboard_allowed(self, t: float) -> bool:
+        return self.offboard_signal_ok(t)
+
+    def _setpoint_in_force(self, t: float) -> Setpoint | None:
+        """PX4: OFFBOARD flies the last setpoint; losing the stream for COM_OF_LOSS_T -> HOLD."""
+        if self.mode == "OFFBOARD" and (self.last_setpoint_t is None or
+                                        t - self.last_setpoint_t > self.offboard_loss_timeout):
+            self._set_mode(t, "HOLD", "offboard_loss")
+        return self.last_setpoint if self.mode == "OFFBOARD" else None
 
     def offboard_signal_ok(self, t: float) -> bool:
         return self.last_setpoint_t is not None and t - self.last_setpoint_t <= \
@@ -235,11 +263,7 @@ class FakePX4Core:
             dt = t - self.t
             if dt <= 0:
                 return self._state
-            if self.mode == "OFFBOARD" and (self.last_setpoint_t is None or
-                                            t - self.last_setpoint_t > self.offboard_loss_timeout):
-                self._set_mode(t, "HOLD", "offboard_loss")
-            sp = self.last_setpoint if self.mode == "OFFBOARD" else None
-            self._state = self.model.step(dt, sp)
+            self._state = self.model.step(dt, self._setpoint_in_force(t))
             self.t = t
             return self._state
 
@@ -249,7 +273,7 @@ class FakePX4Core:
 
     @property
     def custom_mode(self) -> int:
-        main, sub = MODES[self.mode]
+        main, sub = self.MODES[self.mode]
         return (main << 16) | (sub << 24)
 
 
@@ -265,8 +289,7 @@ class FakePX4:
                  heartbeat_hz: float = 1.0, odometry_hz: float = 0.0,
                  offboard_loss_timeout: float = 1.0, sysid: int = 1) -> None:
         self.host, self.port = host, port
-        self.core = FakePX4Core(model, armed=armed, mode=mode,
-                                offboard_loss_timeout=offboard_loss_timeout, t0=0.0)
+        self.core = self._make_core(model, armed, mode, offboard_loss_timeout)
         self.telemetry_hz, self.heartbeat_hz, self.odometry_hz = telemetry_hz, heartbeat_hz, \
             odometry_hz
         self.sysid = sysid
@@ -280,6 +303,11 @@ class FakePX4:
         self._t_start = 0.0
         self.error: BaseException | None = None
 
+    def _make_core(self, model: VehicleModel | None, armed: bool, mode: str,
+                   loss_timeout: float) -> FakePX4Core:
+        return FakePX4Core(model, armed=armed, mode=mode, offboard_loss_timeout=loss_timeout,
+                           t0=0.0)
+
     # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> "FakePX4":
         os.environ["MAVLINK20"] = "1"  # before pymavlink picks its dialect: MAVSDK speaks v2
@@ -290,7 +318,8 @@ class FakePX4:
             dialect="common")
         self._mav = self._conn.mav
         self._t_start = time.monotonic()
-        self._thread = threading.Thread(target=self._run_guarded, name="fake-px4", daemon=True)
+        self._thread = threading.Thread(target=self._run_guarded, name=f"fake-{self.core.AUTOPILOT}",
+                                        daemon=True)
         self._thread.start()
         return self
 
@@ -428,7 +457,8 @@ class FakePX4:
 
     def _heartbeat(self, t: float) -> None:
         base = 1 | 4 | 8 | 16 | (128 if self.core.armed else 0)  # custom, guided, stab, manual
-        self._send(self._mav.heartbeat_encode(2, 12, base, self.core.custom_mode,
+        self._send(self._mav.heartbeat_encode(2, self.core.MAV_AUTOPILOT, base,
+                                              self.core.custom_mode,
                                               4 if self.core.armed else 3, 3))
 
     def _autopilot_version(self) -> None:
@@ -498,7 +528,8 @@ class CoreLink:
 
         return VehicleStatus(self._connected and not self.link_lost, self.core.armed,
                              self._reported_mode, self._mode_stamp, self._mode_stamp,
-                             self._mode_stamp)  # armed travels in the same heartbeat
+                             self._mode_stamp,  # armed travels in the same heartbeat
+                             offboard_mode=self.core.OFFBOARD_MODE)
 
     def _report_mode(self) -> None:
         self._reported_mode = self.core.mode
@@ -534,25 +565,25 @@ class CoreLink:
     async def release(self) -> None:
         self.releases += 1  # nothing re-sends here: the stream ends with the last send
 
-    async def _mode(self, main: int, sub: int) -> None:
+    async def _mode(self, mode: str) -> None:
         from colpred_daemon.vehicle.base import LinkError
 
         if self.link_lost:
             raise LinkError("link lost")
         r = self.core.handle_command(self._clock.now(), MAV_CMD_DO_SET_MODE,
-                                     (1.0, float(main), float(sub), 0, 0, 0, 0))
+                                     self.core.mode_command_params(mode))
         if r != MAV_RESULT_ACCEPTED:
             raise LinkError(f"mode change refused (MAV_RESULT {r})")
-        self._report_mode()  # PX4 sends a heartbeat on mode change
+        self._report_mode()  # the autopilot sends a heartbeat on mode change
 
     async def start_offboard(self) -> None:
-        await self._mode(*MODES["OFFBOARD"])
+        await self._mode(self.core.OFFBOARD_MODE)
 
     async def stop_offboard(self) -> None:
-        await self._mode(*MODES["HOLD"])
+        await self._mode(self.core.HOLD_MODE)
 
     async def hold(self) -> None:
-        await self._mode(*MODES["HOLD"])
+        await self._mode(self.core.BRAKE_MODE)
 
     async def arm(self) -> None:
         self.core.handle_command(self._clock.now(), MAV_CMD_COMPONENT_ARM_DISARM,
