@@ -1,8 +1,10 @@
-"""The daemon's task graph and every failsafe, on simulated time (SimClock + in-process PX4 rules).
+"""The daemon's task graph and every failsafe, on simulated time (SimClock + in-process autopilot
+rules), each test run against both fakes: PX4 (OFFBOARD / Hold / COM_OF_LOSS_T) and ArduPilot
+Copter (GUIDED / LOITER, BRAKE / GUID_TIMEOUT).
 
-Deterministic and fast: the fake PX4 core (tools.sim.fake_px4.CoreLink) stands in for MAVSDK+UDP
-(that path is covered by test_daemon_mavlink.py). Encoder and controller are the test-only doubles
-of runtime_doubles.py.
+Deterministic and fast: the fake cores (tools.sim.fake_px4.CoreLink over FakePX4Core or
+FakeArduCopterCore) stand in for the links + UDP (that path is covered by test_daemon_mavlink.py).
+Encoder and controller are the test-only doubles of runtime_doubles.py.
 """
 from __future__ import annotations
 
@@ -21,8 +23,12 @@ from colpred_daemon.runtime.clock import SimClock
 from colpred_daemon.runtime.daemon import DISENGAGED, ENGAGED, FAILSAFE, IDLE, Daemon, DaemonParts
 from colpred_daemon.sources.mock import Cylinder, MockDepthSource
 from runtime_doubles import GoalSeeker, MeanEncoder
+from tools.sim.fake_ardupilot import FakeArduCopterCore
 from tools.sim.fake_px4 import (MAV_CMD_COMPONENT_ARM_DISARM, CoreLink, FakePX4Core,
                                 KinematicVehicle)
+
+# Every test takes `autopilot`; the ArduPilot fake's GUID_TIMEOUT is set like PX4's COM_OF_LOSS_T.
+pytestmark = pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 
 BASE = {
     "vehicle": {"auto_start": True},
@@ -78,10 +84,12 @@ def _merge(a, b):
     return out
 
 
-def make(overrides=None, armed=True, ctrl=None, **src_kw) -> H:
+def make(autopilot, overrides=None, armed=True, ctrl=None, **src_kw) -> H:
     cfg = mission_from_mapping(_merge(BASE, overrides or {}))
     clock = SimClock()
-    core = FakePX4Core(KinematicVehicle(position=(0.0, 0.0, 1.5)), armed=armed)
+    vehicle = KinematicVehicle(position=(0.0, 0.0, 1.5))
+    core = (FakePX4Core(vehicle, armed=armed) if autopilot == "px4" else
+            FakeArduCopterCore(vehicle, armed=armed, guid_timeout=1.0))
     link = RecordingLink(core)
     ctrl = ctrl or GoalSeeker()
     holder: dict[str, Daemon] = {}
@@ -114,14 +122,14 @@ def run(h: H, body):
     return asyncio.run(main())
 
 
-def test_engages_streams_first_and_moves_toward_goal():
-    h = make()
+def test_engages_streams_first_and_moves_toward_goal(autopilot):
+    h = make(autopilot)
 
     async def body(h):
         await h.until(5.0)
-        assert h.daemon.state == ENGAGED and h.core.mode == "OFFBOARD"
+        assert h.daemon.state == ENGAGED and h.core.mode == h.core.OFFBOARD_MODE
         # PX4 rule honoured: zero setpoints streamed before the OFFBOARD request was accepted
-        t_off = next(t for t, m, why in h.core.mode_log if m == "OFFBOARD")
+        t_off = next(t for t, m, why in h.core.mode_log if m == h.core.OFFBOARD_MODE)
         before = h.sent_between(0.0, t_off)
         assert len(before) >= 15 and all(sp.is_zero for sp in before)
         assert h.core.state.p[0] > 3.0  # ~1.5 m/s for ~3.5 s along +x (start heading)
@@ -130,12 +138,12 @@ def test_engages_streams_first_and_moves_toward_goal():
         assert not any(c.command == MAV_CMD_COMPONENT_ARM_DISARM for c in h.core.commands)
 
     assert run(h, body) == 0
-    assert h.core.mode == "HOLD"  # left offboard on shutdown
+    assert h.core.mode == h.core.HOLD_MODE  # left offboard on shutdown (Hold / LOITER)
     assert h.link.log[-1][1].is_zero
 
 
-def test_no_motion_until_depth_fresh_then_recovers():
-    h = make({"vehicle": {"auto_start": False}}, paused=True)
+def test_no_motion_until_depth_fresh_then_recovers(autopilot):
+    h = make(autopilot, {"vehicle": {"auto_start": False}}, paused=True)
 
     async def body(h):
         await h.until(1.0)
@@ -154,8 +162,8 @@ def test_no_motion_until_depth_fresh_then_recovers():
     run(h, body)
 
 
-def test_stale_depth_zeroes_within_max_age_and_recovers():
-    h = make()
+def test_stale_depth_zeroes_within_max_age_and_recovers(autopilot):
+    h = make(autopilot)
 
     async def body(h):
         await h.until(3.0)
@@ -177,8 +185,8 @@ def test_stale_depth_zeroes_within_max_age_and_recovers():
     run(h, body)
 
 
-def test_stale_pose_zeroes_then_link_timeout_disengages_until_command():
-    h = make()
+def test_stale_pose_zeroes_then_link_timeout_disengages_until_command(autopilot):
+    h = make(autopilot)
 
     async def body(h):
         await h.until(3.0)
@@ -206,8 +214,8 @@ def test_stale_pose_zeroes_then_link_timeout_disengages_until_command():
     run(h, body)
 
 
-def test_link_lost_disengages_and_sends_nothing():
-    h = make()
+def test_link_lost_disengages_and_sends_nothing(autopilot):
+    h = make(autopilot)
 
     async def body(h):
         await h.until(3.0)
@@ -222,22 +230,27 @@ def test_link_lost_disengages_and_sends_nothing():
         await h.until(t0 + 3.0)
         assert h.core.setpoints_received == before  # re-engage only on command
         assert h.link.releases == 1  # the stream was ended, once
+        # the autopilot's own rule stopped it: PX4 COM_OF_LOSS_T -> Hold, ArduPilot GUID_TIMEOUT
+        # -> stop in GUIDED
+        assert np.linalg.norm(h.core.state.v) < 1e-9
+        why = "offboard_loss" if autopilot == "px4" else "guid_timeout_stop"
+        assert any(w == why for _, _, w in h.core.mode_log)
 
     run(h, body)
 
 
-def test_solver_failure_zero_then_hold_after_k():
-    h = make()
+def test_solver_failure_zero_then_hold_after_k(autopilot):
+    h = make(autopilot)
 
     async def body(h):
         await h.until(3.0)
         h.ctrl.fail = True
         t0 = h.clock.now()
         await h.until(t0 + 0.5)
-        assert h.daemon.state == FAILSAFE and h.core.mode == "HOLD"
+        assert h.daemon.state == FAILSAFE and h.core.mode == h.core.BRAKE_MODE  # Hold / BRAKE
         after = h.sent_between(t0)
         assert after and all(sp.is_zero for sp in after)
-        hold_t = next(t for t, m, why in h.core.mode_log if m == "HOLD")
+        hold_t = next(t for t, m, why in h.core.mode_log if m == h.core.BRAKE_MODE)
         k = h.daemon.cfg.failsafe.solver_failures_to_hold
         assert hold_t - t0 <= (k + 1) * 0.01 + 1e-6
         h.ctrl.fail = False
@@ -250,8 +263,8 @@ def test_solver_failure_zero_then_hold_after_k():
     run(h, body)
 
 
-def test_non_finite_command_never_sent():
-    h = make({"failsafe": {"solver_failures_to_hold": 1000}})
+def test_non_finite_command_never_sent(autopilot):
+    h = make(autopilot, {"failsafe": {"solver_failures_to_hold": 1000}})
 
     async def body(h):
         await h.until(2.5)
@@ -264,9 +277,9 @@ def test_non_finite_command_never_sent():
     run(h, body)
 
 
-def test_setpoints_clamped_to_limits():
+def test_setpoints_clamped_to_limits(autopilot):
     lim = {"forward_max": 1.0, "lateral_max": 0.3, "vertical_max": 0.2, "yaw_rate_max": 0.4}
-    h = make({"limits": lim, "goal": {"speed": 1.0, "position": [5.0, 5.0, 3.0]}},
+    h = make(autopilot, {"limits": lim, "goal": {"speed": 1.0, "position": [5.0, 5.0, 3.0]}},
              ctrl=GoalSeeker(overspeed=10.0))
 
     async def body(h):
@@ -280,18 +293,18 @@ def test_setpoints_clamped_to_limits():
     run(h, body)
 
 
-def test_pilot_leaving_offboard_stops_commands_until_start():
-    h = make()
+def test_pilot_leaving_offboard_stops_commands_until_start(autopilot):
+    h = make(autopilot)
 
     async def body(h):
         await h.until(3.0)
-        h.core.pilot_set_mode("POSCTL")
+        h.core.pilot_set_mode(h.core.PILOT_MODE)
         t0 = h.clock.now()
         await h.until(t0 + 1.5)
         assert h.daemon.state == DISENGAGED
         ev = next(e for e in h.daemon.stats.events if e["kind"] == "state" and "pilot" in e["detail"])
         assert ev["t"] - t0 <= 1.0 + 0.06  # heartbeat period (1 Hz) + supervisor period
-        assert h.core.mode == "POSCTL"  # the daemon does not fight the pilot
+        assert h.core.mode == h.core.PILOT_MODE  # the daemon does not fight the pilot
         moving_after = [sp for sp in h.sent_between(ev["t"]) if not sp.is_zero]
         assert not moving_after
         n = len(h.link.log)
@@ -303,8 +316,8 @@ def test_pilot_leaving_offboard_stops_commands_until_start():
     run(h, body)
 
 
-def test_never_arms_unless_allowed():
-    h = make(armed=False)
+def test_never_arms_unless_allowed(autopilot):
+    h = make(autopilot, armed=False)
 
     async def body(h):
         await h.until(3.0)
@@ -315,7 +328,7 @@ def test_never_arms_unless_allowed():
         assert h.core.setpoints_received == 0  # auto start too: armed checked before streaming
 
     run(h, body)
-    h2 = make({"vehicle": {"allow_arm": True}}, armed=False)
+    h2 = make(autopilot, {"vehicle": {"allow_arm": True}}, armed=False)
 
     async def body2(h):
         await h.until(3.0)
@@ -325,8 +338,8 @@ def test_never_arms_unless_allowed():
     run(h2, body2)
 
 
-def test_bad_frames_rejected_and_counted():
-    h = make(bad_every=3)
+def test_bad_frames_rejected_and_counted(autopilot):
+    h = make(autopilot, bad_every=3)
 
     async def body(h):
         await h.until(3.0)
@@ -338,8 +351,8 @@ def test_bad_frames_rejected_and_counted():
     run(h, body)
 
 
-def test_latent_paired_with_pose_at_capture_time():
-    h = make()
+def test_latent_paired_with_pose_at_capture_time(autopilot):
+    h = make(autopilot)
 
     async def body(h):
         await h.until(4.02)  # between frames (30 Hz: the last at 4.0), not on one
@@ -356,8 +369,8 @@ def test_latent_paired_with_pose_at_capture_time():
     run(h, body)
 
 
-def test_goal_reached_zero_velocity():
-    h = make({"goal": {"position": [2.0, 0.0, 0.0]}})
+def test_goal_reached_zero_velocity(autopilot):
+    h = make(autopilot, {"goal": {"position": [2.0, 0.0, 0.0]}})
 
     async def body(h):
         await h.until(5.0)
@@ -369,9 +382,9 @@ def test_goal_reached_zero_velocity():
     run(h, body)
 
 
-def test_same_inputs_same_setpoints():
+def test_same_inputs_same_setpoints(autopilot):
     def once():
-        h = make()
+        h = make(autopilot)
 
         async def body(h):
             await h.until(3.0)
@@ -382,7 +395,7 @@ def test_same_inputs_same_setpoints():
     assert once() == once()
 
 
-def test_shutdown_during_slow_controller_build_or_connect():
+def test_shutdown_during_slow_controller_build_or_connect(autopilot):
     import threading
 
     gate = threading.Event()
@@ -398,14 +411,14 @@ def test_shutdown_during_slow_controller_build_or_connect():
         return await asyncio.wait_for(task, 2.0)
 
     # 1) during connect (real event loop time: the link sleeps on asyncio directly)
-    h = make()
+    h = make(autopilot)
     h.daemon.link = SlowLink(h.core)
     h.daemon.parts.link = h.daemon.link
     assert asyncio.run(main(h, False)) == 0
     assert h.daemon.state == "stopped" and not h.link.log
     # 2) during the solver build (runs in a worker thread on a wall clock)
     from colpred_daemon.runtime.clock import WallClock
-    h2 = make()
+    h2 = make(autopilot)
     h2.daemon.clock = h2.daemon.parts.clock = WallClock()
     h2.daemon.parts.controller_factory = lambda: (gate.wait(5), GoalSeeker())[1]
     assert asyncio.run(main(h2, True)) == 0
