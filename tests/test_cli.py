@@ -80,9 +80,12 @@ def test_check_config_errors_one_line_exit_2(tmp_path, capsys, section, match, m
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 @pytest.mark.parametrize("kind", ["bad_config", "missing_model", "bad_recording",
                                   "truncated_recording"])
-def test_startup_errors_exit_2_before_any_mavlink(tmp_path, tiny_model, kind):
+def test_startup_errors_exit_2_before_any_mavlink(tmp_path, tiny_model, kind, autopilot):
+    from tools.sim.fake_ardupilot import FakeArduCopter
+
     port = free_udp_port()
     sections = {"connection": {"url": f"udpin://127.0.0.1:{port}", "connect_timeout_s": 2.0},
                 "model": {"path": str(tiny_model)}}
@@ -105,7 +108,8 @@ def test_startup_errors_exit_2_before_any_mavlink(tmp_path, tiny_model, kind):
         (tmp_path / "r.mcap").write_bytes(data[:-100])
         extra = ["--dry-run", str(tmp_path / "r.mcap")]
     cfg = _mission(tmp_path, **sections)
-    with FakePX4(port) as fake:  # an autopilot is listening: nothing may reach it
+    listening = FakePX4(port) if autopilot == "px4" else FakeArduCopter(port)
+    with listening as fake:  # an autopilot is listening: nothing may reach it
         res = _run("--config", str(cfg), *extra)
         time.sleep(0.3)
         assert fake.messages_in == {}

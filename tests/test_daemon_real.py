@@ -113,7 +113,11 @@ def test_cli_dry_run_fast_replays_sends_nothing_and_summarises(tmp_path, tiny_mo
 
 
 @pytest.mark.slow
-def test_sigterm_zero_leave_offboard_exit_0_within_2s(tmp_path, tiny_model):
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_sigterm_zero_leave_offboard_exit_0_within_2s(tmp_path, tiny_model, autopilot):
+    """The real process (vehicle.autopilot: auto picks the link from the HEARTBEAT)."""
+    from tools.sim.fake_ardupilot import FakeArduCopter
+
     port = free_udp_port()
     cfg = tmp_path / "m.yaml"
     cfg.write_text(yaml.safe_dump({
@@ -124,15 +128,16 @@ def test_sigterm_zero_leave_offboard_exit_0_within_2s(tmp_path, tiny_model):
                                                      "socket_path": str(tmp_path / "c.sock")},
         "failsafe": {"stream_before_offboard_s": 0.3},
         "recording": {"path": str(tmp_path / "flight.mcap")}, "log_level": "info"}))
-    with FakePX4(port) as fake:
+    with (FakePX4(port) if autopilot == "px4" else FakeArduCopter(port)) as fake:
+        engage = fake.core.OFFBOARD_MODE
         proc = subprocess.Popen([sys.executable, "-m", "colpred_daemon.cli", "--config",
                                  str(cfg)], cwd=ROOT, env=_env(), stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
         try:
             t_end = time.monotonic() + 60
-            while fake.mode != "OFFBOARD" and time.monotonic() < t_end and proc.poll() is None:
+            while fake.mode != engage and time.monotonic() < t_end and proc.poll() is None:
                 time.sleep(0.05)
-            assert fake.mode == "OFFBOARD", proc.stderr.read() if proc.poll() is not None else ""
+            assert fake.mode == engage, proc.stderr.read() if proc.poll() is not None else ""
             time.sleep(1.0)
             t0 = time.monotonic()
             proc.send_signal(signal.SIGTERM)
@@ -144,7 +149,7 @@ def test_sigterm_zero_leave_offboard_exit_0_within_2s(tmp_path, tiny_model):
         err = proc.stderr.read()
         assert code == 0, err[-2000:]
         assert dt < 2.0
-        assert fake.mode == "HOLD" and fake.core.last_setpoint.forward == 0.0
+        assert fake.mode == fake.core.HOLD_MODE and fake.core.last_setpoint.forward == 0.0
         assert not fake.commands(400)  # never armed
     with RecordingReader(tmp_path / "flight.mcap") as r:  # the flight was recorded and closed
         assert r.counts[S.TOPIC_DEPTH] > 5 and r.counts[S.TOPIC_POSE] > 50

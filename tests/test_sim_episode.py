@@ -180,6 +180,22 @@ def test_realtime_udp_mode_gives_the_same_outcome_as_lockstep(oracle_and_blind):
     assert abs(rt.t_end - oracle.t_end) < 3.0  # same flight, give or take link start-up
 
 
+@pytest.mark.slow
+def test_realtime_episode_against_the_ardupilot_fake_succeeds(oracle_and_blind):
+    """The same closed-loop episode flown through the ArduPilot link (auto-detected from the
+    HEARTBEAT) to the fake ArduCopter in GUIDED: same outcome as lockstep."""
+    from dataclasses import replace
+
+    from tools.sim.realtime import run_realtime_episode
+
+    oracle, _ = oracle_and_blind
+    rt = run_realtime_episode(replace(SPEC, controller="oracle"), short_corridor(),
+                              autopilot="ardupilot")
+    assert rt.outcome == oracle.outcome == "success", rt.detail
+    assert rt.n_steps > 200
+    assert abs(rt.t_end - oracle.t_end) < 3.0
+
+
 
 @pytest.mark.parametrize("bound", [0.5, 0.1, 0.05])
 def test_oracle_constraint_sits_at_its_clearance_whatever_the_bound(bound):

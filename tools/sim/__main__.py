@@ -42,6 +42,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--plots", default=None, help="directory for Fig. 3/4 per episode + summary chart")
     ap.add_argument("--realtime", action="store_true",
                     help="integration mode: the real daemon over MAVLink/UDP to the fake PX4, wall clock")
+    ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"),
+                    help="--realtime: the fake autopilot (PX4 through MAVSDK, or ArduPilot Copter "
+                         "GUIDED through the pymavlink link)")
     ap.add_argument("--engine", default="daemon", choices=("daemon", "direct"),
                     help="lockstep engine: the real daemon on simulated time (default) or the same "
                          "chain without the daemon's task graph")
@@ -138,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for spec in episode_specs(base, ctrls, a.episodes, a.seed):
             try:
-                res = run_realtime_episode(spec)
+                res = run_realtime_episode(spec, autopilot=a.autopilot)
             except (ValueError, OSError) as e:
                 print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
                 return 2

@@ -1,8 +1,9 @@
 """Integration mode: the real daemon flying the simulated quadrotor over MAVLink/UDP in real time.
 
 Everything of flight is real except the world: the daemon (wall clock, thread-pool compute) talks
-MAVSDK 4 over UDP on 127.0.0.1 to :class:`tools.sim.fake_px4.FakePX4` (PX4's offboard rules) whose
-vehicle model is :class:`tools.sim.vehicle.Quadrotor`; the camera task is fed by the simulated
+MAVSDK 4 over UDP on 127.0.0.1 to :class:`tools.sim.fake_px4.FakePX4` (PX4's offboard rules), or
+with ``autopilot="ardupilot"`` its pymavlink link to :class:`tools.sim.fake_ardupilot.FakeArduCopter`
+(Copter GUIDED rules, picked through ``vehicle.autopilot: auto``), whose vehicle model is :class:`tools.sim.vehicle.Quadrotor`; the camera task is fed by the simulated
 camera rendering from the stub's true vehicle state (rendering runs in a worker thread so the
 daemon's event loop keeps its timing). Same worlds, same controllers, same verdict as lockstep.
 """
@@ -59,7 +60,8 @@ class WallDepthSource(SimSourceBase):
             yield DepthFrame(depth_m, stamp, seq, self.intr)
 
 
-def run_realtime_episode(spec: EpisodeSpec, scene: Any | None = None) -> EpisodeResult:
+def run_realtime_episode(spec: EpisodeSpec, scene: Any | None = None,
+                         autopilot: str = "px4") -> EpisodeResult:
     from .scenarios import build_scene, check_scene_task
 
     spec.validate()
@@ -67,15 +69,16 @@ def run_realtime_episode(spec: EpisodeSpec, scene: Any | None = None) -> Episode
         scene = build_scene(spec.scenario, spec.seed, scene_file=spec.scene_file)
     check_scene_task(scene, spec.drone_radius, spec.goal_radius)
     logging.getLogger("colpred").setLevel(logging.ERROR)
-    return asyncio.run(_run(spec, scene))
+    return asyncio.run(_run(spec, scene, autopilot))
 
 
-async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
+async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
     from colpred_daemon.perception.filling import DepthPreprocessor
     from colpred_daemon.runtime.clock import WallClock
     from colpred_daemon.runtime.daemon import DISENGAGED, FAILSAFE, Daemon, DaemonParts
-    from colpred_daemon.vehicle.mavsdk_link import MavsdkLink
+    from colpred_daemon.vehicle.autopilot import make_link
 
+    from .fake_ardupilot import FakeArduCopter
     from .fake_px4 import FakePX4, free_udp_port
 
     start, goal = scene.start, np.asarray(scene.goal, float)
@@ -83,8 +86,12 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     ctrl, encoder, cfg = episode_controller(spec)  # built before the clock starts (READY)
     port = free_udp_port()
     quad = Quadrotor(spec.vehicle, start.p, yaw0)
-    fake = FakePX4(port, model=quad, armed=True, mode="POSCTL",
-                   telemetry_hz=spec.odometry.rate_hz).start()
+    if autopilot == "ardupilot":  # hovering in LOITER, the pilot's hand-over to GUIDED
+        fake: Any = FakeArduCopter(port, model=quad, armed=True, mode="LOITER",
+                                   telemetry_hz=spec.odometry.rate_hz).start()
+    else:
+        fake = FakePX4(port, model=quad, armed=True, mode="POSCTL",
+                       telemetry_hz=spec.odometry.rate_hz).start()
     clock = WallClock()
     try:
         render = spec.controller == "nmpc"
@@ -94,7 +101,8 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
         probe = ProbedController(ctrl, clock, spec.controller, spec.mount, oracle_obstacles(scene),
                                  scene.primitives(), score_bound(cfg))
         mission = mission_for(spec, goal, cfg, url=f"udpin://127.0.0.1:{port}")
-        link = MavsdkLink(mission.connection.url, 10.0, spec.odometry.rate_hz)
+        link = make_link("px4" if autopilot == "px4" else "auto", mission.connection.url, 10.0,
+                         spec.odometry.rate_hz)
         daemon = Daemon(mission, DaemonParts(clock, source, link, encoder, lambda: probe,
                                              DepthPreprocessor(spec.camera_model)), spec.mount)
         daemon.avoidance = spec.controller != "no-avoidance"
