@@ -8,15 +8,15 @@ STAMP := $(VENV)/.installed
 
 venv: $(STAMP)
 
-# torch==2.13.0 is the CPU wheel on this machine's disk; comma-deps-acados vendors a slim casadi,
-# so casadi==3.8.2 is installed after it.
-$(STAMP): pyproject.toml
+# The tools venv: the drone install (`pip install .`: no torch, acados and casadi 3.8.2 included)
+# plus the train/tools/dev extras. torch==2.13.0 first: the CPU wheel (this machine's find-links
+# has it), so the extras do not pull a multi-GB CUDA build. constraints.txt pins everything.
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q comma-deps-acados
-	$(BIN)/pip install -q casadi==3.8.2
-	$(BIN)/pip install -q -e '.[tools,dev]'
+	$(BIN)/pip install -q -c constraints.txt torch==2.13.0
+	$(BIN)/pip install -q -c constraints.txt -e '.[tools,dev]'
+	$(BIN)/python -c "import casadi; assert casadi.__version__ == '3.8.2', casadi.__version__"
 	touch $(STAMP)
 
 test: $(STAMP)

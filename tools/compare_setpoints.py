@@ -1,8 +1,10 @@
 """Compare the ``/control/setpoint`` streams of two recordings (e.g. two dry-runs of one input).
 
 ``python -m tools.compare_setpoints A.mcap B.mcap [--tol 1e-6] [--json F]``: pairs setpoints by
-order, checks the stamps and motion flags agree, prints the largest difference per component.
-Exit 0 if every component agrees within ``--tol``, 1 if not, 2 on an unreadable recording.
+stamp (a ``--fast`` dry-run's stamps are simulated time, the same in both), checks the motion flags
+agree, prints the largest difference per component and how many setpoints only one side has (a
+recorder that dropped messages under load). Exit 0 if every paired setpoint agrees within
+``--tol`` and nothing is unpaired, 1 if not, 2 on an unreadable recording.
 """
 from __future__ import annotations
 
@@ -38,18 +40,22 @@ def main(argv: list[str] | None = None) -> int:
     except (RecordingError, OSError, KeyError) as e:
         print(f"compare_setpoints: error: {e}", file=sys.stderr)
         return 2
-    n = min(len(va), len(vb))
-    diff = np.abs(va[:n] - vb[:n]).max(axis=0) if n else np.zeros(len(KEYS))
-    out = {"n_a": len(va), "n_b": len(vb), "compared": n,
-           "max_abs_diff": dict(zip(KEYS, map(float, diff))),
-           "stamps_equal": bool(np.array_equal(ta[:n], tb[:n])), "motion_equal": ma[:n] == mb[:n],
-           "tol": args.tol}
-    ok = len(va) == len(vb) and out["stamps_equal"] and out["motion_equal"] and \
+    ia = {round(float(t), 9): i for i, t in enumerate(ta)}
+    ib = {round(float(t), 9): i for i, t in enumerate(tb)}
+    common = sorted(set(ia) & set(ib))
+    n = len(common)
+    pa, pb = [ia[t] for t in common], [ib[t] for t in common]
+    diff = np.abs(va[pa] - vb[pb]).max(axis=0) if n else np.zeros(len(KEYS))
+    motion_equal = all(ma[i] == mb[j] for i, j in zip(pa, pb))
+    out = {"n_a": len(va), "n_b": len(vb), "paired": n, "only_a": len(ia) - n,
+           "only_b": len(ib) - n, "max_abs_diff": dict(zip(KEYS, map(float, diff))),
+           "motion_equal": motion_equal, "tol": args.tol}
+    ok = n > 0 and out["only_a"] == out["only_b"] == 0 and motion_equal and \
         bool(np.all(diff <= args.tol))
     out["ok"] = ok
-    print(f"{'component':10s} {'max |a-b|':>12s}   ({n} setpoints; counts {len(va)} / {len(vb)}, "
-          f"stamps {'equal' if out['stamps_equal'] else 'DIFFER'}, motion flags "
-          f"{'equal' if out['motion_equal'] else 'DIFFER'})")
+    print(f"{'component':10s} {'max |a-b|':>12s}   ({n} setpoints paired by stamp; only in A "
+          f"{out['only_a']}, only in B {out['only_b']}; motion flags "
+          f"{'equal' if motion_equal else 'DIFFER'})")
     for k, d in zip(KEYS, diff):
         print(f"{k:10s} {d:12.3e}")
     print("OK" if ok else f"DIFFERENT (tolerance {args.tol:g})")
