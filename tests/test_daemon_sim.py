@@ -84,7 +84,7 @@ def _merge(a, b):
     return out
 
 
-def make(autopilot, overrides=None, armed=True, ctrl=None, **src_kw) -> H:
+def make(autopilot="px4", overrides=None, armed=True, ctrl=None, **src_kw) -> H:
     cfg = mission_from_mapping(_merge(BASE, overrides or {}))
     clock = SimClock()
     vehicle = KinematicVehicle(position=(0.0, 0.0, 1.5))
