@@ -33,9 +33,8 @@ from typing import Any
 import numpy as np
 
 from ..config.url import ConnectionUrl, parse_url
-from ..geometry import quat_from_euler
-from ..runtime.clock import Clock
-from ..runtime.pose_history import PoseSample
+from ..geometry import PoseSample, quat_from_euler
+from ..timebase import Clock
 from .base import LinkError, PoseCallback, VehicleStatus, VelocitySetpoint
 from .mavsdk_link import ClockOffset, ned_frd_to_enu_flu
 

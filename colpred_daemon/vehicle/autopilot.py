@@ -12,7 +12,7 @@ import time
 from typing import Any
 
 from ..config.url import parse_url
-from ..runtime.clock import Clock
+from ..timebase import Clock
 from .ardupilot_link import MAV_AUTOPILOT_ARDUPILOTMEGA, ArduPilotLink, is_autopilot_heartbeat, \
     open_mavlink
 from .base import LinkError, PoseCallback, VehicleLink, VehicleStatus, VelocitySetpoint
