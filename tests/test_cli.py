@@ -66,7 +66,7 @@ def test_check_config_with_model(tmp_path, tiny_model, capsys, monkeypatch):
     ({"connection": {"url": "http://x"}}, "connection.url: scheme 'http' is not one of"),
     ({"nmpc": {"backend": "magic"}}, "nmpc.backend: must be one of"),
     ({"goal": {"speed": 2.5}}, "goal.speed: 2.5 exceeds nmpc.v_max"),
-    ({"connection": {"system_id": 300}}, "connection: system_id must be in 0..255"),
+    ({"connection": {"system_id": 300}}, "connection.system_id: must be in 0..255"),
     ({"connection": {"signing_key_file": "/etc/colpred/key"}},
      "connection: signing_key_file: MAVLink 2 signing is not supported by the MAVSDK 4 link"),
     ({"runtime": {"lock_dir": 3}}, "runtime.lock_dir: expected a string"),
