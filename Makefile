@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -c constraints.txt torch==2.13.0
-	$(BIN)/pip install -q -c constraints.txt -e '.[tools,dev]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[tools,dev,cluster]'
 	$(BIN)/python -c "import casadi; assert casadi.__version__ == '3.8.2', casadi.__version__"
 	touch $(STAMP)
 

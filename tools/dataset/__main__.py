@@ -4,11 +4,13 @@
     python -m tools.dataset info data/train.h5 [--json]
     python -m tools.dataset generate ... --shard 0/2   (other machine: --shard 1/2), then
     python -m tools.dataset merge a.h5 b.h5 --out data/train.h5
+    python -m tools.dataset generate ... --cluster ray://head:10001   (Ray; docs/cluster.md)
     python -m tools.dataset concat data/train.h5 data/open.h5 --out data/mix.h5
     python -m tools.dataset preview data/train.h5 --out preview.png
 
 Bad input (unknown generator, negative counts, unwritable path, corrupt or foreign file, invalid
-config) prints one line ``error: ...`` and exits with code 2.
+config, an unreachable or incompatible Ray cluster) prints one line ``error: ...`` and exits with
+code 2.
 """
 from __future__ import annotations
 
@@ -33,7 +35,11 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--out", type=Path, required=True, help="output HDF5 file")
     g.add_argument("--images", type=int, required=True, help="number of image pairs")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    g.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default 1); with --cluster, actors (default one per cluster CPU)")
+    g.add_argument("--cluster", default=None, metavar="ADDR",
+                   help="render on Ray: local (start one here), auto (this machine's cluster) or "
+                        "ray://HOST:PORT; same images as --workers 1 (docs/cluster.md)")
     g.add_argument("--config", type=Path, default=None, help="dataset config (default config/dataset.yaml)")
     g.add_argument("--camera", type=Path, default=None, help="camera config (default config/camera.yaml)")
     g.add_argument("--generator", default=None, help="override the config's generator (e.g. clutter)")
@@ -86,7 +92,7 @@ def _cmd_generate(a: argparse.Namespace) -> int:
     res = generate(a.out, a.images, a.seed, cfg, _camera(a.camera), workers=a.workers,
                    force=a.force, progress=not a.no_progress,
                    device=None if a.device == "auto" else ("cuda:0" if a.device == "cuda" else "cpu"),
-                   shard=(k, n))
+                   shard=(k, n), cluster=a.cluster)
     if a.json:
         print(json.dumps(res, sort_keys=True))
     else:

@@ -3,15 +3,19 @@
 Bytes are reproducible for a given seed and device type (the CPU and CUDA builds of the kernel
 may round differently); ``--device cpu`` is the reference.
 
-Workers render images by index and send uint16 arrays back; the main process is the only writer
-and sets ``done[i]`` once image i is flushed to the file (every couple of seconds), so an interrupted
-(even killed) run leaves a
-file that ``info`` reads and a rerun completes.
+Workers render images by index and send uint16 arrays back; the main process is the only writer.
+It writes images in index order (holding back those that arrive early) and commits every
+``COMMIT_EVERY`` images: flush, set ``done[i]``, flush. So an interrupted (even killed) run leaves a
+file that ``info`` reads and a rerun completes, and a complete file has the same bytes whatever the
+number of workers (HDF5's layout depends on the order of writes and on where flushes fall). With ``cluster`` (a Ray address, :mod:`tools.cluster`)
+the same tasks of ``TASK_SIZE`` indices go to one actor per cluster worker instead; the file is
+written here, so its contents are the same.
 """
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import json
 import multiprocessing as mp
 import os
@@ -34,7 +38,9 @@ from tools.worlds.generators import DATASET_GENERATORS
 from . import h5io
 from .config import REPO_ROOT, DatasetConfig
 
-FLUSH_EVERY_S = 2.0
+# Images per commit, in index order (a fixed cadence, not a timer: the file's bytes depend on it);
+# about 3 s of rendering at the default camera's ~10 pairs/s on a core.
+COMMIT_EVERY = 32
 TASK_SIZE = 4  # images per worker task
 
 
@@ -100,13 +106,33 @@ def _work(indices: list[int]) -> list[tuple[int, np.ndarray, np.ndarray, np.ndar
     return [_WORKER[0].make(i) for i in indices]
 
 
-def _pairs(spec: PairSpec, todo: list[int], workers: int) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
-    if workers <= 1:
+class _PairTask:
+    """A cluster worker's callable: one PairMaker (warm renderer), a task of indices per call."""
+
+    def __init__(self, spec: PairSpec) -> None:
+        self.maker = PairMaker(spec)
+
+    def __call__(self, indices: list[int]) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+        return [self.maker.make(i) for i in indices]
+
+
+def _pairs(spec: PairSpec, todo: list[int], workers: int | None,
+           cluster: str | None = None) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    tasks = [todo[k:k + TASK_SIZE] for k in range(0, len(todo), TASK_SIZE)]
+    if cluster is not None:
+        from tools.cluster.connect import cluster_cpus, connect
+        from tools.cluster.dispatch import run_items
+
+        with connect(cluster, num_cpus=workers) as ray:
+            for _, pairs in run_items(ray, functools.partial(_PairTask, spec), tasks,
+                                      workers or cluster_cpus(ray)):
+                yield from pairs
+        return
+    if (workers or 1) <= 1:
         maker = PairMaker(spec)
         for i in todo:
             yield maker.make(i)
         return
-    tasks = [todo[k:k + TASK_SIZE] for k in range(0, len(todo), TASK_SIZE)]
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
                              initializer=_init_worker, initargs=(spec,)) as pool:
         pending: set = set()
@@ -150,17 +176,29 @@ def generate(
     seed: int,
     cfg: DatasetConfig,
     camera: CameraModel,
-    workers: int = 1,
+    workers: int | None = 1,
     force: bool = False,
     progress: bool = True,
     device: str | None = None,
     shard: tuple[int, int] = (0, 1),
+    cluster: str | None = None,
 ) -> dict[str, Any]:
-    """Create or resume ``out``; returns figures for the CLI (``interrupted`` True if stopped)."""
+    """Create or resume ``out``; returns figures for the CLI (``interrupted`` True if stopped).
+
+    ``cluster``: render on Ray (``local``, ``auto``, ``ray://HOST:PORT``) with ``workers`` actors
+    (None: one per cluster CPU); ``device`` None then means CPU on every node, the reference bytes.
+    """
     if n_images < 0:
         raise ValueError(f"--images must be >= 0, got {n_images}")
-    if workers < 1:
+    if workers is not None and workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
+    if cluster is not None:
+        from tools.cluster.connect import parse_address
+
+        parse_address(cluster)
+        device = device or "cpu"  # "auto" could mean CUDA on some nodes and CPU on others
+    elif workers is None:
+        workers = 1
     if seed < 0:
         raise ValueError(f"--seed must be >= 0, got {seed}")
     k, n_shards = shard
@@ -193,7 +231,7 @@ def generate(
             except OSError as e:
                 raise ValueError(f"{out}: cannot create file ({e.strerror or e})") from None
             resumed = False
-        return _fill(f, out, n_images, seed, cfg, camera, workers, progress, device, resumed, shard)
+        return _fill(f, out, n_images, seed, cfg, camera, workers, progress, device, resumed, shard, cluster)
 
 
 @contextlib.contextmanager
@@ -219,8 +257,8 @@ def _writer_lock(out: Path) -> Iterator[None]:
 
 
 def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camera: CameraModel,
-          workers: int, progress: bool, device: str | None, resumed: bool,
-          shard: tuple[int, int]) -> dict[str, Any]:
+          workers: int | None, progress: bool, device: str | None, resumed: bool,
+          shard: tuple[int, int], cluster: str | None) -> dict[str, Any]:
     from tqdm import tqdm
 
     # SIGTERM only sets a flag checked between images: an exception raised from the handler can
@@ -238,25 +276,36 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
         spec = PairSpec(camera, cfg, seed, device)
         bar = tqdm(total=int(mine.sum()), initial=int(mine.sum()) - len(todo), unit="img", desc=out.name,
                    disable=not progress, mininterval=2.0, smoothing=0.05)
-        last_flush = time.perf_counter()
         pending: list[int] = []
+        early: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # arrived before their turn
+        order = iter(todo)
+        turn = next(order, None)
+
+        def write(i: int, depth: np.ndarray, coll: np.ndarray, pose: np.ndarray) -> None:
+            nonlocal made
+            f["depth"][i] = depth
+            f["collision"][i] = coll
+            f["pose"][i] = pose
+            pending.append(i)
+            made += 1
+
         try:
-            for i, depth, coll, pose in _pairs(spec, todo, workers):
-                f["depth"][i] = depth
-                f["collision"][i] = coll
-                f["pose"][i] = pose
-                pending.append(i)
-                made += 1
+            for i, depth, coll, pose in _pairs(spec, todo, workers, cluster):
+                early[i] = (depth, coll, pose)
                 bar.update(1)
+                while turn in early:
+                    write(turn, *early.pop(turn))
+                    if len(pending) >= COMMIT_EVERY:
+                        _commit(f, done, pending)
+                    turn = next(order, None)
                 if terminated:
                     raise _Terminated()
-                if time.perf_counter() - last_flush > FLUSH_EVERY_S:
-                    _commit(f, done, pending)
-                    last_flush = time.perf_counter()
         except (KeyboardInterrupt, _Terminated):
             interrupted = True
         finally:
             bar.close()
+            for i in sorted(early):  # finished images of an interrupted run are kept
+                write(i, *early[i])
             _commit(f, done, pending)
         all_done = np.asarray(f["done"][:], dtype=bool)
         n_done = int(all_done.sum())
@@ -265,7 +314,7 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
         f.close()
         signal.signal(signal.SIGTERM, old_term)
     dt = time.perf_counter() - t0
-    return {
+    res = {
         "path": str(out),
         "n_images": n_images,
         "n_done": n_done,
@@ -280,6 +329,9 @@ def _fill(f: Any, out: Path, n_images: int, seed: int, cfg: DatasetConfig, camer
         "workers": workers,
         "seed": seed,
     }
+    if cluster is not None:
+        res["cluster"] = cluster
+    return res
 
 
 def summary_json(d: dict[str, Any]) -> str:

@@ -4,9 +4,11 @@
     python -m tools.sim --scenario forest --controller nmpc,oracle,no-avoidance --episodes 20
     python -m tools.sim --scene my_world.yaml --controller oracle --plots out/plots
     python -m tools.sim --scenario corridor --episodes 1 --realtime   # real daemon over UDP
+    python -m tools.sim --scenario forest --episodes 100 --cluster ray://head:10001   # docs/cluster.md
 
 Bad input (unknown scenario or controller, invalid scene file, goal inside an obstacle, start in
-collision, missing model): one line on stderr, exit code 2.
+collision, missing model, an unreachable or incompatible Ray cluster): one line on stderr, exit
+code 2. Ctrl-C stops the batch, reports and writes the episodes finished so far, exit code 130.
 """
 from __future__ import annotations
 
@@ -29,7 +31,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
     ap.add_argument("--speed", type=float, default=1.5, help="reference speed (m/s)")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=None,
+                    help="worker processes (default 1); with --cluster, actors (default one per cluster CPU)")
+    ap.add_argument("--cluster", default=None, metavar="ADDR",
+                    help="run on Ray: local (start one here), auto (this machine's cluster) or "
+                         "ray://HOST:PORT; rows are the same as with --workers 1 (docs/cluster.md)")
     ap.add_argument("--model", default="models/default", help="model directory for nmpc")
     ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
     ap.add_argument("--goal-radius", type=float, default=0.5)
@@ -73,8 +79,17 @@ def build_base_spec(a: argparse.Namespace) -> EpisodeSpec:
 
     if a.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
-    if a.workers < 1:
+    if a.workers is not None and a.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {a.workers}")
+    if a.cluster is not None:
+        from tools.cluster.connect import parse_address
+
+        where = parse_address(a.cluster)
+        if a.realtime:
+            raise ValueError("--realtime runs on this machine's wall clock; it does not take --cluster")
+        if a.plots and where.kind != "local":
+            raise ValueError("--plots writes figures on the node that flew the episode: use it with "
+                             "--cluster local or without --cluster")
     if a.scene is None and a.scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {a.scenario!r} (choose {', '.join(SCENARIOS)}, or --scene FILE)")
     base = EpisodeSpec(
@@ -133,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
 
-    from .batch import aggregate, episode_specs, run_batch, table, write_csv
+    from .batch import Interrupted, aggregate, episode_specs, run_batch, table, write_csv
+
+    interrupted = False
 
     if a.realtime:
         from .realtime import run_realtime_episode
@@ -151,7 +168,17 @@ def main(argv: list[str] | None = None) -> int:
     else:
         specs = episode_specs(base, ctrls, a.episodes, a.seed)
         plots = Path(a.plots) if a.plots else None
-        rows = run_batch(specs, workers=a.workers, plots_dir=plots, progress=not a.no_progress)
+        from tools.cluster.connect import ClusterError
+
+        try:
+            rows = run_batch(specs, workers=a.workers if a.cluster else (a.workers or 1), plots_dir=plots,
+                             progress=not a.no_progress, cluster=a.cluster)
+        except ClusterError as e:
+            print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+            return 2
+        except Interrupted as e:
+            rows, interrupted = e.rows, True
+            print(f"interrupted: {len(rows)} of {len(specs)} episodes finished", file=sys.stderr)
     groups = aggregate(rows)
     print(table(groups))
     errors = [r for r in rows if r["outcome"] == "error"]
@@ -160,8 +187,10 @@ def main(argv: list[str] | None = None) -> int:
     cmd = "python -m tools.sim " + " ".join(sys.argv[1:] if argv is None else argv)
     if a.json:
         slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
-        Path(a.json).write_text(json.dumps({"command": cmd, "code": _code_version(),
-                                            "aggregates": groups, "episodes": slim}, indent=1))
+        doc = {"command": cmd, "code": _code_version(), "aggregates": groups, "episodes": slim}
+        if interrupted:
+            doc["interrupted"] = True
+        Path(a.json).write_text(json.dumps(doc, indent=1))
     if a.csv:
         write_csv(rows, a.csv)
     if a.plots:
@@ -169,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
 
         chart = batch_chart(groups, Path(a.plots) / "summary.png")
         print(f"pictures: {a.plots}/ (per-episode Fig. 3/4, summary chart {chart})")
-    return 0
+    return 130 if interrupted else 0
 
 
 if __name__ == "__main__":

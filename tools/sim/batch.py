@@ -3,17 +3,19 @@
 Episode ``i`` of a batch with base seed ``s`` uses seed ``s + i`` for its world *and* its sensor
 noise, so every controller of a batch flies the same worlds. Workers are ``spawn``ed processes
 (one thread each for numpy/torch/onnxruntime: the machine has 2 cores) that keep their solvers and
-renderer between episodes.
+renderer between episodes. With ``cluster`` (a Ray address, :mod:`tools.cluster`) the same
+episodes run on one actor per cluster worker instead; rows are the same either way.
 """
 from __future__ import annotations
 
 import csv
+import functools
 import math
 import multiprocessing as mp
 import os
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
@@ -62,34 +64,96 @@ def _run_one(args: tuple[EpisodeSpec, str | None]) -> dict[str, Any]:
     return row
 
 
-def run_batch(specs: list[EpisodeSpec], workers: int = 1, plots_dir: str | Path | None = None,
-              progress: bool = True) -> list[dict[str, Any]]:
-    """Run every spec; rows come back in spec order."""
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a batch; ``rows`` are the episodes finished by then, in spec order."""
+
+    def __init__(self, rows: list[dict[str, Any]]) -> None:
+        super().__init__(f"{len(rows)} episodes finished")
+        self.rows = rows
+
+
+def run_batch(specs: list[EpisodeSpec], workers: int | None = 1, plots_dir: str | Path | None = None,
+              progress: bool = True, cluster: str | None = None) -> list[dict[str, Any]]:
+    """Run every spec; rows come back in spec order. ``cluster``: a Ray address (``local``,
+    ``auto``, ``ray://HOST:PORT``), ``workers`` then counts actors (None: one per cluster CPU).
+    Ctrl-C raises :class:`Interrupted` with the rows finished so far."""
     from tqdm import tqdm
 
     jobs = [(s, str(plots_dir) if plots_dir else None) for s in specs]
     rows: list[dict[str, Any] | None] = [None] * len(jobs)
     bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, dynamic_ncols=True)
-    if workers <= 1:
-        _init_worker()
-        for i, job in enumerate(jobs):
-            rows[i] = _run_one(job)
+    try:
+        for i, row in _results(jobs, workers, cluster):
+            rows[i] = row
             bar.set_postfix_str(_postfix(rows))
             bar.update()
+    except KeyboardInterrupt:
+        raise Interrupted([r for r in rows if r is not None]) from None
+    finally:
+        bar.close()
+    return [r for r in rows if r is not None]
+
+
+def _results(jobs: list[tuple[EpisodeSpec, str | None]], workers: int | None,
+             cluster: str | None) -> Iterator[tuple[int, dict[str, Any]]]:
+    """(spec index, row) as episodes finish, on one of the three back ends."""
+    if cluster is not None:
+        yield from _cluster_results(jobs, workers, cluster)
+    elif (workers or 1) <= 1:
+        _init_worker()
+        for i, job in enumerate(jobs):
+            yield i, _run_one(job)
     else:
         ctx = mp.get_context("spawn")
         with ctx.Pool(workers, initializer=_init_worker) as pool:
-            for i, row in pool.imap_unordered(_indexed, list(enumerate(jobs))):
-                rows[i] = row
-                bar.set_postfix_str(_postfix(rows))
-                bar.update()
-    bar.close()
-    return [r for r in rows if r is not None]
+            yield from pool.imap_unordered(_indexed, list(enumerate(jobs)))
 
 
 def _indexed(item: tuple[int, tuple[EpisodeSpec, str | None]]) -> tuple[int, dict[str, Any]]:
     i, job = item
     return i, _run_one(job)
+
+
+# -- cluster ---------------------------------------------------------------------------------------
+# Spec fields that name input files: their bytes travel to each node once (tools.cluster.files).
+FILE_FIELDS = ("model_dir", "scene_file", "nmpc_file")
+
+
+def input_files(specs: list[EpisodeSpec]) -> list[str]:
+    """The files the episodes read: the model only where a spec flies the network."""
+    paths = []
+    for s in specs:
+        if s.controller == "nmpc":
+            paths.append(s.model_dir)
+        paths += [p for p in (s.scene_file, s.nmpc_file) if p]
+    return list(dict.fromkeys(paths))
+
+
+class EpisodeTask:
+    """A cluster worker's callable: the input files unpacked on its node, then one episode per
+    spec on this process's warm solver and renderer (as a pool worker)."""
+
+    def __init__(self, bundle: Any, plots_dir: str | None) -> None:
+        _init_worker()
+        self.paths = bundle.local_paths()
+        self.plots_dir = plots_dir
+
+    def __call__(self, spec: EpisodeSpec) -> dict[str, Any]:
+        local = {f: self.paths.get(getattr(spec, f), getattr(spec, f)) for f in FILE_FIELDS
+                 if getattr(spec, f) is not None}
+        return _run_one((replace(spec, **local), self.plots_dir))
+
+
+def _cluster_results(jobs: list[tuple[EpisodeSpec, str | None]], workers: int | None,
+                     cluster: str) -> Iterator[tuple[int, dict[str, Any]]]:
+    from tools.cluster.connect import cluster_cpus, connect
+    from tools.cluster.dispatch import run_items
+    from tools.cluster.files import FileBundle
+
+    specs = [s for s, _ in jobs]
+    factory = functools.partial(EpisodeTask, FileBundle.of(input_files(specs)), jobs[0][1] if jobs else None)
+    with connect(cluster, num_cpus=workers) as ray:
+        yield from run_items(ray, factory, specs, workers or cluster_cpus(ray))
 
 
 def _postfix(rows: list) -> str:
