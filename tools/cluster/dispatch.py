@@ -11,7 +11,6 @@ index, images by image index), as the ``--workers N`` process pools do.
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 from collections import deque
 from typing import Any, Callable, Iterator, Sequence
@@ -31,9 +30,6 @@ class _Worker:
 
     def run(self, item: Any) -> Any:
         return self.run_item(item)
-
-    def pid(self) -> int:
-        return os.getpid()
 
 
 def _lost_errors(ray: Any) -> tuple[type, ...]:

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from colpred_daemon.config import CameraConfig, ConfigError, load_file
+from tools.cluster.cli import add_cluster_argument, workers_help
 
 
 class _Parser(argparse.ArgumentParser):
@@ -35,11 +36,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--out", type=Path, required=True, help="output HDF5 file")
     g.add_argument("--images", type=int, required=True, help="number of image pairs")
     g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--workers", type=int, default=None,
-                   help="worker processes (default 1); with --cluster, actors (default one per cluster CPU)")
-    g.add_argument("--cluster", default=None, metavar="ADDR",
-                   help="render on Ray: local (start one here), auto (this machine's cluster) or "
-                        "ray://HOST:PORT; same images as --workers 1 (docs/cluster.md)")
+    g.add_argument("--workers", type=int, default=None, help=workers_help())
+    add_cluster_argument(g, "the same file bytes")
     g.add_argument("--config", type=Path, default=None, help="dataset config (default config/dataset.yaml)")
     g.add_argument("--camera", type=Path, default=None, help="camera config (default config/camera.yaml)")
     g.add_argument("--generator", default=None, help="override the config's generator (e.g. clutter)")

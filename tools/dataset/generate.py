@@ -33,6 +33,7 @@ import colpred_daemon
 from colpred_daemon.config import to_plain
 from colpred_daemon.geometry import CameraModel
 
+from tools.cluster.cli import checked_address
 from tools.worlds.generators import DATASET_GENERATORS
 
 from . import h5io
@@ -192,10 +193,7 @@ def generate(
         raise ValueError(f"--images must be >= 0, got {n_images}")
     if workers is not None and workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
-    if cluster is not None:
-        from tools.cluster.connect import parse_address
-
-        parse_address(cluster)
+    if checked_address(cluster) is not None:
         device = device or "cpu"  # "auto" could mean CUDA on some nodes and CPU on others
     elif workers is None:
         workers = 1

@@ -18,6 +18,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from tools.cluster.cli import add_cluster_argument, checked_address, workers_help
+
 from .spec import CONTROLLERS, EpisodeSpec
 from .scenarios import SCENARIOS
 
@@ -31,11 +33,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
     ap.add_argument("--speed", type=float, default=1.5, help="reference speed (m/s)")
-    ap.add_argument("--workers", type=int, default=None,
-                    help="worker processes (default 1); with --cluster, actors (default one per cluster CPU)")
-    ap.add_argument("--cluster", default=None, metavar="ADDR",
-                    help="run on Ray: local (start one here), auto (this machine's cluster) or "
-                         "ray://HOST:PORT; rows are the same as with --workers 1 (docs/cluster.md)")
+    ap.add_argument("--workers", type=int, default=None, help=workers_help())
+    add_cluster_argument(ap, "the same rows")
     ap.add_argument("--model", default="models/default", help="model directory for nmpc")
     ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
     ap.add_argument("--goal-radius", type=float, default=0.5)
@@ -81,10 +80,8 @@ def build_base_spec(a: argparse.Namespace) -> EpisodeSpec:
         raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
     if a.workers is not None and a.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {a.workers}")
-    if a.cluster is not None:
-        from tools.cluster.connect import parse_address
-
-        where = parse_address(a.cluster)
+    where = checked_address(a.cluster)
+    if where is not None:
         if a.realtime:
             raise ValueError("--realtime runs on this machine's wall clock; it does not take --cluster")
         if a.plots and where.kind != "local":
