@@ -141,6 +141,7 @@ def test_missing_extra_wrong_version_unreachable_one_line_exit_2(tmp_path, capsy
         raise e.value
 
     with monkeypatch.context() as m:
+        m.setenv("RAY_AUTH_MODE", "disabled")  # else connect() would turn token mode on for good
         m.setattr(ray, "init", mismatch)
         m.setattr(ray, "is_initialized", lambda: False)
         with socket.socket() as srv:  # reachable, so that connect() gets as far as ray.init

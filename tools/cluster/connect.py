@@ -9,6 +9,7 @@ the Ray Client server of a head node (port 10001 by default); our code (``colpre
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 import socket
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ MIN_RAY = (2, 9)
 MAX_RAY_MAJOR = 2
 INSTALL_HINT = "pip install -e '.[cluster]' (make venv installs it)"
 REACH_TIMEOUT_S = 5.0
+LOCAL_WORKER_NICENESS = 0  # as the processes of a --workers pool
 
 
 class ClusterError(ValueError):
@@ -78,15 +80,37 @@ def version_mismatch_line(message: str, address: ClusterAddress) -> str | None:
 
 
 def check_reachable(address: ClusterAddress, timeout_s: float = REACH_TIMEOUT_S) -> None:
-    """A TCP connect to a client address first: Ray's own client retries for about a minute."""
-    if address.kind != "client":
+    """A TCP connect to the head first: Ray's own client and GCS connect retry for a minute or more.
+
+    ``auto`` is resolved as Ray resolves it (RAY_ADDRESS, then the last ``ray start`` here)."""
+    if address.kind == "local":
         return
+    host, port = address.host, address.port
+    if address.kind == "auto":
+        try:
+            from ray._private.services import canonicalize_bootstrap_address_or_die
+        except ImportError:  # a Ray without this helper: leave the check to ray.init
+            return
+        try:
+            found = canonicalize_bootstrap_address_or_die("auto")
+        except ConnectionError as e:
+            raise ClusterError(f"--cluster auto: {_first_line(e)} (start one with `ray start --head`)") from None
+        host, _, p = found.rpartition(":")
+        if not p.isdigit():
+            return
+        port = int(p)
     try:
-        with socket.create_connection((address.host, address.port), timeout=timeout_s):
+        with socket.create_connection((host, port), timeout=timeout_s):
             pass
     except OSError as e:
         why = f"no answer in {timeout_s:.0f} s" if isinstance(e, TimeoutError) else (e.strerror or type(e).__name__)
-        raise ClusterError(f"cannot reach the Ray cluster at {address} ({why})") from None
+        where = address if address.kind == "client" else f"{host}:{port} (auto)"
+        raise ClusterError(f"cannot reach the Ray cluster at {where} ({why})") from None
+
+
+def _first_line(e: BaseException) -> str:
+    msg = str(e).strip()
+    return msg.splitlines()[0] if msg else type(e).__name__
 
 
 def _code_modules() -> list[str]:
@@ -95,20 +119,37 @@ def _code_modules() -> list[str]:
     return [str(root / "colpred_daemon"), str(root / "tools")]
 
 
+def _use_token_if_present() -> None:
+    """Ray >= 2.5x clusters require a token by default, but a joining driver only sends one in
+    token mode: turn it on when a token is at hand (RAY_AUTH_TOKEN[_PATH] or ~/.ray/auth_token)."""
+    if "RAY_AUTH_MODE" in os.environ:
+        return
+    if os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH") or \
+            (Path.home() / ".ray" / "auth_token").is_file():
+        os.environ["RAY_AUTH_MODE"] = "token"
+
+
 @contextlib.contextmanager
 def connect(arg: str, num_cpus: int | None = None) -> Iterator[Any]:
     """Yield the ray module connected to ``arg``; shut down what this call started."""
     import logging
 
     address = parse_address(arg)
+    if address.kind == "client":
+        check_reachable(address)  # needs no Ray
+    if address.kind != "local":
+        _use_token_if_present()  # before Ray is imported: it reads the mode once
     ray = import_ray()
-    check_reachable(address)
+    if address.kind == "auto":
+        check_reachable(address)  # resolving "auto" needs Ray
     started = False
     if not ray.is_initialized():
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
                                   "logging_level": logging.WARNING}
         if address.kind == "local":
             kwargs["num_cpus"] = num_cpus
+            # Ray runs workers at nice 15 by default; here they are this machine's --workers.
+            kwargs["_system_config"] = {"worker_niceness": LOCAL_WORKER_NICENESS}
         else:
             kwargs["runtime_env"] = {"py_modules": _code_modules(),
                                      "excludes": ["__pycache__", "*.pyc"]}
@@ -116,10 +157,8 @@ def connect(arg: str, num_cpus: int | None = None) -> Iterator[Any]:
         try:
             ray.init(address=address.ray_address, **kwargs)
         except Exception as e:  # ConnectionError, RuntimeError (versions), ValueError, grpc errors
-            msg = str(e)
-            line = version_mismatch_line(msg, address)
-            first = msg.strip().splitlines()[0] if msg.strip() else type(e).__name__
-            raise ClusterError(line or f"cannot connect to the Ray cluster at {address}: {first}") from None
+            line = version_mismatch_line(str(e), address)
+            raise ClusterError(line or f"cannot connect to the Ray cluster at {address}: {_first_line(e)}") from None
         started = True
     try:
         yield ray
