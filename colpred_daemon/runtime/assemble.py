@@ -14,6 +14,7 @@ from typing import Any
 from ..config.loader import to_plain
 from ..config.mission import MissionConfig
 from ..perception.filling import DepthPreprocessor
+from ..recording.schemas import TOPIC_POSE
 from ..recording.writer import Recorder
 from ..sources.base import SourceError
 from ..vehicle.base import LinkError, NullLink
@@ -84,6 +85,10 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
     rt = cfg.runtime
     if dry_run is not None:
         replay = Replay(dry_run)  # RecordingError (ValueError) if unreadable/truncated
+        if replay.counts.get(TOPIC_POSE, 0) == 0:
+            # Without poses every setpoint would be a stale-pose zero: nothing to dry-run.
+            raise StartupError(f"{dry_run}: recording has no {TOPIC_POSE} messages; the dry-run "
+                               "needs poses (import the bag with its odometry)")
         clock: Any = SimClock() if fast else WallClock(rt.workers, rt.spin_s, rt.background_nice)
         depth_source: Any = replay.depth_source()
         pose_source = replay.pose_source()

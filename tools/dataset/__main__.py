@@ -7,6 +7,9 @@
     python -m tools.dataset generate ... --cluster ray://head:10001   (Ray; docs/cluster.md)
     python -m tools.dataset concat data/train.h5 data/open.h5 --out data/mix.h5
     python -m tools.dataset preview data/train.h5 --out preview.png
+    python -m tools.dataset from-recording REC.mcap --out data/real.h5   (image-based labels)
+    python -m tools.dataset relabel data/test.h5 --out data/test_img.h5  (same, on synthetic depth)
+    python -m tools.dataset agreement data/test.h5 data/test_img.h5      (exact vs image labels)
 
 Bad input (unknown generator, negative counts, unwritable path, corrupt or foreign file, invalid
 config, an unreachable or incompatible Ray cluster) prints one line ``error: ...`` and exits with
@@ -61,6 +64,27 @@ def _parser() -> argparse.ArgumentParser:
     cc.add_argument("--out", type=Path, required=True)
     cc.add_argument("--force", action="store_true")
     cc.add_argument("--json", action="store_true")
+    fr = sub.add_parser("from-recording", help="dataset with image-based labels from a flight recording")
+    fr.add_argument("recording", type=Path)
+    fr.add_argument("--out", type=Path, required=True)
+    fr.add_argument("--every", type=int, default=1, help="take every N-th depth frame (default 1)")
+    fr.add_argument("--max-frames", type=int, default=None)
+    fr.add_argument("--config", type=Path, default=None, help="dataset config for the radii (default config/dataset.yaml)")
+    fr.add_argument("--camera", type=Path, default=None, help="camera config (default config/camera.yaml)")
+    rl = sub.add_parser("relabel", help="copy of a dataset with image-based collision images")
+    rl.add_argument("path", type=Path)
+    rl.add_argument("--out", type=Path, required=True)
+    rl.add_argument("--max-images", type=int, default=None)
+    for sp in (fr, rl):
+        sp.add_argument("--force", action="store_true")
+        sp.add_argument("--json", action="store_true")
+        sp.add_argument("--no-progress", action="store_true")
+    ag = sub.add_parser("agreement", help="image-based vs exact labels per depth band")
+    ag.add_argument("exact", type=Path)
+    ag.add_argument("image", type=Path)
+    ag.add_argument("--points", type=int, default=4096)
+    ag.add_argument("--seed", type=int, default=0)
+    ag.add_argument("--json", action="store_true")
     p = sub.add_parser("preview", help="PNG grid of depth and collision images")
     p.add_argument("path", type=Path)
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
@@ -149,6 +173,44 @@ def _cmd_info(a: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_from_recording(a: argparse.Namespace) -> int:
+    from colpred_daemon.config import CameraConfig
+
+    from .config import DEFAULT_CAMERA, load_dataset_config
+    from .from_recording import from_recording
+
+    cfg = load_dataset_config(a.config)
+    p = a.camera if a.camera is not None else DEFAULT_CAMERA
+    cam_cfg = load_file(CameraConfig, p) if (a.camera is not None or p.exists()) else CameraConfig()
+    res = from_recording(a.recording, a.out, cam_cfg.model(), cam_cfg.mount(), cfg.drone_radius,
+                         cfg.safe_radius, every=a.every, max_frames=a.max_frames, force=a.force,
+                         progress=not a.no_progress)
+    print(json.dumps(res, sort_keys=True) if a.json else
+          f"{res['path']}: {res['n_images']} images from {res['recording']} ({res['with_pose']} with a pose), "
+          f"image-based labels; {res['images_per_s']:.1f} images/s (labelling {res['label_images_per_s']:.1f} images/s)")
+    return 0
+
+
+def _cmd_relabel(a: argparse.Namespace) -> int:
+    from .from_recording import relabel
+
+    res = relabel(a.path, a.out, max_images=a.max_images, force=a.force, progress=not a.no_progress)
+    print(json.dumps(res, sort_keys=True) if a.json else
+          f"{res['path']}: {res['n_images']} images of {res['source']} relabelled from depth alone; "
+          f"labelling {res['label_images_per_s']:.1f} images/s")
+    return 0
+
+
+def _cmd_agreement(a: argparse.Namespace) -> int:
+    from .agreement import format_agreement, label_agreement
+
+    res = label_agreement(a.exact, a.image, a.points, a.seed)
+    print(json.dumps(res, sort_keys=True) if a.json else
+          f"{res['n_images']} images, {res['points_per_image']} frustum points each, seed {res['seed']}\n"
+          + format_agreement(res))
+    return 0
+
+
 def _cmd_preview(a: argparse.Namespace) -> int:
     from .preview import write_preview
 
@@ -161,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     a = _parser().parse_args(argv)
     try:
         return {"generate": _cmd_generate, "info": _cmd_info, "merge": _cmd_merge, "concat": _cmd_concat,
-                "preview": _cmd_preview}[a.cmd](a)
+                "preview": _cmd_preview, "from-recording": _cmd_from_recording,
+                "relabel": _cmd_relabel, "agreement": _cmd_agreement}[a.cmd](a)
     except (ConfigError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

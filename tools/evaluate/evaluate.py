@@ -31,6 +31,18 @@ PAPER_TABLE_I = {  # simulated images, mean / std in %
     "precision": (86.0, 10.0),
     "recall": (98.6, 2.9),
 }
+PAPER_TABLE_I_REAL = {  # real images (D455, labels from the filled depth image), mean / std in %
+    "accuracy": (95.4, 3.4),
+    "precision": (92.1, 6.8),
+    "recall": (98.3, 2.4),
+}
+
+
+def paper_row(labels: str) -> tuple[str, dict[str, tuple[float, float]]]:
+    """The paper's Table I row to compare with: image-based labels are its "real images" row."""
+    if labels == "image":
+        return "Paper, real images", PAPER_TABLE_I_REAL
+    return "Paper, simulated images", PAPER_TABLE_I
 
 
 @dataclass(frozen=True)
@@ -84,7 +96,9 @@ def evaluate(cfg: EvalConfig, log=print) -> dict[str, Any]:
     result: dict[str, Any] = {
         "model": str(cfg.model),
         "data": str(cfg.data),
-        "data_meta": {k: info.meta.get(k) for k in ("generator", "seed", "n_images") if k in info.meta},
+        "data_meta": {k: info.meta.get(k) for k in ("generator", "seed", "n_images", "labels", "source")
+                      if k in info.meta},
+        "labels": info.meta.get("labels", "exact"),
         "n_images": int(len(idx)),
         "points_per_image": cfg.points_per_image,
         "threshold": 0.5,
@@ -102,7 +116,10 @@ def evaluate(cfg: EvalConfig, log=print) -> dict[str, Any]:
             "collision_fraction": float(np.concatenate(pos_frac[p]).mean()),
         }
     p1 = result["protocols"]["P1"]
-    result["meets_paper_P1"] = bool(all(p1[c]["mean"] >= PAPER_TABLE_I[c][0] / 100 for c in COLUMNS))
+    title, paper = paper_row(result["labels"])
+    result["paper_table_I"] = {c: {"mean": m / 100, "std": s / 100} for c, (m, s) in paper.items()}
+    result["paper_row"] = title
+    result["meets_paper_P1"] = bool(all(p1[c]["mean"] >= paper[c][0] / 100 for c in COLUMNS))
     if cfg.plots:
         paths = slice_plots(net, cfg.data, idx[: cfg.n_plots], camera, safe_r, Path(cfg.plots))
         result["plots"] = [str(p) for p in paths]
@@ -125,9 +142,8 @@ def format_table(result: dict[str, Any]) -> str:
     head = f"{'':30s}| {'Accuracy':^15s}| {'Precision':^15s}| {'Recall':^15s}"
     sub = f"{'':30s}|" + "".join(f" {'mean':>6s} {'std':>6s} |" for _ in COLUMNS)
     lines = [head, sub, "-" * len(sub)]
-    row = f"{'Paper, simulated images':30s}|" + "".join(
-        f" {PAPER_TABLE_I[c][0]:5.1f}% {PAPER_TABLE_I[c][1]:5.1f}% |" for c in COLUMNS
-    )
+    title, paper = paper_row(result.get("labels", "exact"))
+    row = f"{title:30s}|" + "".join(f" {paper[c][0]:5.1f}% {paper[c][1]:5.1f}% |" for c in COLUMNS)
     lines.append(row)
     for p, r in result["protocols"].items():
         lines.append(
@@ -137,7 +153,8 @@ def format_table(result: dict[str, Any]) -> str:
     lines.append(
         f"{result['n_images']} images, {result['points_per_image']} points/image per protocol, threshold 0.5; "
         f"collision fraction P1 {100 * result['protocols']['P1']['collision_fraction']:.1f}%, "
-        f"P2 {100 * result['protocols']['P2']['collision_fraction']:.1f}%"
+        f"P2 {100 * result['protocols']['P2']['collision_fraction']:.1f}%; "
+        f"{'image-based labels (filled depth, inflated by the drone radius)' if result.get('labels') == 'image' else 'exact labels (scene geometry)'}"
     )
     return "\n".join(lines)
 
