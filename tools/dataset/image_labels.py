@@ -14,8 +14,10 @@ and the exact ones differ (see the model card).
 Speed: a near point's ball covers thousands of pixels, but neighbouring points at nearly the same
 depth give nearly the same balls. The points are thinned per depth: a point at depth z stands for
 the s x s block around it (its nearest pixel kept, s a power of two) while the block's lateral
-size z s / f stays under ``sqrt(8 r tol)``, so the union of the kept balls is within ``tol`` of the
-union of all of them (the sagitta of two balls that far apart). Each kept ball is then intersected
+size z s / f stays under the gap ``sqrt(8 r tol)``; on a dense surface the union of the kept balls
+then dips at most ``tol`` between two kept balls (the sagitta of two balls a gap apart) and ``2 tol``
+amid four. Silhouette pixels are thinned among themselves, in blocks of at most 2 cm, so
+outlines recede by no more than that. Each kept ball is then intersected
 exactly with the rays of the pixels in its projected bounding box, vectorised, with
 ``np.minimum.at`` taking the nearest entry per pixel.
 """
@@ -29,9 +31,10 @@ import numpy as np
 
 from colpred_daemon.geometry import CameraModel
 
-DEFAULT_TOL_M = 0.01  # depth error bound of the point thinning on a dense surface (1 cm)
+DEFAULT_TOL_M = 0.01  # thinning tolerance (m): dips of at most 1-2 cm on a dense surface
 _CHUNK_ELEMENTS = 1 << 20  # (points x window pixels) per vectorised step: bounded memory
 _MAX_BLOCK = 64
+_EDGE_GAP_M = 0.02  # block size on silhouettes: outlines within 2 cm
 _SLAB = 3.0  # depth slab of the thinning, in gaps (measured: 3 costs little accuracy, see docs)
 DEFAULT_GRID = 2  # computed on a 2x coarser pixel grid (2x2 min-pooled depth), then upsampled
 
@@ -80,6 +83,10 @@ def _thinned_points(z: np.ndarray, camera: CameraModel, radius: float, tol: floa
     far = cv2.dilate(zf, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT,
                      borderValue=1e6)
     edge = (far.reshape(-1)[pix] - zz) > gap
+    # Blocks move an outline inwards by up to a block: silhouettes get blocks of _EDGE_GAP_M.
+    lvl_edge = np.clip(np.floor(np.log2(np.maximum(_EDGE_GAP_M * f / np.maximum(zz, 1e-9), 1.0))),
+                       0, math.log2(_MAX_BLOCK)).astype(np.int64)
+    lvl = np.where(edge, lvl_edge, lvl)
     key = ((((lvl * h + (row >> lvl)) * w + (col >> lvl)) * n_slabs
             + np.minimum((zz / slab).astype(np.int64), n_slabs - 1)) * 2 + edge)
     order = np.lexsort((zz, key))

@@ -1,0 +1,107 @@
+"""ROS 1 / ROS 2 bags (written with rosbags) -> import -> dry-run -> evaluate; bad bags exit 2."""
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from colpred_daemon import cli
+from colpred_daemon.recording import RecordingReader
+from colpred_daemon.recording import schemas as S
+from tools.dataset.__main__ import main as dataset_main
+from tools.evaluate.__main__ import main as evaluate_main
+from tools.import_bag.__main__ import main as import_main
+from tools.import_bag.synthetic import MOUNT, BagSpec, body_pose, write_bag
+
+REPO = Path(__file__).resolve().parents[1]
+MISSION = REPO / "config" / "mission_dryrun.yaml"
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bags")
+    return {1: write_bag(d / "rs1.bag", BagSpec(), 1), 2: write_bag(d / "rs2", BagSpec(encoding="32FC1"), 2)}
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error: " in err[0], err
+    return err[0]
+
+
+@pytest.mark.parametrize("ros", [1, 2])
+def test_import_dry_run_evaluate(bags, ros, tmp_path, capsys):
+    rec = tmp_path / "rec.mcap"
+    assert import_main([str(bags[ros]), "--out", str(rec), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "5 depth frames" in out and "/tf_static camera_pose_frame -> camera_depth_optical_frame" in out
+    with RecordingReader(rec) as r:
+        assert r.counts[S.TOPIC_DEPTH] == 5 and r.counts[S.TOPIC_POSE] >= 20
+        assert r.metadata["source"]["depth_topic"] == "/camera/depth/image_rect_raw"
+    # The dataset made from it has the bag's true camera poses and metric depth.
+    ds = tmp_path / "rec.h5"
+    assert dataset_main(["from-recording", str(rec), "--out", str(ds), "--no-progress"]) == 0
+    import h5py
+
+    with h5py.File(ds, "r") as f:
+        pose = f["pose"][2]
+        depth = f["depth"][2] / 65535.0 * 5.0
+    spec = BagSpec()
+    want = body_pose(spec, 2 / spec.fps).compose(MOUNT.pose)
+    assert np.allclose(pose[:3], want.p, atol=1e-6)
+    assert abs(abs(float(np.dot(pose[3:], want.q))) - 1.0) < 1e-9
+    # Straight ahead the wall is 6 m - x_cam away: beyond d_max (5 m) at t = 0.13 s -> 1.
+    assert depth[135, 240] == pytest.approx(5.0, abs=1e-3)
+    assert cli.main(["--config", str(MISSION), "--dry-run", str(rec), "--fast",
+                     "--out", str(tmp_path / "dry.mcap")]) == 0
+    assert evaluate_main(["--model", str(REPO / "models" / "default"), "--data", str(rec),
+                          "--points-per-image", "256", "--json", str(tmp_path / "m.json")]) == 0
+    table = capsys.readouterr().out
+    assert "Paper, real images" in table and "image-based labels" in table
+
+
+def test_bag_without_odometry_is_for_evaluation_only(tmp_path, capsys):
+    bag = write_bag(tmp_path / "noodom.bag", BagSpec(odometry=False, tf_static=False), 1)
+    rec = tmp_path / "rec.mcap"
+    assert import_main([str(bag), "--out", str(rec), "--no-progress"]) == 0
+    assert "refused by colpred-daemon --dry-run" in capsys.readouterr().out
+    assert cli.main(["--config", str(MISSION), "--dry-run", str(rec), "--fast",
+                     "--out", str(tmp_path / "dry.mcap")]) == 2
+    assert "needs poses" in _one_line_error(capsys)
+    assert import_main([str(bag), "--out", str(rec), "--require-odometry", "--no-progress"]) == 2
+    assert "no odometry topic" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize("case, spec, args, match", [
+    ("flag names no topic", BagSpec(), ["--depth-topic", "/nonexistent"], "no topic '/nonexistent'"),
+    ("depth topic of an unknown encoding", BagSpec(encoding="8UC3"), [], "encoding '8UC3'"),
+    ("two depth topics", BagSpec(extra_depth=True), [], "2 candidate depth topics"),
+    ("unknown encoding", BagSpec(encoding="8UC3"), ["--depth-topic", "/camera/depth/image_rect_raw"],
+     "encoding '8UC3'"),
+    ("no mount", BagSpec(tf_static=False), [], "pass --mount"),
+])
+def test_bad_bags_one_line_exit_2(tmp_path, capsys, case, spec, args, match):
+    bag = write_bag(tmp_path / "bad.bag", spec, 1)
+    assert import_main([str(bag), "--out", str(tmp_path / "r.mcap"), "--no-progress", *args]) == 2
+    assert match in _one_line_error(capsys)
+
+
+def test_no_image_topic_at_all(tmp_path, capsys):
+    bag = write_bag(tmp_path / "none.bag", BagSpec(frames=0), 1)
+    assert import_main([str(bag), "--out", str(tmp_path / "r.mcap"), "--no-progress"]) == 2
+    assert "no depth topic" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize("ros", [1, 2])
+def test_truncated_bag(bags, ros, tmp_path, capsys):
+    raw = Path(bags[ros]).read_bytes()
+    cut = tmp_path / ("cut.bag" if ros == 1 else "cut.db3")
+    cut.write_bytes(raw[: len(raw) // 2])
+    assert import_main([str(cut), "--out", str(tmp_path / "r.mcap"), "--no-progress"]) == 2
+    line = _one_line_error(capsys)
+    assert "truncated" in line or "corrupt" in line
