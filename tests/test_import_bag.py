@@ -63,6 +63,17 @@ def test_import_dry_run_evaluate(bags, ros, tmp_path, capsys):
                           "--points-per-image", "256", "--json", str(tmp_path / "m.json")]) == 0
     table = capsys.readouterr().out
     assert "Paper, real images" in table and "image-based labels" in table
+    if ros == 1:  # fine-tuning on the team's data, end to end; the model says where it came from
+        from tools.train.__main__ import main as train_main
+
+        ft = tmp_path / "ft"
+        assert train_main(["--data", str(ds), "--out", str(ft), "--init-from", str(REPO / "models" / "default"),
+                           "--epochs", "1", "--points-per-image", "256", "--batch", "2", "--threads", "1",
+                           "--workers", "0", "--val-fraction", "0.2", "--input-pool", "2"]) == 0
+        import json
+
+        meta = json.loads((ft / "model.json").read_text())["training"]["data_meta"]
+        assert meta["labels"] == "image" and meta["source"]["bag"] == str(bags[1])
 
 
 def test_bag_without_odometry_is_for_evaluation_only(tmp_path, capsys):

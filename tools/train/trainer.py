@@ -360,7 +360,8 @@ def _summary(cfg, info, train_idx, val_idx, history, train_seconds, device, step
     last = history["epochs"][-1] if history["epochs"] else None
     return {
         "data": str(cfg.data),
-        "data_meta": {k: info.meta.get(k) for k in ("generator", "seed", "n_images", "code_version") if k in info.meta},
+        "data_meta": {k: info.meta.get(k) for k in ("generator", "seed", "n_images", "code_version", "labels", "source")
+                      if k in info.meta},
         "train_images": int(len(train_idx)),
         "train_images_per_epoch": [int(e.get("train_images", 0)) for e in history["epochs"]],
         "val_images": int(len(val_idx)),
