@@ -25,7 +25,8 @@ MISSION = REPO / "config" / "mission_dryrun.yaml"
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory):
     d = tmp_path_factory.mktemp("bags")
-    return {1: write_bag(d / "rs1.bag", BagSpec(), 1), 2: write_bag(d / "rs2", BagSpec(encoding="32FC1"), 2)}
+    return {1: write_bag(d / "rs1.bag", BagSpec(), 1), 2: write_bag(d / "rs2", BagSpec(encoding="32FC1"), 2),
+            "2-mcap": write_bag(d / "rs2m", BagSpec(), 2, storage="mcap")}
 
 
 def _one_line_error(capsys) -> str:
@@ -34,7 +35,7 @@ def _one_line_error(capsys) -> str:
     return err[0]
 
 
-@pytest.mark.parametrize("ros", [1, 2])
+@pytest.mark.parametrize("ros", [1, 2, "2-mcap"])
 def test_import_dry_run_evaluate(bags, ros, tmp_path, capsys):
     rec = tmp_path / "rec.mcap"
     assert import_main([str(bags[ros]), "--out", str(rec), "--no-progress"]) == 0
@@ -76,6 +77,24 @@ def test_import_dry_run_evaluate(bags, ros, tmp_path, capsys):
         assert meta["labels"] == "image" and meta["source"]["bag"] == str(bags[1])
 
 
+def test_mavros_pose_and_velocity(tmp_path, capsys):
+    bag = write_bag(tmp_path / "mavros", BagSpec(mavros=True), 2)
+    rec, ds = tmp_path / "rec.mcap", tmp_path / "rec.h5"
+    assert import_main([str(bag), "--out", str(rec), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "/mavros/local_position/velocity_local" in out and "base_link -> camera_depth_optical_frame" in out
+    with RecordingReader(rec) as r:
+        v = [m.data["velocity"] for m in r.messages([S.TOPIC_POSE])]
+    assert np.allclose(v, [[1.0, 0.0, 0.0]] * len(v))
+    assert dataset_main(["from-recording", str(rec), "--out", str(ds), "--no-progress"]) == 0
+    import h5py
+
+    with h5py.File(ds, "r") as f:
+        pose = f["pose"][3]
+    spec = BagSpec()
+    assert np.allclose(pose[:3], body_pose(spec, 3 / spec.fps).compose(MOUNT.pose).p, atol=1e-6)
+
+
 def test_bag_without_odometry_is_for_evaluation_only(tmp_path, capsys):
     bag = write_bag(tmp_path / "noodom.bag", BagSpec(odometry=False, tf_static=False), 1)
     rec = tmp_path / "rec.mcap"
@@ -108,10 +127,10 @@ def test_no_image_topic_at_all(tmp_path, capsys):
     assert "no depth topic" in _one_line_error(capsys)
 
 
-@pytest.mark.parametrize("ros", [1, 2])
+@pytest.mark.parametrize("ros", [1, 2, "2-mcap"])
 def test_truncated_bag(bags, ros, tmp_path, capsys):
     raw = Path(bags[ros]).read_bytes()
-    cut = tmp_path / ("cut.bag" if ros == 1 else "cut.db3")
+    cut = tmp_path / ("cut" + Path(bags[ros]).suffix)
     cut.write_bytes(raw[: len(raw) // 2])
     assert import_main([str(cut), "--out", str(tmp_path / "r.mcap"), "--no-progress"]) == 2
     line = _one_line_error(capsys)

@@ -5,7 +5,8 @@ is ray-cast exactly (numpy), so the frames are meaningful for labelling and eval
 types are those of realsense-ros with a T265: ``/camera/depth/image_rect_raw`` (16UC1 mm or 32FC1
 m), ``/camera/depth/camera_info``, ``/camera/color/image_raw`` (rgb8, a distractor of the same
 type), ``/camera/odom/sample`` (nav_msgs/Odometry, child ``camera_pose_frame``) and
-``/tf_static`` (``camera_pose_frame -> camera_depth_optical_frame``).
+``/tf_static`` (``camera_pose_frame -> camera_depth_optical_frame``); or mavros
+``/mavros/local_position/pose`` + ``velocity_local`` with ``base_link -> camera_depth_optical_frame``.
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ class BagSpec:
     odom_hz: float = 60.0
     encoding: str = "16UC1"
     odometry: bool = True
+    mavros: bool = False  # odometry as mavros local_position/pose + velocity_local, body base_link
     tf_static: bool = True
     extra_depth: bool = False  # a second depth topic (aligned_depth_to_color)
     color: bool = True
@@ -73,9 +75,9 @@ def render(spec: BagSpec, t: float) -> np.ndarray:
     return np.minimum(t_wall, t_cyl)
 
 
-def write_bag(path: str | Path, spec: BagSpec, ros: int) -> Path:
-    """Write the bag (ROS 1 ``.bag`` file, or ROS 2 directory with sqlite3 storage); returns the
-    path to hand to the importer (the .bag, or the ROS 2 .db3 file)."""
+def write_bag(path: str | Path, spec: BagSpec, ros: int, storage: str = "sqlite3") -> Path:
+    """Write the bag (ROS 1 ``.bag`` file, or ROS 2 directory with ``storage`` sqlite3 or mcap);
+    returns the path to hand to the importer (the .bag, or the ROS 2 .db3 / .mcap file)."""
     from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
@@ -143,10 +145,24 @@ def write_bag(path: str | Path, spec: BagSpec, ros: int) -> Path:
         return T["nav_msgs/msg/Odometry"](header=header(t, "camera_odom_frame"),
                                           child_frame_id="camera_pose_frame", pose=pwc, twist=twc)
 
+    body_frame = "base_link" if spec.mavros else "camera_pose_frame"
+
+    def mavros_pose(t: float):
+        pose = body_pose(spec, t)
+        pt = T["geometry_msgs/msg/Point"](x=pose.p[0], y=pose.p[1], z=pose.p[2])
+        return T["geometry_msgs/msg/PoseStamped"](
+            header=header(t, "map"),
+            pose=T["geometry_msgs/msg/Pose"](position=pt, orientation=quat(pose.q)))
+
+    def mavros_velocity(t: float):
+        return T["geometry_msgs/msg/TwistStamped"](
+            header=header(t, "map"),
+            twist=T["geometry_msgs/msg/Twist"](linear=vec3([spec.speed, 0, 0]), angular=vec3([0, 0, 0])))
+
     def tf():
         m = MOUNT.pose
         tr = T["geometry_msgs/msg/TransformStamped"](
-            header=header(0.0, "camera_pose_frame"), child_frame_id="camera_depth_optical_frame",
+            header=header(0.0, body_frame), child_frame_id="camera_depth_optical_frame",
             transform=T["geometry_msgs/msg/Transform"](translation=vec3(m.p), rotation=quat(m.q)))
         return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
 
@@ -167,7 +183,13 @@ def write_bag(path: str | Path, spec: BagSpec, ros: int) -> Path:
         n = int(spec.frames / spec.fps * spec.odom_hz) + 2
         for j in range(-1, n):
             t = j / spec.odom_hz
-            events.append((t, "/camera/odom/sample", "nav_msgs/msg/Odometry", odom(t)))
+            if spec.mavros:
+                events.append((t, "/mavros/local_position/pose", "geometry_msgs/msg/PoseStamped",
+                               mavros_pose(t)))
+                events.append((t, "/mavros/local_position/velocity_local",
+                               "geometry_msgs/msg/TwistStamped", mavros_velocity(t)))
+            else:
+                events.append((t, "/camera/odom/sample", "nav_msgs/msg/Odometry", odom(t)))
     if spec.tf_static:
         events.append((-0.05, "/tf_static", "tf2_msgs/msg/TFMessage", tf()))
     events.sort(key=lambda e: e[0])
@@ -184,10 +206,11 @@ def write_bag(path: str | Path, spec: BagSpec, ros: int) -> Path:
         return out
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as w:
         conns = {}
         for t, topic, typ, msg in events:
             if topic not in conns:
                 conns[topic] = w.add_connection(topic, typ, typestore=ts)
             w.write(conns[topic], int(round((t_base + t) * 1e9)), ts.serialize_cdr(msg, typ))
-    return next(path.glob("*.db3"))
+    return next(path.glob("*.mcap" if storage == "mcap" else "*.db3"))
