@@ -14,7 +14,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from colpred_daemon.geometry import Pose, quat_normalize
-from colpred_daemon.runtime.pose_history import PoseSample
+from colpred_daemon.geometry import PoseSample
 from colpred_daemon.sources.base import Intrinsics
 
 IMAGE = "sensor_msgs/msg/Image"

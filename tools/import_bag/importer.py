@@ -31,7 +31,7 @@ import numpy as np
 from colpred_daemon.geometry import CameraModel, CameraMount, Pose
 from colpred_daemon.perception.filling import DepthPreprocessor, resample_map
 from colpred_daemon.recording import Recorder
-from colpred_daemon.runtime.pose_history import PoseSample
+from colpred_daemon.geometry import PoseSample
 from colpred_daemon.sources.base import Intrinsics
 
 from . import bag as B

@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from colpred_daemon.runtime.pose_history import PoseSample, slerp
+from colpred_daemon.geometry import PoseSample
+from colpred_daemon.runtime.pose_history import slerp
 
 DEFAULT_MAX_GAP_S = 0.1
 
