@@ -1,7 +1,7 @@
 """Image-based collision images: every observed surface point inflated by the drone radius.
 
-The paper labels its real images this way (Sec. V-A: metrics "computed against the filled depth
-image", obstacles "inflated" by the drone radius, after Kulkarni et al.): with no scene geometry,
+The paper scores its real images this way (Table I, "real images": metrics "computed against the
+filled depth image", obstacles "inflated" by the drone radius as in Kulkarni et al.). With no scene geometry,
 each pixel of the (filled) depth image is a surface point P = z * ray, and the collision image at a
 pixel is the depth along z_C at which that pixel's ray first comes within ``radius`` of any
 observed point, normalized by d_max and clipped to 1: the same convention as the renderer's exact
@@ -13,7 +13,8 @@ and the exact ones differ (see the model card).
 
 Speed: a near point's ball covers thousands of pixels, but neighbouring points at nearly the same
 depth give nearly the same balls. The points are thinned per depth: a point at depth z stands for
-the s x s block around it (its nearest pixel kept, s a power of two) while the block's lateral
+the s x s block and depth slab (3 gaps deep) around it (the nearest pixel of each block and slab
+is kept, s a power of two) while the block's lateral
 size z s / f stays under the gap ``sqrt(8 r tol)``; on a dense surface the union of the kept balls
 then dips at most ``tol`` between two kept balls (the sagitta of two balls a gap apart) and ``2 tol``
 amid four. Silhouette pixels are thinned among themselves, in blocks of at most 2 cm, so
@@ -40,10 +41,9 @@ DEFAULT_GRID = 2  # computed on a 2x coarser pixel grid (2x2 min-pooled depth), 
 
 
 @functools.lru_cache(maxsize=8)
-def _rays(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
-    """Flat (H*W, 3) pixel rays with z = 1, and their squared norms."""
-    r = camera.pixel_rays().reshape(-1, 3)
-    return r, (r * r).sum(-1)
+def _rays(camera: CameraModel) -> np.ndarray:
+    """Flat (H*W, 3) pixel rays with z = 1."""
+    return camera.pixel_rays().reshape(-1, 3)
 
 
 def _pixel_range(lat: np.ndarray, z: np.ndarray, radius: float, f: float, c: float,
@@ -118,7 +118,7 @@ def collision_from_depth(depth: np.ndarray, camera: CameraModel, radius: float,
         out = collision_from_depth(coarse, cam_c, radius, tol, grid=1)
         return np.repeat(np.repeat(out, grid, axis=0), grid, axis=1)[:h, :w]
     h, w = d.shape
-    rays, _ = _rays(camera)
+    rays = _rays(camera)
     ru = ((np.arange(w) + 0.5 - camera.cx) / camera.fx).astype(np.float32)
     rv = ((np.arange(h) + 0.5 - camera.cy) / camera.fy).astype(np.float32)
     z = np.where((d < 1.0) & np.isfinite(d), np.maximum(d, 0.0) * np.float32(camera.d_max),
