@@ -135,3 +135,33 @@ def test_truncated_bag(bags, ros, tmp_path, capsys):
     assert import_main([str(cut), "--out", str(tmp_path / "r.mcap"), "--no-progress"]) == 2
     line = _one_line_error(capsys)
     assert "truncated" in line or "corrupt" in line
+
+
+def test_pose_track_interpolates_only_within_the_max_gap():
+    from colpred_daemon.geometry import PoseSample, quat_from_euler
+    from tools.import_bag.sync import PoseTrack
+
+    q0, q1 = quat_from_euler(0, 0, 0.0), quat_from_euler(0, 0, 0.2)
+    track = PoseTrack([PoseSample(1.0, np.zeros(3), q0, np.zeros(3)),
+                       PoseSample(1.05, np.array([1.0, 0, 0]), q1, np.ones(3)),
+                       PoseSample(1.5, np.array([2.0, 0, 0]), q1, np.ones(3))])
+    s = track.at(1.025, max_gap=0.1)
+    assert np.allclose(s.p, [0.5, 0, 0]) and np.allclose(s.q, quat_from_euler(0, 0, 0.1))
+    assert track.at(1.2, max_gap=0.1) is None  # 0.45 s gap
+    assert track.at(1.2, max_gap=0.5) is not None
+    assert track.at(0.9) is None and track.at(1.6) is None  # never extrapolated
+
+
+def test_mount_flag_replaces_tf_static(tmp_path, capsys):
+    bag = write_bag(tmp_path / "nomount.bag", BagSpec(tf_static=False), 1)
+    rec, ds = tmp_path / "rec.mcap", tmp_path / "rec.h5"
+    x, y, z = MOUNT.position
+    assert import_main([str(bag), "--out", str(rec), "--no-progress", "--mount", f"{x},{y},{z},{MOUNT.pitch}"]) == 0
+    assert "--mount" in capsys.readouterr().out
+    assert dataset_main(["from-recording", str(rec), "--out", str(ds), "--no-progress"]) == 0
+    import h5py
+
+    with h5py.File(ds, "r") as f:
+        pose = f["pose"][1]
+    spec = BagSpec()
+    assert np.allclose(pose[:3], body_pose(spec, 1 / spec.fps).compose(MOUNT.pose).p, atol=1e-6)
