@@ -8,6 +8,7 @@ import pytest
 
 from colpred_daemon.geometry import CameraModel, CameraMount, Pose, quat_from_euler
 from tools.sim.camera import SimCameraParams, SimDepthCamera
+from tools.sim.sensing import FrameDrops, Latency, RandomHoles, StereoNoise
 from tools.sim.vehicle import Quadrotor, VelocitySetpoint
 from tools.worlds.scene import Cylinder, Scene, Wall
 
@@ -67,7 +68,8 @@ def test_tilted_body_sees_the_wall_tilted():
 
 def test_schedule_rate_latency_and_dropouts():
     rr = RecordingRenderer(SMALL)
-    cam = SimDepthCamera(wall_scene(), SMALL, CameraMount(), SimCameraParams(rate_hz=30.0, latency_s=0.02), renderer=rr)
+    cam = SimDepthCamera(wall_scene(), SMALL, CameraMount(), SimCameraParams(rate_hz=30.0, effects=(Latency(0.02),)),
+                         renderer=rr)
     got = []
     pose = Pose(np.array([0, 0, 1.5]), np.array([1.0, 0, 0, 0]))
     for k in range(101):  # 1 s at 100 Hz
@@ -80,7 +82,7 @@ def test_schedule_rate_latency_and_dropouts():
 
     def delivered(seed: int) -> list[int]:
         c = SimDepthCamera(wall_scene(), SMALL, CameraMount(),
-                           SimCameraParams(dropout_prob=0.3, seed=seed), renderer=RecordingRenderer(SMALL))
+                           SimCameraParams(effects=(FrameDrops(0.3),), seed=seed), renderer=RecordingRenderer(SMALL))
         return [f.index for k in range(300) for f in c.poll(k / 30, pose)]
 
     a, b = delivered(3), delivered(3)
@@ -90,17 +92,17 @@ def test_schedule_rate_latency_and_dropouts():
 def test_noise_and_holes_are_seeded_and_bounded():
     def frame(seed: int) -> np.ndarray:
         cam = SimDepthCamera(wall_scene(2.0), SMALL, CameraMount(position=(0, 0, 0)),
-                             SimCameraParams(noise_std=0.01, hole_fraction=0.05, seed=seed))
-        return cam.poll(0.0, Pose(np.array([0, 0, 1.5]), np.array([1.0, 0, 0, 0])))[0].depth
+                             SimCameraParams(effects=(StereoNoise(0.01), RandomHoles(0.05)), seed=seed))
+        return cam.poll(0.0, Pose(np.array([0, 0, 1.5]), np.array([1.0, 0, 0, 0])))[0].depth_m
 
     a, b, c = frame(0), frame(0), frame(1)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, c)
-    assert a.dtype == np.float32 and a.min() >= 0.0 and a.max() <= 1.0
+    assert a.dtype == np.float32 and a.min() >= 0.0
     holes = a == 0.0
     assert 0.02 < holes.mean() < 0.08
     # depth noise std ~ k z^2 = 0.01 * 1.9^2 = 3.6 cm
-    vals = a[~holes] * SMALL.d_max
+    vals = a[~holes]
     assert np.std(vals) == pytest.approx(0.01 * 1.9 ** 2, rel=0.3)
 
 

@@ -80,15 +80,17 @@ def test_noisy_sensors_are_seeded():
     from dataclasses import replace
 
     from tools.sim.camera import SimCameraParams
+    from tools.sim.sensing import FrameDrops, OdometryNoise
     from tools.sim.vehicle import OdometryParams
 
+    noise = (OdometryNoise(pos_std=0.02, att_std=0.005),)
     spec = replace(SPEC, controller="oracle", max_time=3.0,
-                   odometry=OdometryParams(pos_std=0.02, att_std=0.005, seed=5),
-                   camera=SimCameraParams(dropout_prob=0.2, seed=5))
+                   odometry=OdometryParams(effects=noise, seed=5),
+                   camera=SimCameraParams(effects=(FrameDrops(0.2),), seed=5))
     a = run_daemon_episode(spec, short_corridor())
     b = run_daemon_episode(spec, short_corridor())
     np.testing.assert_array_equal(np.asarray(a.log.p), np.asarray(b.log.p))
-    c = run_daemon_episode(replace(spec, odometry=OdometryParams(pos_std=0.02, att_std=0.005, seed=6)),
+    c = run_daemon_episode(replace(spec, odometry=OdometryParams(effects=noise, seed=6)),
                            short_corridor())
     assert not np.array_equal(np.asarray(a.log.p), np.asarray(c.log.p))
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from colpred_daemon.geometry import quat_to_rot
+from tools.sim.sensing import OdometryNoise
 from tools.sim.vehicle import (GRAVITY, Odometry, OdometryParams, Quadrotor, QuadrotorParams,
                                VelocitySetpoint)
 
@@ -131,7 +132,8 @@ def test_odometry_rate_noise_and_seed():
 
     def noisy(seed: int) -> np.ndarray:
         q = Quadrotor()
-        odo = Odometry(OdometryParams(pos_std=0.01, vel_std=0.02, att_std=0.01, seed=seed))
+        odo = Odometry(OdometryParams(effects=(OdometryNoise(pos_std=0.01, vel_std=0.02, att_std=0.01),),
+                                      seed=seed))
         return np.array([odo.sample(q.step(0.02, VelocitySetpoint(1.0))).p for _ in range(50)])
 
     a, b, c = noisy(1), noisy(1), noisy(2)

@@ -20,6 +20,22 @@ Steps, all OpenCV on float32 (about 1-2 ms per 480x270 frame on one core):
    cannot measure gets those pixels filled conservatively, as IP-Basic does.
 4. **Clip and normalize**: depth / d_max clipped to [0, 1]; beyond d_max and still-empty holes
    are 1. Depths under ``min_depth_m`` (the stereo minimum range) count as holes.
+
+**Large no-return regions** (``large_hole`` rule; a D455 writes 0 both for a small stereo failure
+and for a wide region it cannot range: sky, a far end of a corridor, textureless walls). Before
+the filling, each 8-connected region of holes of at least ``large_hole_px`` pixels is treated by
+the rule:
+
+* ``fill`` (default, IP-Basic as the paper): no special case; the 31x31 dilation spreads the
+  nearest surface into it, what it cannot reach reads free.
+* ``free``: the region reads "beyond range" (free up to d_max), like a measured far return, and is
+  never filled over. Trusts that a wide region without a return is open space.
+* ``near``: the region reads the nearest depth measured on its border (unknown = as close as
+  what surrounds it); a region with no measured border (a blind frame) reads ``min_depth_m``.
+  Conservative: a wide unknown region is an obstacle.
+
+Small holes (fewer pixels) are always filled as above. The closed-loop comparison of the rules is
+a command in docs/benchmarks.md (``python -m tools.sim --hole-rule ...``).
 """
 from __future__ import annotations
 
@@ -37,6 +53,8 @@ _DIAMOND_5 = np.array(
 _FULL_5 = np.ones((5, 5), np.uint8)
 _FULL_7 = np.ones((7, 7), np.uint8)
 _FULL_31 = np.ones((31, 31), np.uint8)
+_FULL_3 = np.ones((3, 3), np.uint8)
+HOLE_RULES = ("fill", "free", "near")
 
 
 def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
@@ -78,6 +96,33 @@ def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1
     return out
 
 
+def treat_large_holes(depth_m: np.ndarray, rule: str, min_px: int, max_depth_m: float,
+                      min_depth_m: float = 0.1) -> np.ndarray:
+    """Apply a large-hole ``rule`` (see the module docstring) to a metric depth image (0 = hole):
+    regions of holes with at least ``min_px`` pixels get the rule's depth; others stay 0."""
+    if rule == "fill":
+        return depth_m
+    holes = (depth_m <= min_depth_m).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=8)
+    big = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_px]
+    if not big:
+        return depth_m
+    out = depth_m.copy()
+    if rule == "free":
+        out[np.isin(labels, big)] = np.float32(2.0 * max_depth_m)  # a far return: free up to d_max
+        return out
+    for i in big:  # near: the nearest measured depth on the region's border
+        x, y, w, h = (int(v) for v in stats[i, :4])
+        y0, y1, x0, x1 = max(y - 1, 0), y + h + 1, max(x - 1, 0), x + w + 1  # box + 1 px ring
+        region = (labels[y0:y1, x0:x1] == i).astype(np.uint8)
+        ring = (cv2.dilate(region, _FULL_3) > 0) & (region == 0)
+        border = depth_m[y0:y1, x0:x1][ring]
+        border = border[border > min_depth_m]
+        value = float(min(border.min(), max_depth_m)) if border.size else min_depth_m
+        out[y0:y1, x0:x1][region > 0] = np.float32(max(value, min_depth_m + 1e-3))
+    return out
+
+
 def resample_map(src: Intrinsics, dst: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     """Maps for cv2.remap: for each model pixel, the device pixel seen along the same ray."""
     u = (np.arange(dst.width) + 0.5 - dst.cx) / dst.fx  # x/z of each model column
@@ -95,8 +140,14 @@ class DepthPreprocessor:
     camera: CameraModel
     min_depth_m: float = 0.1
     fill: bool = True
+    large_hole: str = "fill"  # rule for no-return regions, see the module docstring
+    large_hole_px: int = 2000  # a region of holes this large (pixels, ~1.5 % of 480x270) is "large"
 
     def __post_init__(self) -> None:
+        if self.large_hole not in HOLE_RULES:
+            raise ValueError(f"large_hole must be one of {', '.join(HOLE_RULES)}, got {self.large_hole!r}")
+        if self.large_hole_px < 1:
+            raise ValueError(f"large_hole_px must be >= 1, got {self.large_hole_px}")
         self._model_intr = Intrinsics.from_camera(self.camera)
         self._maps: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -112,6 +163,7 @@ class DepthPreprocessor:
     def process_array(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
         intr = intr or self._model_intr
         d = self.resample(check_depth(depth_m, intr), intr)
+        d = treat_large_holes(d, self.large_hole, self.large_hole_px, self.camera.d_max, self.min_depth_m)
         if self.fill:
             d = fill_holes(d, self.camera.d_max, self.min_depth_m)
         else:

@@ -1,7 +1,7 @@
 """What the daemon consumes: depth frames and body poses, as async iterators driven by a Clock.
 
 Depth frames are the *device* image in metres (0 = no data, like a RealSense z16 frame scaled by
-its depth unit) with the device intrinsics; turning them into the model camera's normalized image
+its depth unit; a depth beyond the model's d_max = free up to d_max) with the device intrinsics; turning them into the model camera's normalized image
 (hole filling, clipping, resampling) is preprocessing, see :mod:`colpred_daemon.perception.filling`.
 """
 from __future__ import annotations
@@ -14,7 +14,13 @@ import numpy as np
 from ..geometry import CameraModel, PoseSample
 from ..timebase import Clock
 
-__all__ = ["DepthFrame", "DepthSource", "Intrinsics", "PoseSample", "PoseSource", "SourceError"]
+__all__ = ["BEYOND_RANGE_FACTOR", "DepthFrame", "DepthSource", "Intrinsics", "PoseSample", "PoseSource", "SourceError"]
+
+
+# What a simulated or mock device reports where its world has nothing within d_max but is not
+# blind there (an open view onto far, textured surroundings): a measured depth of this many d_max.
+# A real D455 measures well past the model's 5 m; 0 would instead mean "no measurement".
+BEYOND_RANGE_FACTOR = 2.0
 
 
 class SourceError(ValueError):

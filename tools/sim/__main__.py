@@ -5,6 +5,8 @@
     python -m tools.sim --scene my_world.yaml --controller oracle --plots out/plots
     python -m tools.sim --scenario corridor --episodes 1 --realtime   # real daemon over UDP
     python -m tools.sim --scenario forest --episodes 100 --cluster ray://head:10001   # docs/cluster.md
+    python -m tools.sim --scenario forest --sensing d455 --latency 0.06 --episodes 10
+    python -m tools.sim sweep --speeds 1,2,3 --sensing ideal,d455 --episodes 30 --json s.json --plot s.png
 
 Bad input (unknown scenario or controller, invalid scene file, goal inside an obstacle, start in
 collision, missing model, an unreachable or incompatible Ray cluster): one line on stderr, exit
@@ -18,10 +20,12 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from colpred_daemon.perception.filling import HOLE_RULES
 from tools.cluster.cli import add_cluster_argument, checked_address, workers_help
 
-from .spec import CONTROLLERS, EpisodeSpec
 from .scenarios import SCENARIOS
+from .sensing import add_sensing_arguments, sensing_from_args
+from .spec import CONTROLLERS, EpisodeSpec
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -38,10 +42,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--model", default="models/default", help="model directory for nmpc")
     ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
     ap.add_argument("--goal-radius", type=float, default=0.5)
-    ap.add_argument("--depth-noise", type=float, default=0.0, help="depth noise std per m^2 of range")
-    ap.add_argument("--holes", type=float, default=0.0, help="fraction of invalid depth pixels")
-    ap.add_argument("--dropout", type=float, default=0.0, help="probability a frame is lost")
-    ap.add_argument("--odom-noise", type=float, default=0.0, help="odometry position noise std (m)")
+    add_sensing_arguments(ap)
+    ap.add_argument("--hole-rule", default="fill", choices=HOLE_RULES,
+                    help="the filler's rule for large no-return regions (fill = IP-Basic, free, near)")
+    ap.add_argument("--hole-rule-px", type=int, default=2000,
+                    help="a region of holes this large (pixels) is treated by --hole-rule")
     ap.add_argument("--json", default=None, help="write per-episode rows and aggregates here")
     ap.add_argument("--csv", default=None, help="write per-episode rows here")
     ap.add_argument("--plots", default=None, help="directory for Fig. 3/4 per episode + summary chart")
@@ -72,10 +77,7 @@ def controllers_of(arg: str) -> list[str]:
     return names
 
 
-def build_base_spec(a: argparse.Namespace) -> EpisodeSpec:
-    from .camera import SimCameraParams
-    from .vehicle import OdometryParams
-
+def build_base_spec(a: argparse.Namespace, sensing: str | None = None) -> EpisodeSpec:
     if a.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
     if a.workers is not None and a.workers < 1:
@@ -92,10 +94,9 @@ def build_base_spec(a: argparse.Namespace) -> EpisodeSpec:
     base = EpisodeSpec(
         scenario="scene" if a.scene else a.scenario, scene_file=a.scene, speed=a.speed,
         model_dir=a.model, max_time=a.max_time, goal_radius=a.goal_radius,
-        camera=SimCameraParams(noise_std=a.depth_noise, hole_fraction=a.holes, dropout_prob=a.dropout),
-        odometry=OdometryParams(pos_std=a.odom_noise), engine=a.engine,
-        hole_filling=not a.no_hole_filling, nmpc_file=a.nmpc,
-    )
+        engine=a.engine, hole_filling=not a.no_hole_filling, nmpc_file=a.nmpc,
+        hole_rule=a.hole_rule, hole_rule_px=a.hole_rule_px,
+    ).with_sensing(sensing_from_args(a, sensing))
     base.validate()
     return base
 
@@ -133,6 +134,11 @@ def _code_version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args[:1] == ["sweep"]:
+        from .sweep import main as sweep_main
+
+        return sweep_main(args[1:])
     try:
         a = parse_args(argv)
         ctrls = controllers_of(a.controller)

@@ -25,7 +25,7 @@ from colpred_daemon.geometry import (CameraModel, CameraMount, Pose, PoseSample,
                                      quat_to_rot)
 from colpred_daemon.runtime.pose_history import PoseHistory
 
-from .camera import SimFrame, device_depth_m
+from .camera import SimFrame
 from .vehicle import OdometrySample
 
 
@@ -43,19 +43,6 @@ class HoldCommand:
     solve_time_s: float | None = None
     x_horizon: Any = None
     u_horizon: Any = None
-
-
-_RENDERERS: dict[tuple, Any] = {}
-
-
-def shared_renderer(camera: CameraModel) -> Any:
-    """One warp renderer per camera per process (its device buffers are reused across episodes)."""
-    from tools.worlds.render import DepthRenderer
-
-    key = tuple(sorted(camera.to_dict().items()))
-    if key not in _RENDERERS:
-        _RENDERERS[key] = DepthRenderer(camera)
-    return _RENDERERS[key]
 
 
 @dataclass
@@ -77,9 +64,6 @@ class NMPCBrain:
     @property
     def needs_images(self) -> bool:
         return self.mode == "nmpc"
-
-    def renderer(self, camera: CameraModel) -> Any:
-        return shared_renderer(camera)
 
     def reset(self, goal: np.ndarray, speed: float) -> None:
         self.ctrl.set_goal(np.asarray(goal, dtype=float), float(speed))
@@ -103,12 +87,8 @@ class NMPCBrain:
         if at is None:  # no pose for the capture time: the daemon drops the frame
             self.rejected_frames += 1
             return
-        depth = frame.depth
-        if self.preprocess is not None:
-            # The device delivers metres (0 = no data); the daemon preprocesses that.
-            depth_m = device_depth_m(depth, self.preprocess.camera.d_max)
-            depth = self.preprocess.process_array(depth_m)
-        z = self.encoder.encode(depth)
+        # The device delivers metres (0 = no data); the daemon preprocesses that.
+        z = self.encoder.encode(self.preprocess.process_array(frame.depth_m))
         self.ctrl.set_image(z, self.mount.camera_pose(at.pose))
         self.last_image_t = frame.stamp
         self.images += 1
@@ -265,14 +245,12 @@ def episode_solver(spec: Any) -> tuple[Any, Any, Any]:
 
 def make_brain(spec: Any, scene: Any) -> NMPCBrain:
     """The brain for ``spec.controller`` (the solver from :func:`episode_solver`)."""
-    from colpred_daemon.perception.filling import DepthPreprocessor
-
     ctrl, _, encoder = episode_solver(spec)
     if spec.controller in ("oracle", "no-avoidance"):
         return NMPCBrain(ctrl, spec.mount, spec.controller, oracle_obstacles=oracle_obstacles(scene),
                          oracle_prims=scene.primitives(), oracle_slots=ORACLE_SLOTS,
                          stale_depth_s=spec.stale_depth_s)
-    pre = DepthPreprocessor(spec.camera_model, fill=spec.hole_filling)  # as the daemon, every frame
+    pre = spec.preprocessor()  # as the daemon, every frame
     return NMPCBrain(ctrl, spec.mount, spec.controller, encoder=encoder, preprocess=pre,
                      stale_depth_s=spec.stale_depth_s)
 

@@ -1,7 +1,8 @@
 """One closed-loop episode on simulated time: world, vehicle, sensors, controller, verdict.
 
 Lockstep, event-driven: the simulated time jumps from event to event (NMPC tick at
-``control_rate_hz``, camera capture at its rate, odometry sample at its rate); the vehicle is
+``control_rate_hz``, camera capture at its rate and each frame's arrival at capture + latency,
+odometry sample at its rate); the vehicle is
 integrated exactly up to each event, so the camera captures at its own instants (not rounded to the
 control grid) from the true pose, and the controller sees odometry at its own rate. Compute
 (encoding, NMPC solving) takes zero simulated time here, like the daemon's ``SimClock``; its wall
@@ -71,8 +72,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
         brain = make_brain(spec, scene)
     vehicle = Quadrotor(spec.vehicle, start.p, yaw0)
     odom = Odometry(spec.odometry)
-    camera = SimDepthCamera(scene, spec.camera_model, spec.mount, spec.camera,
-                            renderer=brain.renderer(spec.camera_model) if brain.needs_images else None) \
+    camera = SimDepthCamera(scene, spec.camera_model, spec.mount, spec.camera) \
         if brain.needs_images else None
     monitor = OutcomeMonitor(scene, goal, spec.drone_radius, spec.goal_radius)
     max_time = spec.max_time or (2.5 * float(np.linalg.norm(goal - start.p)) / spec.speed + 10.0)
@@ -92,7 +92,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
     verdict: Verdict | None = None
 
     while verdict is None:
-        t_next = min(ctrl_s.next, odom_s.next, camera.next_capture if camera else math.inf)
+        t_next = min(ctrl_s.next, odom_s.next, camera.next_event if camera else math.inf)
         if t_next > max_time:
             verdict = monitor.flush() or Verdict(TIMEOUT, state.t, n_steps, f"{max_time:.1f} s elapsed")
             break
@@ -101,7 +101,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
         if odom_s.next <= t_next + 1e-12:
             odom_s.pop()
             brain.on_odometry(odom.sample(state))
-        if camera is not None:  # captures what is due now (exact pose), delivers what is late enough
+        if camera is not None:  # captures what is due now (exact pose), delivers what has arrived
             for frame in camera.poll(state.t, state.pose):
                 frames += 1
                 brain.on_frame(frame)

@@ -11,8 +11,9 @@ the supervisor). Only the outside is simulated:
   transport is the one thing bypassed), with :class:`tools.sim.vehicle.Quadrotor` as its vehicle
   and odometry from :class:`tools.sim.vehicle.Odometry` (rate, optional noise);
 * camera: :class:`SimDepthSource`, the rigidly mounted :class:`SimDepthCamera` as a
-  ``DepthSource`` (frames in metres, 0 = no data, like a RealSense), rendered from the *true*
-  vehicle pose at the capture instant.
+  ``DepthSource`` (frames in metres, 0 = no data, like a RealSense, through the camera's sensing
+  parts), rendered from the *true* vehicle pose at the capture instant and handed to the daemon
+  at capture + latency with the capture stamp.
 
 The controller handed to the daemon is the episode's NeuralNMPC inside :class:`ProbedController`,
 which records every step (scores, solve time) and, for ``oracle``, replaces the latent by the
@@ -34,7 +35,7 @@ import numpy as np
 from colpred_daemon.geometry import Pose, PoseSample, quat_to_euler
 
 from .camera import SimDepthCamera, SimDepthSource
-from .controllers import ORACLE_SLOTS, episode_solver, oracle_obstacles, shared_renderer
+from .controllers import ORACLE_SLOTS, episode_solver, oracle_obstacles
 from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, score_bound, spec_dict
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Odometry, Quadrotor
@@ -180,7 +181,6 @@ def run_daemon_episode(spec: EpisodeSpec, scene: Any | None = None) -> EpisodeRe
 
 
 async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
-    from colpred_daemon.perception.filling import DepthPreprocessor
     from colpred_daemon.runtime.clock import SimClock
     from colpred_daemon.runtime.daemon import FAILSAFE, DISENGAGED, Daemon, DaemonParts
 
@@ -194,8 +194,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     core = FakePX4Core(model=quad, armed=True, mode="POSCTL")  # hovering, pilot in POSCTL
     link = OdometryCoreLink(core, Odometry(spec.odometry))
     render = spec.controller == "nmpc"
-    cam = SimDepthCamera(scene, spec.camera_model, spec.mount, spec.camera,
-                         renderer=shared_renderer(spec.camera_model))
+    cam = SimDepthCamera(scene, spec.camera_model, spec.mount, spec.camera)
     source = SimDepthSource(cam, core.step, render=render)
     ctrl, encoder, cfg = episode_controller(spec)
     probe = ProbedController(ctrl, clock, spec.controller, spec.mount,
@@ -203,7 +202,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     mission = mission_for(spec, goal, cfg)
     parts = DaemonParts(clock=clock, depth_source=source, link=link, encoder=encoder,
                         controller_factory=lambda: probe,
-                        preprocessor=DepthPreprocessor(spec.camera_model, fill=spec.hole_filling))
+                        preprocessor=spec.preprocessor())
     daemon = Daemon(mission, parts, spec.mount)
     daemon.avoidance = spec.controller != "no-avoidance"
     monitor = OutcomeMonitor(scene, goal, spec.drone_radius, spec.goal_radius)

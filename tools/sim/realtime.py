@@ -18,10 +18,9 @@ from typing import Any
 import numpy as np
 
 from colpred_daemon.geometry import Pose, quat_to_euler
-from colpred_daemon.sources.base import DepthFrame
 
-from .camera import SimDepthCamera, SimSourceBase, device_depth_m
-from .controllers import oracle_obstacles, shared_renderer
+from .camera import SimDepthCamera, SimSourceBase
+from .controllers import oracle_obstacles
 from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, score_bound, spec_dict
 from .lockstep import ProbedController, episode_controller, mission_for
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
@@ -31,33 +30,23 @@ MONITOR_PERIOD = 0.01
 
 
 class WallDepthSource(SimSourceBase):
-    """The simulated camera on the wall clock: renders in a thread from the stub's vehicle."""
+    """The simulated camera on the wall clock, posed from the stub's vehicle; each poll (render
+    and sensing parts) runs in a worker thread so the daemon's event loop keeps its timing."""
 
     def __init__(self, camera: SimDepthCamera, fake: Any, render: bool = True) -> None:
         super().__init__(camera, render)
         self.fake = fake
 
-    async def _gen(self, clock: Any):
-        cam = self.camera
-        d_max, empty = self.d_max, self.empty
-        period = 1.0 / cam.params.rate_hz
-        t_next = clock.now()
-        seq = 0
-        loop = asyncio.get_running_loop()
-        while True:
-            await clock.sleep_until(t_next)
-            t_next += period
-            stamp = clock.now()
-            if self.render:
-                st = self.fake.state
-                body = Pose(np.asarray(st.p, float), np.asarray(st.q, float))
-                depth, _ = await loop.run_in_executor(None, cam.render, body)
-                depth_m = device_depth_m(depth, d_max)
-            else:
-                depth_m = empty
-            seq += 1
-            self.delivered += 1
-            yield DepthFrame(depth_m, stamp, seq, self.intr)
+    def _body_pose(self, t: float) -> Pose:
+        st = self.fake.state  # the vehicle now (the poll runs at the capture instant)
+        return Pose(np.asarray(st.p, float), np.asarray(st.q, float))
+
+    async def _poll(self, t: float) -> list:
+        return await asyncio.get_running_loop().run_in_executor(None, self.camera.poll, t, self._body_pose)
+
+    def frames(self, clock: Any):
+        self.camera.start_at(clock.now())
+        return self._gen(clock)
 
 
 def run_realtime_episode(spec: EpisodeSpec, scene: Any | None = None,
@@ -73,7 +62,6 @@ def run_realtime_episode(spec: EpisodeSpec, scene: Any | None = None,
 
 
 async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
-    from colpred_daemon.perception.filling import DepthPreprocessor
     from colpred_daemon.runtime.clock import WallClock
     from colpred_daemon.runtime.daemon import DISENGAGED, FAILSAFE, Daemon, DaemonParts
     from colpred_daemon.vehicle.autopilot import make_link
@@ -95,8 +83,7 @@ async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
     clock = WallClock()
     try:
         render = spec.controller == "nmpc"
-        cam = SimDepthCamera(scene, spec.camera_model, spec.mount, spec.camera,
-                             renderer=shared_renderer(spec.camera_model))
+        cam = SimDepthCamera(scene, spec.camera_model, spec.mount, spec.camera)
         source = WallDepthSource(cam, fake, render=render)
         probe = ProbedController(ctrl, clock, spec.controller, spec.mount, oracle_obstacles(scene),
                                  scene.primitives(), score_bound(cfg))
@@ -104,7 +91,7 @@ async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
         link = make_link("px4" if autopilot == "px4" else "auto", mission.connection.url, 10.0,
                          spec.odometry.rate_hz)
         daemon = Daemon(mission, DaemonParts(clock, source, link, encoder, lambda: probe,
-                                             DepthPreprocessor(spec.camera_model)), spec.mount)
+                                             spec.preprocessor()), spec.mount)
         daemon.avoidance = spec.controller != "no-avoidance"
         monitor = OutcomeMonitor(scene, goal, spec.drone_radius, spec.goal_radius, batch=1)
         max_time = spec.max_time or (2.5 * float(np.linalg.norm(goal - start.p)) / spec.speed + 10.0)

@@ -7,7 +7,7 @@ score bound live here so that the direct engine (:mod:`tools.sim.episode`), the 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -16,6 +16,7 @@ from colpred_daemon.geometry import CameraModel, CameraMount
 
 from .camera import SimCameraParams
 from .outcome import LMF_RADIUS
+from .sensing import Sensing, describe
 from .vehicle import OdometryParams, QuadrotorParams
 
 CONTROLLERS = ("nmpc", "no-avoidance", "oracle")
@@ -58,6 +59,13 @@ class EpisodeSpec:
     # The daemon's IP-Basic hole filling of each frame (as in flight). Off: no-return pixels stay
     # no-return (the training images' convention); for diagnosing perception vs control.
     hole_filling: bool = True
+    # The filler's rule for large no-return regions (colpred_daemon.perception.filling: fill, free,
+    # near) and the size from which a region of holes counts as large (pixels).
+    hole_rule: str = "fill"
+    hole_rule_px: int = 2000
+    # The sensing preset's name (with its overrides) the camera and odometry parts came from; a label
+    # for result rows, see with_sensing().
+    sensing: str = "ideal"
     # NMPC settings: a YAML with an ``nmpc:`` section (a mission file or config/nmpc.yaml);
     # None = the daemon's defaults, config/nmpc.yaml.
     nmpc_file: str | None = None
@@ -77,6 +85,25 @@ class EpisodeSpec:
         self.vehicle.validate()
         self.odometry.validate()
         self.camera.validate()
+        from colpred_daemon.perception.filling import HOLE_RULES
+
+        if self.hole_rule not in HOLE_RULES:
+            raise ValueError(f"unknown hole rule {self.hole_rule!r} (choose {', '.join(HOLE_RULES)})")
+        if self.hole_rule_px < 1:
+            raise ValueError(f"hole_rule_px must be >= 1, got {self.hole_rule_px}")
+
+    def with_sensing(self, sensing: Sensing) -> "EpisodeSpec":
+        """This spec with a sensing preset's camera and odometry parts (rates and seeds kept)."""
+        return replace(self, sensing=sensing.name,
+                       camera=replace(self.camera, effects=tuple(sensing.camera)),
+                       odometry=replace(self.odometry, effects=tuple(sensing.odometry)))
+
+    def preprocessor(self) -> Any:
+        """The daemon's depth preprocessing for this episode (filling on/off and its hole rule)."""
+        from colpred_daemon.perception.filling import DepthPreprocessor
+
+        return DepthPreprocessor(self.camera_model, fill=self.hole_filling, large_hole=self.hole_rule,
+                                 large_hole_px=self.hole_rule_px)
 
 
 @dataclass
@@ -135,7 +162,8 @@ class EpisodeResult:
         return {
             "scenario": self.spec.get("scenario"), "scene": self.scene_name,
             "seed": self.spec.get("seed"), "controller": self.spec.get("controller"),
-            "speed": self.spec.get("speed"), "outcome": self.outcome, "detail": self.detail,
+            "speed": self.spec.get("speed"), "sensing": self.spec.get("sensing", "ideal"),
+            "hole_rule": self.spec.get("hole_rule", "fill"), "outcome": self.outcome, "detail": self.detail,
             "t_end": round(self.t_end, 3),
             "time_to_goal": None if self.time_to_goal is None else round(self.time_to_goal, 3),
             "path_length": round(self.path_length, 3),
@@ -154,4 +182,6 @@ def spec_dict(spec: EpisodeSpec) -> dict[str, Any]:
     d = asdict(spec)
     d["camera_model"] = spec.camera_model.to_dict()
     d["mount"] = {"position": list(spec.mount.position), "pitch": spec.mount.pitch}
+    d["camera"]["effects"] = describe(spec.camera.effects)
+    d["odometry"]["effects"] = describe(spec.odometry.effects)
     return d

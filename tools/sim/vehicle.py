@@ -18,7 +18,8 @@ What it models (and why), in the spirit of PX4's multicopter velocity control:
 * Optional linear drag (disturbance the velocity loop has to fight, off by default).
 
 :class:`Odometry` samples the state at a fixed rate (PX4 ODOMETRY / LOCAL_POSITION_NED ~ 30-50 Hz)
-with optional seeded white noise and a seeded random-walk position drift (VIO-like).
+through its parts (:mod:`tools.sim.sensing`: seeded white noise, a seeded random-walk drift of
+position and yaw, VIO-like).
 
 Scalar state in plain Python floats: the model is stepped ~250 times per simulated second in
 batches, so numpy per-step overhead would dominate.
@@ -32,6 +33,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from colpred_daemon.geometry import Pose, quat_from_euler, quat_to_rot
+
+from .sensing import Estimate, OdometryEffect
 
 GRAVITY = 9.81
 
@@ -246,28 +249,20 @@ class Quadrotor:
 
 @dataclass(frozen=True)
 class OdometryParams:
-    """Odometry stream: rate (Hz), white-noise std (m, m/s, rad) and random-walk drift (m/sqrt s)."""
+    """Odometry stream: rate (Hz), its parts (:mod:`tools.sim.sensing`: white noise, drift) in the
+    order they act, and the seed of their noise."""
 
     rate_hz: float = 50.0
-    pos_std: float = 0.0
-    vel_std: float = 0.0
-    att_std: float = 0.0
-    yaw_rate_std: float = 0.0
-    pos_drift: float = 0.0
+    effects: tuple[OdometryEffect, ...] = ()
     seed: int = 0
 
     def validate(self) -> None:
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"odometry rate_hz must be > 0, got {self.rate_hz}")
-        for name in ("pos_std", "vel_std", "att_std", "yaw_rate_std", "pos_drift"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"odometry {name} must be >= 0, got {v}")
-
-    @property
-    def noisy(self) -> bool:
-        return any(getattr(self, n) > 0 for n in ("pos_std", "vel_std", "att_std",
-                                                   "yaw_rate_std", "pos_drift"))
+        for e in self.effects:
+            if not isinstance(e, OdometryEffect):
+                raise ValueError(f"odometry effects must be tools.sim.sensing parts, got {e!r}")
+            e.validate()
 
 
 @dataclass(frozen=True)
@@ -295,18 +290,19 @@ class OdometrySample:
 
 @dataclass
 class Odometry:
-    """Samples a :class:`VehicleState` at ``rate_hz``; seeded noise makes runs reproducible."""
+    """Samples a :class:`VehicleState` at ``rate_hz`` through its parts; seeded (same seed, same
+    samples). The sample is stamped with the state's time, as an autopilot stamps its estimate."""
 
     params: OdometryParams = field(default_factory=OdometryParams)
     _rng: np.random.Generator = field(init=False, repr=False)
-    _drift: np.ndarray = field(init=False, repr=False)
+    _memory: list[dict] = field(init=False, repr=False)
     _next_t: float | None = field(init=False, default=None, repr=False)
     _last_t: float | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.params.validate()
         self._rng = np.random.default_rng(self.params.seed)
-        self._drift = np.zeros(3)
+        self._memory = [{} for _ in self.params.effects]
 
     @property
     def period(self) -> float:
@@ -317,25 +313,18 @@ class Odometry:
         return self._next_t is None or t >= self._next_t - 1e-9
 
     def sample(self, s: VehicleState) -> OdometrySample:
-        pr = self.params
         if self._next_t is None:
             self._next_t = s.t
         self._next_t += self.period
-        if not pr.noisy:
+        if not self.params.effects:
             return OdometrySample(s.t, s.p.copy(), s.q.copy(), s.v.copy(), s.yaw_rate)
         dt = 0.0 if self._last_t is None else max(0.0, s.t - self._last_t)
         self._last_t = s.t
-        if pr.pos_drift > 0:
-            self._drift = self._drift + self._rng.normal(0.0, pr.pos_drift * math.sqrt(dt), 3)
-        p = s.p + self._drift + self._rng.normal(0.0, pr.pos_std, 3) if pr.pos_std else s.p + self._drift
-        v = s.v + self._rng.normal(0.0, pr.vel_std, 3) if pr.vel_std else s.v.copy()
-        if pr.att_std:
-            d = self._rng.normal(0.0, pr.att_std, 3)
-            q = quat_from_euler(s.roll + d[0], s.pitch + d[1], s.yaw + d[2])
-        else:
-            q = s.q.copy()
-        yr = s.yaw_rate + (float(self._rng.normal(0.0, pr.yaw_rate_std)) if pr.yaw_rate_std else 0.0)
-        return OdometrySample(s.t, p, q, v, yr)
+        est = Estimate(s.p.copy(), s.v.copy(), s.roll, s.pitch, s.yaw, s.yaw_rate)
+        for e, memory in zip(self.params.effects, self._memory):
+            e.apply(est, dt, self._rng, memory)
+        q = quat_from_euler(est.roll, est.pitch, est.yaw)
+        return OdometrySample(s.t, est.p, q, est.v, est.yaw_rate)
 
 
 def with_seed(params: OdometryParams, seed: int) -> OdometryParams:
