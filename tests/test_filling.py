@@ -108,3 +108,44 @@ def test_beyond_range_is_free_space_not_a_hole():
     holes = np.where(d > CAM.d_max, 0.0, d).astype(np.float32)
     grown = DepthPreprocessor(CAM).process_array(holes)
     assert (grown[:, 185:198] < 0.7).all()  # a hole next to a surface is filled from it
+
+
+def _sky_and_pillar() -> np.ndarray:
+    """A pillar at 3 m (columns 200-239), small stereo holes, and a wide no-return region (0) on
+    the right, as a D455 shows open sky or a far corridor end."""
+    d = np.full(CAM.shape, 2.0 * CAM.d_max, np.float32)
+    d[:, 200:240] = 3.0
+    d[:, 300:] = 0.0  # 270 x 180 px without a return
+    d[50:53, 100:103] = 0.0  # a 9-px stereo hole in measured open space
+    d[120:123, 215:218] = 0.0  # a 9-px hole on the pillar
+    return d
+
+
+@pytest.mark.parametrize("rule", ["fill", "free", "near"])
+def test_large_hole_rules(rule):
+    from colpred_daemon.perception.filling import DepthPreprocessor
+
+    d = _sky_and_pillar()
+    out = DepthPreprocessor(CAM, large_hole=rule, large_hole_px=2000).process_array(d)
+    # small holes are always repaired from their surroundings
+    assert out[121, 216] == pytest.approx(0.6, abs=1e-6) and out[51, 101] == 1.0
+    region = out[:, 330:]
+    if rule == "fill":  # IP-Basic: the pillar grows ~15 px into it; beyond reach it reads free
+        assert (out[:, 300:310] == 1.0).all() and (region == 1.0).all()
+    elif rule == "free":  # a wide region without a return is open space
+        assert (out[:, 300:] == 1.0).all()
+    else:  # near: the nearest measured depth on its border; the border is open space here
+        assert (region == 1.0).all()
+        d2 = d.copy()
+        d2[:, 290:300] = 2.0  # a wall at 2 m on its border
+        out2 = DepthPreprocessor(CAM, large_hole="near").process_array(d2)
+        assert np.allclose(out2[:, 330:], 0.4, atol=1e-6)
+        blind = DepthPreprocessor(CAM, large_hole="near").process_array(np.zeros(CAM.shape, np.float32))
+        assert blind.max() <= 0.1 / CAM.d_max + 1e-3  # blind: everything is an obstacle, close
+
+
+def test_large_hole_rule_is_validated():
+    from colpred_daemon.perception.filling import DepthPreprocessor
+
+    with pytest.raises(ValueError, match="large_hole must be one of fill, free, near"):
+        DepthPreprocessor(CAM, large_hole="guess")

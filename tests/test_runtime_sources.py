@@ -142,3 +142,32 @@ def test_mock_camera_pause_and_bad_frames():
     assert [g[1] for g in got] == [1, 2, 3, 4, 5, 6]
     assert got[2][0] >= 0.5  # nothing while paused
     assert [g[2] for g in got] == [False, False, True, False, False, True]
+
+
+def test_mock_camera_follows_the_device_depth_convention():
+    """No hit within d_max reads a far return (free), holes read 0; no_hit_m=0 is a blind device."""
+    from colpred_daemon.geometry import CameraModel
+    from colpred_daemon.sources.base import BEYOND_RANGE_FACTOR
+    from colpred_daemon.sources.mock import Cylinder, MockDepthSource
+
+    cam = CameraModel(64, 36, 0.785, 0.442, 5.0)
+
+    def first(**kw) -> np.ndarray:
+        src = MockDepthSource(camera=cam, rate_hz=10.0, max_frames=1, cylinders=(Cylinder(3.0, 0.0, 0.5),),
+                              **kw)
+
+        async def main():
+            clock = SimClock()
+            async for f in src.frames(clock):
+                return f.depth_m
+
+        return asyncio.run(main())
+
+    d = first()
+    pillar = d < cam.d_max
+    assert 0.1 < pillar.mean() < 0.6 and (d[pillar] > 2.0).all()
+    assert (d[~pillar] == BEYOND_RANGE_FACTOR * cam.d_max).all() and not (d == 0).any()
+    holed = first(hole_fraction=0.05, seed=1)
+    assert (holed == 0).mean() == pytest.approx(0.05, abs=0.03)
+    blind = first(no_hit_m=0.0)
+    assert ((blind == 0) == ~pillar).all()

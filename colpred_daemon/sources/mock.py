@@ -1,5 +1,12 @@
 """A mock depth camera for tests and demos: ray-cast vertical cylinders and a ground plane.
 
+Device convention (docs/architecture.md, "Seams"): metres, 0 = no measurement, a depth beyond
+d_max = free up to d_max. The mock's world is its pillars and optional ground inside open,
+textured surroundings: a ray that hits nothing within d_max sees those surroundings farther away,
+so it reads ``no_hit_m`` (default ``BEYOND_RANGE_FACTOR * d_max``, a far return), not 0. Set
+``no_hit_m=0`` for a blind device (sky everywhere), as a D455 reads the sky; 0 otherwise only
+comes from ``hole_fraction`` (stereo holes).
+
 Deterministic for a seed. With ``body_pose_fn`` (returns the current W_T_B) it renders from the
 vehicle's pose, which closes the loop against the fake PX4; without it the camera is static.
 Faults for failsafe tests: ``paused`` (no frames: stale depth), ``bad_every`` (every n-th frame is
@@ -14,7 +21,7 @@ import numpy as np
 
 from ..geometry import CameraModel, CameraMount, Pose
 from ..timebase import Clock
-from .base import DepthFrame, Intrinsics
+from .base import BEYOND_RANGE_FACTOR, DepthFrame, Intrinsics
 
 
 @dataclass(frozen=True)
@@ -27,8 +34,10 @@ class Cylinder:
 
 
 def render_depth(camera: CameraModel, cam_pose: Pose, cylinders: Sequence[Cylinder],
-                 ground_z: float | None = 0.0, rays: np.ndarray | None = None) -> np.ndarray:
-    """Depth along z_C (m) of the first hit per pixel; 0 where nothing is hit within d_max."""
+                 ground_z: float | None = 0.0, rays: np.ndarray | None = None,
+                 no_hit_m: float = 0.0) -> np.ndarray:
+    """Depth along z_C (m) of the first hit per pixel; ``no_hit_m`` where nothing is hit within
+    d_max (0 by default: the bare geometry; the mock source passes its device reading)."""
     rays_c = camera.pixel_rays() if rays is None else rays  # (H, W, 3), z = 1
     d = rays_c.reshape(-1, 3) @ cam_pose.rot.T  # world directions, scaled so that t = z_C depth
     o = cam_pose.p
@@ -48,7 +57,7 @@ def render_depth(camera: CameraModel, cam_pose: Pose, cylinders: Sequence[Cylind
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (ground_z - o[2]) / d[:, 2]
         t_best = np.minimum(t_best, np.where(t > 1e-6, t, np.inf))
-    t_best[t_best > camera.d_max] = 0.0
+    t_best[t_best > camera.d_max] = no_hit_m
     return t_best.reshape(camera.height, camera.width).astype(np.float32)
 
 
@@ -60,6 +69,7 @@ class MockDepthSource:
     cylinders: tuple[Cylinder, ...] = ()
     ground_z: float | None = None
     hole_fraction: float = 0.0  # random pixels dropped to 0, like stereo holes
+    no_hit_m: float | None = None  # reading where nothing is hit; None = BEYOND_RANGE_FACTOR * d_max
     noise_m: float = 0.0
     seed: int = 0
     body_pose_fn: Callable[[], Pose | None] | None = None
@@ -75,6 +85,7 @@ class MockDepthSource:
         intr = Intrinsics.from_camera(self.camera)
         rays = self.camera.pixel_rays()
         period = 1.0 / self.rate_hz
+        no_hit = float(BEYOND_RANGE_FACTOR * self.camera.d_max if self.no_hit_m is None else self.no_hit_m)
         t_next = clock.now()
         seq = 0
         while self.max_frames is None or seq < self.max_frames:
@@ -88,10 +99,11 @@ class MockDepthSource:
                 continue
             depth = await clock.run_blocking(render_depth, self.camera,
                                              self.mount.camera_pose(body), self.cylinders,
-                                             self.ground_z, rays, lane="background")
+                                             self.ground_z, rays, no_hit, lane="background")
             if self.noise_m > 0:
-                depth = np.where(depth > 0, depth + rng.normal(0, self.noise_m, depth.shape),
-                                 0).astype(np.float32)
+                hit = (depth > 0) & (depth <= self.camera.d_max)
+                depth = np.where(hit, depth + rng.normal(0, self.noise_m, depth.shape),
+                                 depth).astype(np.float32)
             if self.hole_fraction > 0:
                 depth[rng.random(depth.shape) < self.hole_fraction] = 0.0
             seq += 1
