@@ -1,0 +1,188 @@
+"""``python -m tools.sim sweep``: success rate against reference speed, per controller, world and
+sensing preset, with 95 % Wilson intervals; one table per sensing, a JSON and a plot.
+
+    python -m tools.sim sweep --speeds 1,1.5,2,2.5,3,3.5,4 --sensing ideal,d455 \\
+        --scenario corridor,forest --controller nmpc,oracle --episodes 30 --seed 0 \\
+        --json out/sweep.json --plot out/sweep.png
+
+Every cell flies the same seeds (episode i: seed + i, world and sensor noise), so cells differ only
+by speed, controller and sensing. The per-part sensing flags of ``python -m tools.sim`` apply to
+every preset of the sweep. Bad input: one line on stderr, exit code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from colpred_daemon.perception.filling import HOLE_RULES
+
+from .outcome import SUCCESS
+from .scenarios import SCENARIOS
+from .sensing import FLAGS, PRESETS, add_sensing_arguments
+from .spec import CONTROLLERS, EpisodeSpec
+
+
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{name} must be a comma list of numbers, got {text!r}") from None
+    if not vals or any(not v > 0 for v in vals):
+        raise ValueError(f"{name} must be positive numbers, got {text!r}")
+    return vals
+
+
+def _names(text: str, allowed: tuple[str, ...] | list[str], what: str) -> list[str]:
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    for n in names:
+        if n not in allowed:
+            raise ValueError(f"unknown {what} {n!r} (choose {', '.join(allowed)})")
+    if not names:
+        raise ValueError(f"no {what} given")
+    return names
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m tools.sim sweep", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--speeds", default="1,1.5,2,2.5,3,3.5,4", help="reference speeds (m/s), comma list")
+    ap.add_argument("--scenario", default="corridor,forest", help=f"comma list of {', '.join(SCENARIOS)}")
+    ap.add_argument("--controller", default="nmpc,oracle", help=f"comma list of {', '.join(CONTROLLERS)}")
+    ap.add_argument("--episodes", type=int, default=30, help="episodes per cell")
+    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--model", default="models/default")
+    ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
+    ap.add_argument("--goal-radius", type=float, default=0.5)
+    ap.add_argument("--engine", default="daemon", choices=("daemon", "direct"))
+    ap.add_argument("--no-hole-filling", action="store_true")
+    ap.add_argument("--hole-rule", default="fill", choices=HOLE_RULES)
+    ap.add_argument("--hole-rule-px", type=int, default=2000)
+    ap.add_argument("--nmpc", default=None, metavar="FILE")
+    add_sensing_arguments(ap, presets_list=True)
+    ap.add_argument("--json", default=None, help="write cells (aggregates) and episode rows here")
+    ap.add_argument("--plot", default=None, help="write the success-vs-speed plot (PNG) here")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap.parse_args(argv)
+
+
+def sweep_specs(a: argparse.Namespace) -> tuple[list[EpisodeSpec], dict[str, list]]:
+    """All episode specs of the sweep (validated), and its axes."""
+    from .__main__ import build_base_spec, preflight
+    from .batch import episode_specs
+
+    axes = {"speeds": _floats(a.speeds, "--speeds"),
+            "sensing": _names(a.sensing, list(PRESETS), "sensing preset"),
+            "scenarios": _names(a.scenario, SCENARIOS, "scenario"),
+            "controllers": _names(a.controller, CONTROLLERS, "controller")}
+    specs: list[EpisodeSpec] = []
+    for scen in axes["scenarios"]:
+        for sensing in axes["sensing"]:
+            for v in axes["speeds"]:
+                ns = copy.copy(a)
+                ns.scenario, ns.speed, ns.scene = scen, v, None
+                base = build_base_spec(ns, sensing)
+                if sensing == axes["sensing"][0] and v == axes["speeds"][0]:
+                    preflight(base, axes["controllers"], a.seed)
+                specs += episode_specs(base, axes["controllers"], a.episodes, a.seed)
+    return specs, axes
+
+
+def cells(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Aggregates per (sensing, scenario, controller, speed): batch.aggregate within each sensing."""
+    from .batch import aggregate
+
+    out = []
+    for sensing in dict.fromkeys(r.get("sensing", "ideal") for r in rows):
+        for g in aggregate([r for r in rows if r.get("sensing", "ideal") == sensing]):
+            out.append({"sensing": sensing, **g})
+    return out
+
+
+def plot(groups: list[dict[str, Any]], path: str | Path) -> Path:
+    """Success rate against speed, one panel per (sensing, world), one line per controller, with
+    the 95 % Wilson interval as error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sensings = list(dict.fromkeys(g["sensing"] for g in groups))
+    scens = list(dict.fromkeys(g["scenario"] for g in groups))
+    ctrls = list(dict.fromkeys(g["controller"] for g in groups))
+    fig, axes = plt.subplots(len(sensings), len(scens), figsize=(5.2 * len(scens), 3.6 * len(sensings)),
+                             squeeze=False, sharex=True, sharey=True)
+    for i, sen in enumerate(sensings):
+        for j, scen in enumerate(scens):
+            ax = axes[i][j]
+            for k, c in enumerate(ctrls):
+                gs = sorted((g for g in groups if (g["sensing"], g["scenario"], g["controller"]) == (sen, scen, c)),
+                            key=lambda g: g["speed"])
+                if not gs:
+                    continue
+                v = [g["speed"] + 0.03 * (k - (len(ctrls) - 1) / 2) for g in gs]  # side by side
+                rate = [100 * g[SUCCESS]["rate"] for g in gs]
+                lo = [r - 100 * g[SUCCESS]["ci95"][0] for r, g in zip(rate, gs)]
+                hi = [100 * g[SUCCESS]["ci95"][1] - r for r, g in zip(rate, gs)]
+                n = min(g["episodes"] for g in gs)
+                ax.errorbar(v, rate, yerr=[lo, hi], marker="o", capsize=3, label=f"{c} (n={n}/cell)")
+            ax.set_title(f"{scen}, sensing {sen}")
+            ax.set_ylim(-3, 103)
+            ax.grid(alpha=0.3)
+            if i == len(sensings) - 1:
+                ax.set_xlabel("reference speed (m/s)")
+            if j == 0:
+                ax.set_ylabel("success (%), 95 % Wilson interval")
+            ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        a = parse_args(argv)
+        if a.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {a.episodes}")
+        specs, axes = sweep_specs(a)
+    except (ValueError, OSError) as e:
+        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
+    from .__main__ import _code_version
+    from .batch import run_batch, table
+
+    n_cells = len(specs) // a.episodes
+    print(f"sweep: {n_cells} cells x {a.episodes} episodes ({len(specs)} episodes, {a.workers} worker(s))",
+          file=sys.stderr)
+    rows = run_batch(specs, workers=a.workers, progress=not a.no_progress)
+    for r, s in zip(rows, specs):  # rows come back in spec order; error rows lack the label
+        r.setdefault("sensing", s.sensing)
+    groups = cells(rows)
+    for sen in axes["sensing"]:
+        sens_groups = [g for g in groups if g["sensing"].split("+")[0] == sen]
+        if sens_groups:
+            print(f"\nsensing {sens_groups[0]['sensing']}")
+            print(table(sens_groups))
+    errors = [r for r in rows if r["outcome"] == "error"]
+    for r in errors[:5]:
+        print(f"episode seed {r['seed']} {r['controller']}: error: {r['detail']}", file=sys.stderr)
+    cmd = "python -m tools.sim sweep " + " ".join(sys.argv[2:] if argv is None else argv)
+    if a.json:
+        slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps({"command": cmd, "code": _code_version(), "axes": axes,
+                                            "sensing_flags": {f: getattr(a, f) for f in FLAGS},
+                                            "aggregates": groups, "episodes": slim}, indent=1))
+    if a.plot:
+        print(f"plot: {plot(groups, a.plot)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
