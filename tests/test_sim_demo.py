@@ -84,3 +84,15 @@ def test_demo_tiny_nmpc_with_a_model(tmp_path, tiny_model, capsys):
     # the camera rendered and the daemon encoded at ~30 Hz, and the NMPC stepped on those latents
     assert 80 <= s["frames"] <= 95
     assert s["n_steps"] > 100 and s["nmpc_p50_ms"] is not None
+
+
+def test_demo_tiny_oracle_with_d455_sensing(tmp_path, capsys):
+    from tools.demo import main
+
+    assert main(["--tiny", "--controller", "oracle", "--sensing", "d455", "--out", str(tmp_path)]) == 0
+    assert "sensing d455" in capsys.readouterr().out
+    s = _check_outputs(tmp_path, "oracle")
+    assert s["sensing"] == "d455"
+    assert main(["--tiny", "--sensing", "d435", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unknown sensing preset 'd435'" in err and len(err.splitlines()) == 1

@@ -6,7 +6,11 @@ printed and the pictures (Fig. 3 top view, Fig. 4 predicted scores) and a JSON s
 written under ``out/demo/``. The first run also generates and compiles the NMPC solver for the
 model (cached afterwards).
 
-    python -m tools.demo [--seed 0] [--speed 1.5] [--controller nmpc] [--out out/demo] [--tiny]
+    python -m tools.demo [--seed 0] [--speed 1.5] [--controller nmpc] [--sensing ideal]
+                         [--out out/demo] [--tiny]
+
+``--sensing`` picks a simulated-sensing preset (tools.sim.sensing: ideal, d455, harsh); the
+default stays ``ideal``.
 
 ``--tiny`` flies a 3 s slice of the episode (for tests of the wiring). Exit code 0 when the
 episode ran (whatever its outcome), 2 on bad input or a missing model.
@@ -28,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed", type=float, default=1.5)
     ap.add_argument("--controller", default="nmpc", choices=("nmpc", "oracle", "no-avoidance"))
     ap.add_argument("--model", default="models/default")
+    ap.add_argument("--sensing", default="ideal", help="simulated sensing preset: ideal, d455, harsh")
     ap.add_argument("--out", default="out/demo")
     ap.add_argument("--tiny", action="store_true", help="fly only 3 s (wiring check)")
     a = ap.parse_args(argv)
@@ -36,10 +41,12 @@ def main(argv: list[str] | None = None) -> int:
     from tools.sim.episode import EpisodeSpec, simulate
     from tools.sim.plots import episode_figures
     from tools.sim.scenarios import build_scene
+    from tools.sim.sensing import preset
 
     try:
         spec = EpisodeSpec(scenario="corridor", seed=a.seed, controller=a.controller, speed=a.speed,
                            model_dir=a.model, max_time=3.0 if a.tiny else None)
+        spec = spec.with_sensing(preset(a.sensing))
         spec.validate()
         scene = build_scene(spec.scenario, spec.seed)
         if a.controller == "nmpc":
@@ -54,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"demo: corridor seed {a.seed}, {a.controller} at {a.speed} m/s, the real daemon on "
+    print(f"demo: corridor seed {a.seed}, {a.controller} at {a.speed} m/s, sensing {a.sensing}, the real daemon on "
           f"simulated time (first run builds the NMPC solver; cached afterwards) ...", flush=True)
     t0 = time.perf_counter()
     try:

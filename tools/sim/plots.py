@@ -78,7 +78,8 @@ def fig3(res: EpisodeResult, path: str | Path, every_s: float = 2.0) -> Path:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     s = res.spec
-    ax.set_title(f"{res.scene_name} seed {s.get('seed')} - {s.get('controller')} at {s.get('speed')} m/s: "
+    ax.set_title(f"{res.scene_name} seed {s.get('seed')} - {s.get('controller')} at {s.get('speed')} m/s, "
+                 f"sensing {s.get('sensing', 'ideal')}: "
                  f"{res.outcome} at t = {res.t_end:.1f} s (min gap {res.min_clearance:.2f} m)")
     ax.legend(loc="upper left", fontsize=8)
     return _save(plt, fig, ax, path)
@@ -98,8 +99,8 @@ def fig4(res: EpisodeResult, path: str | Path) -> Path:
     top = max(1.0, float(finite.max()) * 1.05) if finite.size else 1.0
     ax.set_ylim(0.0, top)
     viol = 100.0 * res.violation_steps / max(res.n_steps, 1)
-    ax.set_title(f"{res.scene_name} seed {res.spec.get('seed')} - {res.spec.get('controller')}: "
-                 f"horizon above the bound in {viol:.1f} % of steps")
+    ax.set_title(f"{res.scene_name} seed {res.spec.get('seed')} - {res.spec.get('controller')}, sensing "
+                 f"{res.spec.get('sensing', 'ideal')}: horizon above the bound in {viol:.1f} % of steps")
     ax.legend(loc="upper right", fontsize=8)
     return _save(plt, fig, ax, path)
 
