@@ -6,7 +6,9 @@
 The daemon under test is the production one (real encoder, real NeuralNMPC, real recorder) on a
 :class:`SimClock`, talking to the in-process fake PX4 (:class:`CoreLink`) that flies the
 simulator's quadrotor (tilting with acceleration); the mock camera ray-casts vertical pillars and
-the ground from the vehicle's true pose at 30 fps with 2 % stereo-like holes. Same seed, same bytes
+the ground from the vehicle's true pose at 30 fps with 2 % stereo-like holes; a ray that hits
+nothing within d_max reads a far return (the device convention, see
+:mod:`colpred_daemon.sources.mock`), so 0 means a hole and nothing else. Same seed, same bytes
 (up to wall-time fields). The recording then replays with ``colpred-daemon --dry-run``.
 """
 from __future__ import annotations
