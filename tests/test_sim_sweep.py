@@ -14,14 +14,14 @@ def test_tiny_sweep_json_and_plot(tmp_path, capsys):
     from tools.sim.__main__ import main
 
     out, png = tmp_path / "sweep.json", tmp_path / "sweep.png"
-    assert main(["sweep", "--speeds", "1,2", "--sensing", "ideal,d455", "--scenario", "corridor",
+    assert main(["sweep", "--speeds", "1,1.5", "--sensing", "ideal,d455", "--scenario", "corridor",
                  "--controller", "oracle", "--episodes", "1", "--seed", "1000", "--max-time", "1.5",
                  "--engine", "direct", "--json", str(out), "--plot", str(png), "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "sensing ideal" in text and "sensing d455" in text
     data = json.loads(out.read_text())
     cells = {(g["sensing"], g["scenario"], g["controller"], g["speed"]): g for g in data["aggregates"]}
-    assert set(cells) == {(s, "corridor", "oracle", v) for s in ("ideal", "d455") for v in (1.0, 2.0)}
+    assert set(cells) == {(s, "corridor", "oracle", v) for s in ("ideal", "d455") for v in (1.0, 1.5)}
     for g in cells.values():
         assert g["episodes"] == 1 and g["seeds"] == [1000, 1000]
         k = g["success"]["count"]
@@ -32,8 +32,8 @@ def test_tiny_sweep_json_and_plot(tmp_path, capsys):
     assert all(r["outcome"] == "timeout" for r in rows)  # 1.5 s is too short to arrive
     # d455 flies on drifting, noisy odometry: the same seed, a different path than ideal
     by = {(r["sensing"], r["speed"]): r for r in rows}
-    assert by[("ideal", 2.0)]["path_length"] != by[("d455", 2.0)]["path_length"]
-    assert by[("ideal", 2.0)]["path_length"] > by[("ideal", 1.0)]["path_length"]
+    assert by[("ideal", 1.5)]["path_length"] != by[("d455", 1.5)]["path_length"]
+    assert by[("ideal", 1.5)]["path_length"] > by[("ideal", 1.0)]["path_length"]
     assert png.stat().st_size > 10_000
 
 

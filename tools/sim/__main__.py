@@ -133,6 +133,20 @@ def _code_version() -> str:
         return "unknown"
 
 
+def print_errors(rows: list[dict], most: int = 5) -> None:
+    """The first episodes that raised, one line each on stderr."""
+    for r in [r for r in rows if r["outcome"] == "error"][:most]:
+        print(f"episode seed {r['seed']} {r['controller']}: error: {r['detail']}", file=sys.stderr)
+
+
+def write_batch_json(path: str, cmd: str, groups: list[dict], rows: list[dict], **extra) -> None:
+    """The batch record: command, code version, ``extra`` fields, aggregates, episode rows."""
+    slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps({"command": cmd, "code": _code_version(), **extra,
+                                      "aggregates": groups, "episodes": slim}, indent=1))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else list(argv)
     if args[:1] == ["sweep"]:
@@ -184,16 +198,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"interrupted: {len(rows)} of {len(specs)} episodes finished", file=sys.stderr)
     groups = aggregate(rows)
     print(table(groups))
-    errors = [r for r in rows if r["outcome"] == "error"]
-    for r in errors[:5]:
-        print(f"episode seed {r['seed']} {r['controller']}: error: {r['detail']}", file=sys.stderr)
-    cmd = "python -m tools.sim " + " ".join(sys.argv[1:] if argv is None else argv)
+    print_errors(rows)
     if a.json:
-        slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
-        doc = {"command": cmd, "code": _code_version(), "aggregates": groups, "episodes": slim}
-        if interrupted:
-            doc["interrupted"] = True
-        Path(a.json).write_text(json.dumps(doc, indent=1))
+        cmd = "python -m tools.sim " + " ".join(sys.argv[1:] if argv is None else argv)
+        write_batch_json(a.json, cmd, groups, rows, **({"interrupted": True} if interrupted else {}))
     if a.csv:
         write_csv(rows, a.csv)
     if a.plots:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -154,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
-    from .__main__ import _code_version
+    from .__main__ import print_errors, write_batch_json
     from .batch import run_batch, table
 
     n_cells = len(specs) // a.episodes
@@ -169,16 +168,11 @@ def main(argv: list[str] | None = None) -> int:
         if sens_groups:
             print(f"\nsensing {sens_groups[0]['sensing']}")
             print(table(sens_groups))
-    errors = [r for r in rows if r["outcome"] == "error"]
-    for r in errors[:5]:
-        print(f"episode seed {r['seed']} {r['controller']}: error: {r['detail']}", file=sys.stderr)
-    cmd = "python -m tools.sim sweep " + " ".join(sys.argv[2:] if argv is None else argv)
+    print_errors(rows)
     if a.json:
-        slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps({"command": cmd, "code": _code_version(), "axes": axes,
-                                            "sensing_flags": {f: getattr(a, f) for f in FLAGS},
-                                            "aggregates": groups, "episodes": slim}, indent=1))
+        cmd = "python -m tools.sim sweep " + " ".join(sys.argv[2:] if argv is None else argv)
+        write_batch_json(a.json, cmd, groups, rows, axes=axes,
+                         sensing_flags={f: getattr(a, f) for f in FLAGS})
     if a.plot:
         print(f"plot: {plot(groups, a.plot)}")
     return 0
