@@ -90,10 +90,10 @@ class FakeArduCopter(FakePX4):
     def __init__(self, port: int, host: str = "127.0.0.1", model: VehicleModel | None = None,
                  armed: bool = True, mode: str = "LOITER", telemetry_hz: float = 50.0,
                  heartbeat_hz: float = 1.0, guid_timeout: float = GUID_TIMEOUT_DEFAULT,
-                 sysid: int = 1) -> None:
+                 sysid: int = 1, odometry: Any = None) -> None:
         self._guid_timeout = guid_timeout
         super().__init__(port, host, model, armed, mode, telemetry_hz, heartbeat_hz, 0.0,
-                         sysid=sysid)
+                         sysid=sysid, odometry=odometry)
         self.streams: set[int] = set()  # message ids asked for with SET_MESSAGE_INTERVAL
 
     def _make_core(self, model: VehicleModel | None, armed: bool, mode: str,

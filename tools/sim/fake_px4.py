@@ -287,8 +287,12 @@ class FakePX4:
     def __init__(self, port: int, host: str = "127.0.0.1", model: VehicleModel | None = None,
                  armed: bool = True, mode: str = "POSCTL", telemetry_hz: float = 50.0,
                  heartbeat_hz: float = 1.0, odometry_hz: float = 0.0,
-                 offboard_loss_timeout: float = 1.0, sysid: int = 1) -> None:
+                 offboard_loss_timeout: float = 1.0, sysid: int = 1, odometry: Any = None) -> None:
         self.host, self.port = host, port
+        # tools.sim.vehicle.Odometry: the estimate the telemetry reports (its noise and drift
+        # parts); None = the true state
+        self.odometry = odometry
+        self._estimate: Any = None
         self.core = self._make_core(model, armed, mode, offboard_loss_timeout)
         self.telemetry_hz, self.heartbeat_hz, self.odometry_hz = telemetry_hz, heartbeat_hz, \
             odometry_hz
@@ -401,10 +405,11 @@ class FakePX4:
                                                        0, 0))
             if t >= next_tel:
                 next_tel = t + 1.0 / self.telemetry_hz
-                self._telemetry(t, st)
+                self._estimate = st if self.odometry is None else self.odometry.sample(st)
+                self._telemetry(t, self._estimate)
             if self.odometry_hz > 0 and t >= next_odo:
                 next_odo = t + 1.0 / self.odometry_hz
-                self._odometry(t, st)
+                self._odometry(t, st if self._estimate is None else self._estimate)
             self._flush()
             time.sleep(0.001)
 

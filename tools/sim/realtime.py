@@ -24,7 +24,7 @@ from .controllers import oracle_obstacles
 from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, score_bound, spec_dict
 from .lockstep import ProbedController, episode_controller, mission_for
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
-from .vehicle import Quadrotor
+from .vehicle import Odometry, Quadrotor
 
 MONITOR_PERIOD = 0.01
 
@@ -74,12 +74,13 @@ async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
     ctrl, encoder, cfg = episode_controller(spec)  # built before the clock starts (READY)
     port = free_udp_port()
     quad = Quadrotor(spec.vehicle, start.p, yaw0)
+    odometry = Odometry(spec.odometry)  # the estimate the autopilot reports
     if autopilot == "ardupilot":  # hovering in LOITER, the pilot's hand-over to GUIDED
         fake: Any = FakeArduCopter(port, model=quad, armed=True, mode="LOITER",
-                                   telemetry_hz=spec.odometry.rate_hz).start()
+                                   telemetry_hz=spec.odometry.rate_hz, odometry=odometry).start()
     else:
         fake = FakePX4(port, model=quad, armed=True, mode="POSCTL",
-                       telemetry_hz=spec.odometry.rate_hz).start()
+                       telemetry_hz=spec.odometry.rate_hz, odometry=odometry).start()
     clock = WallClock()
     try:
         render = spec.controller == "nmpc"
