@@ -19,6 +19,8 @@ from typing import Any
 
 from colpred_daemon.perception.filling import HOLE_RULES
 
+from tools.cluster.cli import add_cluster_argument, workers_help
+
 from .outcome import SUCCESS
 from .scenarios import SCENARIOS
 from .sensing import FLAGS, PRESETS, add_sensing_arguments
@@ -52,7 +54,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--controller", default="nmpc,oracle", help=f"comma list of {', '.join(CONTROLLERS)}")
     ap.add_argument("--episodes", type=int, default=30, help="episodes per cell")
     ap.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=None, help=workers_help())
+    add_cluster_argument(ap, "the same rows")
     ap.add_argument("--model", default="models/default")
     ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
     ap.add_argument("--goal-radius", type=float, default=0.5)
@@ -83,6 +86,7 @@ def sweep_specs(a: argparse.Namespace) -> tuple[list[EpisodeSpec], dict[str, lis
             for v in axes["speeds"]:
                 ns = copy.copy(a)
                 ns.scenario, ns.speed, ns.scene = scen, v, None
+                ns.realtime, ns.plots = False, None  # a sweep is lockstep/direct batches only
                 base = build_base_spec(ns, sensing)
                 if sensing == axes["sensing"][0] and v == axes["speeds"][0]:
                     preflight(base, axes["controllers"], a.seed)
@@ -153,15 +157,29 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
+    from tools.cluster.connect import ClusterError
+
     from .__main__ import print_errors, write_batch_json
-    from .batch import run_batch, table
+    from .batch import Interrupted, run_batch, table
 
     n_cells = len(specs) // a.episodes
-    print(f"sweep: {n_cells} cells x {a.episodes} episodes ({len(specs)} episodes, {a.workers} worker(s))",
+    where = a.cluster or f"{a.workers or 1} worker(s)"
+    print(f"sweep: {n_cells} cells x {a.episodes} episodes ({len(specs)} episodes, {where})",
           file=sys.stderr)
-    rows = run_batch(specs, workers=a.workers, progress=not a.no_progress)
-    for r, s in zip(rows, specs):  # rows come back in spec order; error rows lack the label
-        r.setdefault("sensing", s.sensing)
+    interrupted = False
+    try:
+        rows = run_batch(specs, workers=a.workers if a.cluster else (a.workers or 1),
+                         progress=not a.no_progress, cluster=a.cluster)
+    except ClusterError as e:
+        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
+    except Interrupted as e:
+        rows, interrupted = e.rows, True
+        print(f"interrupted: {len(rows)} of {len(specs)} episodes finished", file=sys.stderr)
+    if not interrupted:  # rows come back in spec order; error rows lack the label
+        for r, s in zip(rows, specs):
+            r.setdefault("sensing", s.sensing)
+    rows = [r for r in rows if "sensing" in r]
     groups = cells(rows)
     for sen in axes["sensing"]:
         sens_groups = [g for g in groups if g["sensing"].split("+")[0] == sen]
@@ -172,10 +190,11 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         cmd = "python -m tools.sim sweep " + " ".join(sys.argv[2:] if argv is None else argv)
         write_batch_json(a.json, cmd, groups, rows, axes=axes,
-                         sensing_flags={f: getattr(a, f) for f in FLAGS})
+                         sensing_flags={f: getattr(a, f) for f in FLAGS},
+                         **({"interrupted": True} if interrupted else {}))
     if a.plot:
         print(f"plot: {plot(groups, a.plot)}")
-    return 0
+    return 130 if interrupted else 0
 
 
 if __name__ == "__main__":
