@@ -424,3 +424,51 @@ def test_shutdown_during_slow_controller_build_or_connect(autopilot):
     assert asyncio.run(main(h2, True)) == 0
     assert not h2.daemon.ready
     gate.set()
+
+
+class WalledInSeeker(GoalSeeker):
+    """A controller whose collision field is blocked everywhere in view (a wall right ahead)."""
+
+    def collision_field(self, margin_logit):
+        seeker = self
+
+        class Blocked:
+            half_fov = 0.785
+
+            def view(self):
+                return seeker.images[-1][1] if seeker.images else None
+
+            def free(self, pts):
+                return np.zeros(len(pts), bool)
+
+        return Blocked()
+
+
+def test_guidance_scans_in_place_when_nothing_is_free_and_reports_it(autopilot):
+    """Nothing free in view: the guidance layer turns in place (zero translation, a yaw rate),
+    `ctl status` shows the mode and the recording's events the scan."""
+    h = make(autopilot, {"guidance": {"enabled": True}}, ctrl=WalledInSeeker())
+
+    async def body(h):
+        await h.until(4.0)
+        assert h.daemon.state == ENGAGED
+        st = h.daemon.status()["guidance"]
+        assert st["enabled"] and st["mode"] == "scan" and st["scans"] >= 1
+        assert any(e["kind"] == "guidance_scan" for e in h.daemon.stats.events)
+        sent = h.sent_between(3.0, 4.0)
+        assert sent and all(sp.forward == 0 and sp.right == 0 and sp.down == 0 for sp in sent)
+        assert all(abs(sp.yaw_rate) > 0.5 for sp in sent)
+
+    assert run(h, body) == 0
+
+
+def test_guidance_off_by_default_and_without_a_field(autopilot):
+    assert make(autopilot).daemon.guidance is None
+    h = make(autopilot, {"guidance": {"enabled": True}})
+
+    async def body(h):
+        await h.until(1.0)
+        assert h.daemon.status()["guidance"] == {"enabled": False}
+        assert any(e["kind"] == "guidance_unavailable" for e in h.daemon.stats.events)
+
+    assert run(h, body) == 0

@@ -12,6 +12,7 @@ import pytest
 from tools.worlds.clearance import clearance
 from tools.worlds.generators import ClutterParams, clutter_sample, clutter_scene
 from tools.worlds.scenarios import (
+    DETOUR_SCENARIOS, BehindWallParams, WindowParams, behind_wall, dead_end, window,
     LMF_RADIUS, SCENARIOS, CorridorParams, ForestParams, WallParams, check_scene_task, corridor, forest,
     make_world, solvable, wall,
 )
@@ -159,7 +160,44 @@ def test_worlds_do_not_import_sim_and_share_the_drone_radius():
 
     assert outcome.LMF_RADIUS == LMF_RADIUS == pytest.approx(0.43 / 2)
     assert sim_scenarios.build_scene is worlds_scenarios.build_scene  # one home, re-exported
-    assert tuple(cli.NAMES) == SCENARIOS == ("corridor", "wall", "forest", "clutter")
+    assert tuple(cli.NAMES) == SCENARIOS == ("corridor", "wall", "forest", "clutter", "behind_wall",
+                                             "window", "dead_end")
     code = ("import sys, tools.worlds.scenarios, tools.worlds.generators, tools.worlds.__main__; "
             "bad = [m for m in sys.modules if m.startswith('tools.sim')]; assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
+
+
+# -- the detour worlds (issue 12) ----------------------------------------------------------------
+@pytest.mark.parametrize("name", DETOUR_SCENARIOS)
+def test_detour_worlds_block_the_line_vary_and_are_solvable(name):
+    """Every seed: a free start and goal, a grid path around (solvable), the straight line blocked;
+    sizes and offsets differ between seeds; the same seed gives the same scene bytes."""
+    goals, sizes = set(), set()
+    for seed in range(1000, 1006):
+        s = make_world(name, seed)
+        check_scene_task(s)
+        assert solvable(s)
+        line = np.linspace(s.start.p, s.goal, 200)
+        assert clearance(s, line).min() < LMF_RADIUS  # the straight line needs a detour
+        goals.add(round(float(s.goal[0]), 3))
+        sizes.add(tuple(round(float(np.linalg.norm(o.end - o.start)), 3) for o in s.obstacles))
+    assert len(goals) == 6 and len(sizes) == 6
+    a = json.dumps(make_world(name, 1003).to_dict(), sort_keys=True).encode()
+    b = json.dumps(make_world(name, 1003).to_dict(), sort_keys=True).encode()
+    assert a == b
+
+
+def test_detour_world_shapes():
+    bw = behind_wall(np.random.default_rng(0))
+    assert len(bw.obstacles) == 1 and bw.goal[0] > bw.obstacles[0].start[0]
+    w = window(np.random.default_rng(0), WindowParams(near_edge=(1.0, 1.0), opening_width=(1.4, 1.4)))
+    lo = min(w.obstacles[0].end[1], w.obstacles[1].start[1])
+    hi = max(w.obstacles[0].end[1], w.obstacles[1].start[1])
+    assert hi - lo == pytest.approx(1.4) and min(abs(lo), abs(hi)) == pytest.approx(1.0)
+    d = dead_end(np.random.default_rng(0))
+    assert len(d.obstacles) == 3  # back wall and two arms, open toward the start (x < back)
+    back = d.obstacles[0]
+    assert all(max(o.start[0], o.end[0]) <= back.start[0] + 1e-9 for o in d.obstacles[1:])
+    # a wall that leaves no opening is not solvable: the check would reject it
+    closed = window(np.random.default_rng(0), WindowParams(opening_width=(0.3, 0.3)))
+    assert not solvable(closed)

@@ -14,6 +14,7 @@ Sections (all optional, defaults below and in ``config/mission.yaml``)::
     vehicle:    arm policy, auto start
     recording:  where every flight is written
     control:    local control socket
+    guidance:   the sub-goal layer above the NMPC (GuidanceConfig, control/guidance/config.py)
 
 Relative paths are resolved against the working directory (systemd: WorkingDirectory=).
 """
@@ -28,6 +29,8 @@ from typing import Any, Literal
 from .camera import CameraConfig
 from .loader import ConfigError, load_section, read_yaml
 from .url import parse_url
+
+from ..control.guidance.config import GuidanceConfig
 
 try:  # owned by the NMPC engineer; the mission loader must not break without it
     from ..control.config import NMPCConfig
@@ -221,6 +224,7 @@ class MissionConfig:
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     control: ControlSocketConfig = field(default_factory=ControlSocketConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
     nmpc: Any = None  # NMPCConfig, loaded separately (see load_mission)
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 

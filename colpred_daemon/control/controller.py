@@ -322,8 +322,27 @@ class NeuralNMPC:
         w, v = xs[:, 3:4], xs[:, 4:7]
         b = self._b_p_c
         t = 2.0 * np.cross(v, b)  # R(q) b = b + w t + v x t (unit q), vectorised over nodes
-        p_cam_w = b + w * t + np.cross(v, t) + xs[:, P]
-        p_c0 = (p_cam_w - self._c0.p) @ self._c0_rot  # rows: R_C0^T (p - W_p_C0)
+        return self.collision_logits(b + w * t + np.cross(v, t) + xs[:, P])
+
+    # -- the collision field of the current image (for the guidance layer above) ---------------
+    @property
+    def image_pose(self) -> Pose | None:
+        """W_T_C0 of the image the NMPC holds, or None before the first image."""
+        return self._c0
+
+    @property
+    def free_logit(self) -> float:
+        """The logit at which the NMPC's constraint exp(logit)/2 <= collision_bound is active."""
+        return math.log(2.0 * self.cfg.collision_bound)
+
+    def collision_logits(self, p_cam_w: np.ndarray) -> np.ndarray:
+        """Head logits of camera positions ``p_cam_w`` (K, 3) in W for the current image, as
+        the OCP judges its nodes (same C0 transform and range limit); ValueError before an image.
+        Queries only: the solver's parameters and warm start are untouched."""
+        if self._c0 is None or self._theta is None:
+            raise ValueError("no image yet")
+        pts = np.asarray(p_cam_w, dtype=float).reshape(-1, 3)
+        p_c0 = (pts - self._c0.p) @ self._c0_rot
         if self._z_limit > 0:
             p_c0 = range_limited(p_c0, self._z_limit)
         return self.head.logit_np(p_c0, self._c0.p, self._c0_rot, self._theta)

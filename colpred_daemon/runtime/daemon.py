@@ -38,6 +38,8 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from ..config.mission import MissionConfig
+from ..control.guidance import Guidance, NetworkField, Reference
+from ..control.guidance.step import guided_step
 from ..geometry import CameraMount, Pose, quat_to_euler
 from ..perception.filling import DepthPreprocessor
 from ..sources.base import DepthFrame, DepthSource, PoseSource
@@ -131,6 +133,7 @@ class Daemon:
         self.start_pose: PoseSample | None = None
         self.goal_reached = False
         self.avoidance = True
+        self.guidance: Guidance | None = None  # built with the controller (guidance.enabled)
         self._image_stamp: float | None = None  # capture time of the image the NMPC holds
         self._latent_seq_used = 0
         self._pending_latency: float | None = None
@@ -215,7 +218,10 @@ class Daemon:
                       "latent": age(self.latent_slot)},
             "goal_world": None if self.goal_world is None else self.goal_world.tolist(),
             "goal_relative": self.goal_rel.tolist(), "goal_reached": self.goal_reached,
-            "avoidance": self.avoidance, "ticks": s.ticks, "frames": s.frames,
+            "avoidance": self.avoidance,
+            "guidance": ({"enabled": True, **self.guidance.status.as_dict()}
+                         if self.guidance is not None else {"enabled": False}),
+            "ticks": s.ticks, "frames": s.frames,
             "frames_rejected": s.frames_rejected, "solver_failures": self.gate.total_failures,
             "events": s.events[-5:],
             "recent": self._recent_stats(),
@@ -248,6 +254,7 @@ class Daemon:
             self.controller = await self._unless_stopped(
                 self.clock.run_blocking(self.parts.controller_factory))
             self.controller.set_avoidance(self.avoidance)
+            self.guidance = self._build_guidance(self.controller)
             self.event("controller_built", f"{time.perf_counter() - t0:.2f} s wall",
                        logging.INFO)
             self.ready = True
@@ -464,8 +471,13 @@ class Daemon:
             else:
                 ctrl.set_odometry(now_pose.p, now_pose.q, now_pose.v)
                 t_s = time.perf_counter()
-                cmd = await self.clock.run_blocking(ctrl.step)
+                cmd, ref = await self.clock.run_blocking(self._guided_step, t, now_pose)
                 solve_ms = (time.perf_counter() - t_s) * 1e3
+                if ref is not None:
+                    for ev in ref.events:
+                        self.event(f"guidance_{ev.kind}",
+                                   f"{ev.detail} p={np.round(now_pose.p, 2).tolist()}",
+                                   logging.WARNING if ev.kind == "stall" else logging.INFO)
                 self.stats.solve_ms.append(solve_ms)
                 verdict = self.gate.check(cmd)
                 status = str(getattr(cmd, "status", "?"))
@@ -500,6 +512,27 @@ class Daemon:
                        f"failures ({verdict.reason}); requesting Hold")
             asyncio.get_running_loop().create_task(self._leave(FAILSAFE, "solver failures",
                                                                hold=True))
+
+    def _build_guidance(self, ctrl: ControllerLike) -> Guidance | None:
+        """The guidance layer over the controller's collision field (guidance.enabled)."""
+        cfg = self.cfg.guidance
+        if not cfg.enabled:
+            return None
+        make_field = getattr(ctrl, "collision_field", None)
+        if make_field is not None:
+            fld = make_field(cfg.free_margin_logit)
+        elif hasattr(ctrl, "collision_logits"):
+            fld = NetworkField(ctrl, cfg.free_margin_logit)
+        else:
+            self.event("guidance_unavailable", "the controller has no collision field query")
+            return None
+        return Guidance(cfg, fld, self.mount)
+
+    def _guided_step(self, t: float, pose: PoseSample) -> tuple[Any, Reference | None]:
+        """Off the loop: the guidance reference, then the NMPC toward it (or a turn in place)."""
+        assert self.controller is not None and self.goal_world is not None
+        return guided_step(self.guidance, self.controller, t, pose.p, pose.q, pose.v,
+                           self.goal_world, self.cfg.goal.speed)
 
     async def _offboard_task(self) -> None:
         seq = 0
@@ -595,6 +628,8 @@ class Daemon:
             g = self.start_pose.p + np.array([c * r[0] - s * r[1], s * r[0] + c * r[1], r[2]])
         self.goal_world = g
         self.goal_reached = False
+        if self.guidance is not None:
+            self.guidance.reset()
         assert self.controller is not None
         self.controller.set_goal(g, self.cfg.goal.speed)
         self.event("goal", f"world={np.round(g, 2).tolist()}", logging.INFO)

@@ -63,6 +63,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--nmpc", default=None, metavar="FILE",
                     help="NMPC settings: a YAML with an 'nmpc:' section (e.g. a mission file); "
                          "default config/nmpc.yaml")
+    ap.add_argument("--guidance", action="store_true",
+                    help="the guidance layer above the NMPC (sub-goals around what blocks the line)")
     ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
@@ -95,7 +97,7 @@ def build_base_spec(a: argparse.Namespace, sensing: str | None = None) -> Episod
         scenario="scene" if a.scene else a.scenario, scene_file=a.scene, speed=a.speed,
         model_dir=a.model, max_time=a.max_time, goal_radius=a.goal_radius,
         engine=a.engine, hole_filling=not a.no_hole_filling, nmpc_file=a.nmpc,
-        hole_rule=a.hole_rule, hole_rule_px=a.hole_rule_px,
+        hole_rule=a.hole_rule, hole_rule_px=a.hole_rule_px, guidance=a.guidance,
     ).with_sensing(sensing_from_args(a, sensing))
     base.validate()
     return base

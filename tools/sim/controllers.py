@@ -12,6 +12,10 @@
   (the same commands as the daemon with ``avoidance off``, much faster, and no model needed).
 * ``oracle``: the same NMPC with :class:`ObstacleSetHead`: each control step it gets the
   ``max_obstacles`` world obstacles nearest to the vehicle (exact geometry, privileged).
+
+``nmpc`` and ``oracle`` run the guidance layer above the NMPC (``spec.guidance``;
+:mod:`colpred_daemon.control.guidance`): ``nmpc`` queries the network's field of the current
+image, ``oracle`` the exact geometry (:class:`ExactField`) restricted to what the camera sees.
 """
 from __future__ import annotations
 
@@ -45,6 +49,43 @@ class HoldCommand:
     u_horizon: Any = None
 
 
+class ExactField:
+    """The oracle's collision field: exact clearance, but only where the camera of the current
+    view sees (inside its FOV, up to d_max), as the network's field: the comparison stays fair."""
+
+    def __init__(self, prims: Any, camera: CameraModel, clearance_m: float) -> None:
+        self.prims = prims
+        self.camera = camera
+        self.half_fov = float(camera.alpha_h)
+        self.clearance_m = float(clearance_m)
+        self._view: Pose | None = None
+
+    def set_view(self, camera_pose: Pose) -> None:
+        self._view = camera_pose
+
+    def view(self) -> Pose | None:
+        return self._view
+
+    def free(self, points_w: np.ndarray) -> np.ndarray:
+        from tools.worlds.clearance import clearance
+
+        pts = np.asarray(points_w, dtype=float).reshape(-1, 3)
+        if self._view is None:
+            return np.zeros(len(pts), bool)
+        c = (pts - self._view.p) @ self._view.rot  # in the camera frame (optical, z forward)
+        z = c[:, 2]
+        cam = self.camera
+        in_view = ((z > 0) & (z <= cam.d_max) & (np.abs(c[:, 0]) <= z * math.tan(cam.alpha_h))
+                   & (np.abs(c[:, 1]) <= z * math.tan(cam.alpha_v)))
+        return in_view & (clearance(self.prims, pts) > self.clearance_m)
+
+
+def exact_field_clearance(spec: Any) -> float:
+    """Camera clearance the oracle's field calls free: its constraint's radius (oracle_head) +
+    3 cm. Not more: where the NMPC may fly, the field must not call every ray blocked."""
+    return spec.drone_radius + float(np.linalg.norm(spec.mount.position)) + 0.08
+
+
 @dataclass
 class NMPCBrain:
     ctrl: Any  # NeuralNMPC
@@ -60,13 +101,18 @@ class NMPCBrain:
     last_image_t: float = -math.inf
     images: int = 0
     rejected_frames: int = 0
+    guidance: Any = None  # colpred_daemon.control.guidance.Guidance or None
+    events: list = field(default_factory=list)  # (t, kind, detail, p) of guidance events
 
     @property
     def needs_images(self) -> bool:
         return self.mode == "nmpc"
 
     def reset(self, goal: np.ndarray, speed: float) -> None:
-        self.ctrl.set_goal(np.asarray(goal, dtype=float), float(speed))
+        self.goal, self.speed = np.asarray(goal, dtype=float), float(speed)
+        self.ctrl.set_goal(self.goal, self.speed)
+        if self.guidance is not None:
+            self.guidance.reset()
         self.ctrl.set_avoidance(self.mode != "no-avoidance")
         self._next_fake_image = 0.0
         if self.mode == "no-avoidance":  # any valid code: avoidance off multiplies the head by 0
@@ -108,7 +154,10 @@ class NMPCBrain:
                 d = primitive_distances(self.oracle_prims, latest.p[None])[0]
                 obs = [obs[i] for i in np.argsort(d, kind="stable")[: self.oracle_slots]]
             theta = obstacle_params(obs, self.oracle_slots)
-            self.ctrl.set_image(theta, self.mount.camera_pose(latest.pose))
+            cam = self.mount.camera_pose(latest.pose)
+            self.ctrl.set_image(theta, cam)
+            if isinstance(getattr(self.guidance, "field", None), ExactField):
+                self.guidance.field.set_view(cam)
             self.last_image_t = t
         elif self.mode == "no-avoidance" and t >= self._next_fake_image - 1e-9:
             self._next_fake_image = t + 1.0 / 30.0
@@ -116,7 +165,13 @@ class NMPCBrain:
             self.last_image_t = t
         if t - self.last_image_t > self.stale_depth_s and self.images > 0:
             return HoldCommand("stale_depth_hold")
-        return self.ctrl.step()
+        from colpred_daemon.control.guidance.step import guided_step
+
+        cmd, ref = guided_step(self.guidance, self.ctrl, t, latest.p, latest.q, latest.v,
+                               self.goal, self.speed)
+        for ev in ref.events if ref is not None else ():
+            self.events.append((t, ev.kind, ev.detail, latest.p.copy()))
+        return cmd
 
 
 # -- world obstacles for the oracle head ---------------------------------------------------------
@@ -246,12 +301,52 @@ def episode_solver(spec: Any) -> tuple[Any, Any, Any]:
 def make_brain(spec: Any, scene: Any) -> NMPCBrain:
     """The brain for ``spec.controller`` (the solver from :func:`episode_solver`)."""
     ctrl, _, encoder = episode_solver(spec)
+    guidance = episode_guidance(spec, ctrl, scene)
     if spec.controller in ("oracle", "no-avoidance"):
         return NMPCBrain(ctrl, spec.mount, spec.controller, oracle_obstacles=oracle_obstacles(scene),
                          oracle_prims=scene.primitives(), oracle_slots=ORACLE_SLOTS,
-                         stale_depth_s=spec.stale_depth_s)
+                         stale_depth_s=spec.stale_depth_s, guidance=guidance)
     pre = spec.preprocessor()  # as the daemon, every frame
     return NMPCBrain(ctrl, spec.mount, spec.controller, encoder=encoder, preprocess=pre,
-                     stale_depth_s=spec.stale_depth_s)
+                     stale_depth_s=spec.stale_depth_s, guidance=guidance)
+
+
+def guidance_config(spec: Any) -> Any:
+    """The episode's guidance settings: the ``guidance:`` section of ``spec.nmpc_file`` if it has
+    one (a mission file), else the defaults; ``enabled`` is the spec's (off for no-avoidance,
+    which has no field to look at)."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from colpred_daemon.config import load_section, read_yaml
+    from colpred_daemon.control.guidance import GuidanceConfig
+
+    cfg = GuidanceConfig()
+    file = getattr(spec, "nmpc_file", None)
+    if file:
+        section = read_yaml(file).get("guidance")
+        if section is not None:
+            cfg = load_section(GuidanceConfig, section, file=Path(file), prefix="guidance")
+    return replace(cfg, enabled=bool(getattr(spec, "guidance", False))
+                   and spec.controller != "no-avoidance")
+
+
+def collision_field(spec: Any, ctrl: Any, scene: Any, margin_logit: float) -> Any:
+    """The field the guidance layer of ``spec.controller`` queries."""
+    from colpred_daemon.control.guidance import NetworkField
+
+    if spec.controller == "oracle":
+        return ExactField(scene.primitives(), spec.camera_model, exact_field_clearance(spec))
+    return NetworkField(ctrl, margin_logit)
+
+
+def episode_guidance(spec: Any, ctrl: Any, scene: Any) -> Any:
+    """The guidance layer of a direct-engine episode, or None when off."""
+    from colpred_daemon.control.guidance import Guidance
+
+    cfg = guidance_config(spec)
+    if not cfg.enabled:
+        return None
+    return Guidance(cfg, collision_field(spec, ctrl, scene, cfg.free_margin_logit), spec.mount)
 
 

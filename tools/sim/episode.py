@@ -120,7 +120,8 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
             failed = cmd.status == "solver_failed" or not cmd.ok and cmd.status not in (
                 "no_image_hold", "hold", "stale_hold")
             consecutive_fail = consecutive_fail + 1 if failed else 0
-            moving = math.hypot(cmd.forward, cmd.right) > 0.05 or abs(cmd.down) > 0.05
+            moving = (math.hypot(cmd.forward, cmd.right) > 0.05 or abs(cmd.down) > 0.05
+                      or abs(cmd.yaw_rate) > 0.05)  # a guidance scan turns in place
             if moving or n_steps == 1:
                 last_motion_t = state.t
             path += float(np.linalg.norm(state.p - prev_p))
@@ -165,6 +166,8 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
         max_score=max_score if math.isfinite(max_score) else math.nan, frames=frames,
         wall_s=time.perf_counter() - wall0, start=start.p.tolist(), goal=goal.tolist(),
         log=log if spec.log else None, obstacles=scene, score_bound=bound,
+        events=[{"t": round(t, 3), "kind": k, "detail": d, "p": [round(float(c), 3) for c in p]}
+                for t, k, d, p in getattr(brain, "events", []) if t <= t_end + 1e-9],
     )
 
 

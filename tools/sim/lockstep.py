@@ -35,7 +35,8 @@ import numpy as np
 from colpred_daemon.geometry import Pose, PoseSample, quat_to_euler
 
 from .camera import SimDepthCamera, SimDepthSource
-from .controllers import ORACLE_SLOTS, episode_solver, oracle_obstacles
+from .controllers import (ORACLE_SLOTS, episode_solver, exact_field_clearance, guidance_config,
+                          oracle_obstacles)
 from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, score_bound, spec_dict
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Odometry, Quadrotor
@@ -57,10 +58,15 @@ class ProbedController:
     steps: list[tuple[float, str, float, float, float, bool]] = field(default_factory=list)
     solve_times: list[float] = field(default_factory=list)
     max_score: float = -math.inf
+    camera_model: Any = None  # for the oracle's exact field
+    clearance_m: float = 0.0
     _pos: np.ndarray | None = None
     _cam: Any = None
+    _exact: Any = None
 
     def set_image(self, z: np.ndarray, camera_pose: Pose) -> Any:
+        if self._exact is not None:  # the guidance field looks through this image's camera
+            self._exact.set_view(camera_pose)
         if self.mode == "oracle":
             self._cam = camera_pose  # the latent is replaced by the obstacles at each step
             return True
@@ -75,6 +81,16 @@ class ProbedController:
 
     def set_avoidance(self, on: bool) -> None:
         self.ctrl.set_avoidance(on)
+
+    def collision_field(self, margin_logit: float) -> Any:
+        """The guidance layer's field: the network's (nmpc) or the exact geometry (oracle)."""
+        from .controllers import ExactField, exact_field_clearance
+        from colpred_daemon.control.guidance import NetworkField
+
+        if self.mode == "oracle":
+            self._exact = ExactField(self.prims, self.camera_model, self.clearance_m)
+            return self._exact
+        return NetworkField(self.ctrl, margin_logit)
 
     def step(self) -> Any:
         if self.mode == "oracle" and self._cam is not None and self._pos is not None:
@@ -144,6 +160,7 @@ def mission_for(spec: EpisodeSpec, goal: np.ndarray, nmpc: Any, url: str | None 
         vehicle=VehicleConfig(allow_arm=False, auto_start=True),
         recording=RecordingConfig(enabled=False),
         control=ControlSocketConfig(enabled=False),
+        guidance=guidance_config(spec),
         nmpc=nmpc,
         log_level="warning",
     )
@@ -198,7 +215,8 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     source = SimDepthSource(cam, core.step, render=render)
     ctrl, encoder, cfg = episode_controller(spec)
     probe = ProbedController(ctrl, clock, spec.controller, spec.mount,
-                             oracle_obstacles(scene), scene.primitives(), score_bound(cfg))
+                             oracle_obstacles(scene), scene.primitives(), score_bound(cfg),
+                             camera_model=spec.camera_model, clearance_m=exact_field_clearance(spec))
     mission = mission_for(spec, goal, cfg)
     parts = DaemonParts(clock=clock, depth_source=source, link=link, encoder=encoder,
                         controller_factory=lambda: probe,
@@ -288,5 +306,18 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
         max_score=probe.max_score if math.isfinite(probe.max_score) else math.nan,
         frames=source.delivered, wall_s=time.perf_counter() - wall0, start=start.p.tolist(),
         goal=goal.tolist(), log=log if spec.log else None, obstacles=scene,
-        score_bound=probe.score_bound,
+        score_bound=probe.score_bound, events=guidance_events(daemon.stats.events, log_t, log_p, t_end),
     )
+
+
+def guidance_events(events: list[dict], log_t: list[float], log_p: list[np.ndarray],
+                    t_end: float) -> list[dict]:
+    """The daemon's guidance events (``guidance_<kind>``) with the true position at their time."""
+    out = []
+    for e in events:
+        if not str(e["kind"]).startswith("guidance_") or e["t"] > t_end + 1e-9 or not log_t:
+            continue
+        i = min(int(np.searchsorted(log_t, e["t"])), len(log_t) - 1)
+        out.append({"t": round(float(e["t"]), 3), "kind": e["kind"][len("guidance_"):],
+                    "detail": e["detail"], "p": [round(float(c), 3) for c in log_p[i]]})
+    return out

@@ -3,7 +3,8 @@
 * :func:`fig3`: the paper's Fig. 3 view: top view of the obstacles (exact cross-section at the
   flight altitude, black; the drone-radius margin dashed), the trajectory (blue), start (orange
   circle) and goal (orange star), positions every 2 s (blue dots) with the reference (red) and
-  actual (pink) velocity vectors there.
+  actual (pink) velocity vectors there; the guidance layer's stall detections (red X), escapes
+  (green triangle) and scans in place (purple ring) where they happened.
 * :func:`fig4`: the paper's Fig. 4 view: predicted collision score of the first (orange) and last
   (blue) shooting node over time, with the constraint's upper bound (red).
 * :func:`batch_chart`: outcome rates per scenario and controller, 95 % Wilson intervals.
@@ -72,6 +73,7 @@ def fig3(res: EpisodeResult, path: str | Path, every_s: float = 2.0) -> Path:
         kw = dict(angles="xy", scale_units="xy", scale=1.0, width=0.004)
         ax.quiver(q[:, 0], q[:, 1], vr[:, 0], vr[:, 1], color="red", label="reference velocity", **kw)
         ax.quiver(q[:, 0], q[:, 1], va[:, 0], va[:, 1], color="violet", label="actual velocity", **kw)
+    _mark_events(ax, getattr(res, "events", []) or [])
     ax.set_aspect("equal")
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
@@ -83,6 +85,22 @@ def fig3(res: EpisodeResult, path: str | Path, every_s: float = 2.0) -> Path:
                  f"{res.outcome} at t = {res.t_end:.1f} s (min gap {res.min_clearance:.2f} m)")
     ax.legend(loc="upper left", fontsize=8)
     return _save(plt, fig, ax, path)
+
+
+# Guidance events on the top view: kind -> (marker, colour, label)
+EVENT_MARKERS = {
+    "stall": ("X", "red", "stall detected"),
+    "escape": ("^", "tab:green", "escape (progress again)"),
+    "scan": ("o", "tab:purple", "scan in place"),
+}
+
+
+def _mark_events(ax: Any, events: list[dict]) -> None:
+    for kind, (marker, color, label) in EVENT_MARKERS.items():
+        pts = np.array([e["p"][:2] for e in events if e.get("kind") == kind]).reshape(-1, 2)
+        if len(pts):
+            ax.plot(pts[:, 0], pts[:, 1], marker, color=color, ms=11, mfc="none" if kind == "scan"
+                    else color, mew=2, ls="none", label=f"{label} ({len(pts)})", zorder=5)
 
 
 def fig4(res: EpisodeResult, path: str | Path) -> Path:

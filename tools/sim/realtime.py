@@ -20,7 +20,7 @@ import numpy as np
 from colpred_daemon.geometry import Pose, quat_to_euler
 
 from .camera import SimDepthCamera, SimSourceBase
-from .controllers import oracle_obstacles
+from .controllers import exact_field_clearance, oracle_obstacles
 from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, score_bound, spec_dict
 from .lockstep import ProbedController, episode_controller, mission_for
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
@@ -87,7 +87,9 @@ async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
         cam = SimDepthCamera(scene, spec.camera_model, spec.mount, spec.camera)
         source = WallDepthSource(cam, fake, render=render)
         probe = ProbedController(ctrl, clock, spec.controller, spec.mount, oracle_obstacles(scene),
-                                 scene.primitives(), score_bound(cfg))
+                                 scene.primitives(), score_bound(cfg),
+                                 camera_model=spec.camera_model,
+                                 clearance_m=exact_field_clearance(spec))
         mission = mission_for(spec, goal, cfg, url=f"udpin://127.0.0.1:{port}")
         link = make_link("px4" if autopilot == "px4" else "auto", mission.connection.url, 10.0,
                          spec.odometry.rate_hz)

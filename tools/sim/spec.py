@@ -69,6 +69,8 @@ class EpisodeSpec:
     # NMPC settings: a YAML with an ``nmpc:`` section (a mission file or config/nmpc.yaml);
     # None = the daemon's defaults, config/nmpc.yaml.
     nmpc_file: str | None = None
+    # The guidance layer above the NMPC (sub-goals, scans, stall escapes); nmpc and oracle.
+    guidance: bool = False
 
     def validate(self) -> None:
         if self.engine not in ENGINES:
@@ -156,6 +158,8 @@ class EpisodeResult:
     log: EpisodeLog | None = None
     obstacles: Any = None  # the Scene, for plots (not serialized)
     score_bound: float = 0.5  # the sigmoid-score bound of the run's NMPC (see score_bound())
+    # guidance events: {"t", "kind" (stall | escape | scan | align | explore), "detail", "p"}
+    events: list = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         st = np.asarray(self.solve_times_s) * 1e3
@@ -174,6 +178,9 @@ class EpisodeResult:
             "violation_steps": self.violation_steps,
             "violation_frac": self.violation_steps / self.n_steps if self.n_steps else 0.0,
             "max_score": self.max_score, "frames": self.frames, "wall_s": round(self.wall_s, 2),
+            "stalls": sum(e["kind"] == "stall" for e in self.events),
+            "escapes": sum(e["kind"] == "escape" for e in self.events),
+            "scans": sum(e["kind"] == "scan" for e in self.events),
         }
 
 

@@ -12,6 +12,10 @@ in tests/test_worlds_generators.py notice it.
 * ``forest``: random vertical trees at a density (trees per m^2) between start and goal.
 * ``clutter``: the training distribution (:func:`tools.worlds.generators.clutter_scene`'s objects at
   its density) in a longer room, start and goal at its two ends.
+* detour worlds, where the straight line is blocked and a reactive controller stalls:
+  ``behind_wall`` (the goal 1-3 m behind a 3-6 m wall), ``window`` (a wall across the way with one
+  1.2-1.6 m opening 0.8-2.5 m off the line), ``dead_end`` (a U open toward the start on the line);
+  their walls are 6 m tall (a 3.5 m wall was flown over by the NMPC, which may pitch its path).
 
 Every world is checked to be *solvable* for the LMF at its flight altitude: a 4-connected grid path
 from start to goal whose cells all have clearance > drone radius + margin. A seed whose draw is not
@@ -164,11 +168,96 @@ def clutter(rng: np.random.Generator | int, prm: ClutterRoomParams = ClutterRoom
                  np.array([hx - 0.8, 0.0, FLIGHT_Z]), "clutter")
 
 
+# -- detour worlds (issue 12): the straight line to the goal is blocked ---------------------------
+@dataclass(frozen=True)
+class BehindWallParams:
+    """The paper's experiment, varied: a free-standing wall with the goal hidden right behind it."""
+
+    wall_x: tuple[float, float] = (5.0, 10.0)  # wall plane ahead of the start
+    wall_width: tuple[float, float] = (3.0, 6.0)
+    wall_offset: tuple[float, float] = (-0.8, 0.8)  # wall centre off the start-goal line (y)
+    goal_behind: tuple[float, float] = (1.0, 3.0)  # goal this far behind the wall plane
+    wall_height: float = 6.0  # taller than the NMPC ever climbs: the way is around, not over
+    thickness: float = 0.2
+
+
+def behind_wall(rng: np.random.Generator | int, prm: BehindWallParams = BehindWallParams()) -> Scene:
+    rng = as_rng(rng)
+    x = float(rng.uniform(*prm.wall_x))
+    w = float(rng.uniform(*prm.wall_width))
+    off = float(rng.uniform(*prm.wall_offset))
+    gx = x + float(rng.uniform(*prm.goal_behind))
+    obs: tuple[Obstacle, ...] = (Wall([x, off - w / 2], [x, off + w / 2], 0.0, prm.wall_height,
+                                      prm.thickness),)
+    return Scene(obs, _level((0.0, 0.0, FLIGHT_Z)), np.array([gx, 0.0, FLIGHT_Z]), "behind_wall")
+
+
+@dataclass(frozen=True)
+class WindowParams:
+    """A wall across the way, longer than the search grid, with one opening off the line."""
+
+    wall_x: tuple[float, float] = (5.0, 9.0)
+    opening_width: tuple[float, float] = (1.2, 1.6)
+    # distance of the opening's near edge from the start-goal line (either side)
+    near_edge: tuple[float, float] = (0.8, 2.5)
+    half_length: float = 14.0  # each wall piece reaches this far from the line: no way around
+    goal_behind: tuple[float, float] = (2.0, 5.0)
+    wall_height: float = 6.0  # taller than the NMPC ever climbs: the way is around, not over
+    thickness: float = 0.2
+
+
+def window(rng: np.random.Generator | int, prm: WindowParams = WindowParams()) -> Scene:
+    rng = as_rng(rng)
+    x = float(rng.uniform(*prm.wall_x))
+    width = float(rng.uniform(*prm.opening_width))
+    near = float(rng.uniform(*prm.near_edge))
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    lo, hi = sorted((side * near, side * (near + width)))  # the opening spans y in [lo, hi]
+    gx = x + float(rng.uniform(*prm.goal_behind))
+    obs: tuple[Obstacle, ...] = (
+        Wall([x, -prm.half_length], [x, lo], 0.0, prm.wall_height, prm.thickness),
+        Wall([x, hi], [x, prm.half_length], 0.0, prm.wall_height, prm.thickness),
+    )
+    return Scene(obs, _level((0.0, 0.0, FLIGHT_Z)), np.array([gx, 0.0, FLIGHT_Z]), "window")
+
+
+@dataclass(frozen=True)
+class DeadEndParams:
+    """A U of three walls open toward the start (a concave trap on the line), goal behind it."""
+
+    back_x: tuple[float, float] = (6.0, 10.0)  # the U's closed end
+    depth: tuple[float, float] = (2.0, 4.0)  # arm length toward the start
+    width: tuple[float, float] = (2.0, 4.0)  # inner width between the arms
+    offset: tuple[float, float] = (-0.5, 0.5)  # U centre off the line (y)
+    goal_behind: tuple[float, float] = (1.5, 4.0)
+    wall_height: float = 6.0  # taller than the NMPC ever climbs: the way is around, not over
+    thickness: float = 0.2
+
+
+def dead_end(rng: np.random.Generator | int, prm: DeadEndParams = DeadEndParams()) -> Scene:
+    rng = as_rng(rng)
+    xb = float(rng.uniform(*prm.back_x))
+    depth = float(rng.uniform(*prm.depth))
+    hw = float(rng.uniform(*prm.width)) / 2 + prm.thickness / 2
+    yc = float(rng.uniform(*prm.offset))
+    gx = xb + float(rng.uniform(*prm.goal_behind))
+    t, h = prm.thickness, prm.wall_height
+    obs: tuple[Obstacle, ...] = (
+        Wall([xb, yc - hw - t / 2], [xb, yc + hw + t / 2], 0.0, h, t),  # closed end
+        Wall([xb - depth, yc - hw], [xb, yc - hw], 0.0, h, t),
+        Wall([xb - depth, yc + hw], [xb, yc + hw], 0.0, h, t),
+    )
+    return Scene(obs, _level((0.0, 0.0, FLIGHT_Z)), np.array([gx, 0.0, FLIGHT_Z]), "dead_end")
+
+
 GENERATORS: dict[str, Callable[..., Scene]] = {
     "corridor": corridor,
     "wall": wall,
     "forest": forest,
     "clutter": clutter,
+    "behind_wall": behind_wall,
+    "window": window,
+    "dead_end": dead_end,
 }
 SCENARIOS = tuple(GENERATORS)
 PARAMS: dict[str, type] = {
@@ -176,7 +265,12 @@ PARAMS: dict[str, type] = {
     "wall": WallParams,
     "forest": ForestParams,
     "clutter": ClutterRoomParams,
+    "behind_wall": BehindWallParams,
+    "window": WindowParams,
+    "dead_end": DeadEndParams,
 }
+# The worlds whose straight line to the goal is blocked (they need the guidance layer).
+DETOUR_SCENARIOS = ("behind_wall", "window", "dead_end")
 
 
 # -- checks ------------------------------------------------------------------------------------

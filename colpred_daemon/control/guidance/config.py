@@ -1,0 +1,91 @@
+"""The ``guidance:`` section of a mission YAML: the layer that picks the NMPC's sub-goal.
+
+Defaults were chosen on tuning seeds >= 1000 of the detour worlds (tools.worlds.scenarios
+behind_wall / window / dead_end), never on the benchmark seeds 0-99. Units SI (m, s, rad).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
+    # default until it stops costing the corridor: on tuning seeds it stepped in behind pillars
+    # and one of two nmpc corridor episodes timed out (docs/benchmarks.md, detour worlds).
+    enabled: bool = False
+    # Re-selection rate of the sub-goal (the field is queried at most this often, and only with
+    # an image); the stall detector and memory run every control tick.
+    rate_hz: float = 10.0
+    # Candidate headings: `headings` rays spread over +-fov_fraction of the camera's half FOV
+    # (outside it the network only knows "outside the view").
+    headings: int = 25
+    fov_fraction: float = 0.85
+    # Each ray is sampled every ray_step_m from ray_start_m up to look_ahead_m (the NMPC's range
+    # limit, 0.6 d_max = 3 m: deeper points are judged at that depth anyway).
+    ray_start_m: float = 0.4
+    ray_step_m: float = 0.2
+    look_ahead_m: float = 3.0
+    # With the straight line blocked, the layer steps in only once the horizontal speed is
+    # below this fraction of the reference speed (the NMPC alone swerves around pillars).
+    intervene_speed: float = 0.5
+    # A ray whose first blocked sample is shallower than this marks its heading blocked from
+    # the cell in the memory; a candidate must be free all along (up to look_ahead_m).
+    min_free_m: float = 1.2
+    # A field point is free if its logit is below the NMPC's own bound less this margin.
+    free_margin_logit: float = 0.25
+    # Extra cost (m) of an open ray next to a blocked one (it grazes a corner).
+    graze_m: float = 0.5
+    # The sub-goal is put at least this far along the chosen ray, beyond the NMPC's arrival
+    # ramp (nmpc.arrival_radius), so the vehicle does not brake toward a moving carrot.
+    carrot_m: float = 2.5
+    # Scan in place (zero translation) at this yaw rate when no ray in view is open; the scan
+    # ends at a way whose heuristic length is within scan_accept_m of the straight distance.
+    scan_yaw_rate: float = 0.8
+    scan_accept_m: float = 2.0
+    # Turn in place toward the reference when it is this far off the heading and the vehicle
+    # is this slow: at v = 0 the NMPC's velocity cost does not depend on the yaw (no gradient).
+    align_angle: float = 1.0
+    align_speed: float = 0.3
+    # Closer than this to the goal with the goal out of view: stop and turn to look at it (at
+    # most once per look_interval_s).
+    look_at_goal_m: float = 3.0
+    look_interval_s: float = 4.0
+    # Stall: the distance to the goal has not improved by stall_progress_m for stall_window_s.
+    stall_window_s: float = 6.0
+    stall_progress_m: float = 0.5
+    # After a stall: explore (the goal's distance weighs explore_goal_weight in the choice)
+    # until explore_s have passed or the vehicle is explore_distance_m from where it stalled.
+    explore_s: float = 8.0
+    explore_distance_m: float = 2.5
+    explore_goal_weight: float = 0.2
+    # Memory (odometry frame): coarse cells, exponential decay (drift only blurs it).
+    cell_m: float = 1.0
+    half_life_s: float = 40.0
+    visit_weight: float = 0.15  # score per second spent in the candidate's end cell
+    blocked_weight: float = 1.0  # score of a heading found blocked from this cell
+    turn_weight: float = 0.3  # score per rad away from the previous choice (hysteresis)
+
+    def validate(self) -> None:
+        positive = ("rate_hz", "fov_fraction", "ray_step_m", "look_ahead_m", "min_free_m",
+                    "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "look_at_goal_m", "look_interval_s", "stall_window_s",
+                    "stall_progress_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s")
+        for name in positive:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.headings < 3:
+            raise ValueError(f"headings must be >= 3, got {self.headings}")
+        if self.fov_fraction > 1.0:
+            raise ValueError(f"fov_fraction must be in (0, 1], got {self.fov_fraction}")
+        if not self.ray_start_m + self.ray_step_m <= self.min_free_m <= self.look_ahead_m:
+            raise ValueError("need ray_start_m + ray_step_m <= min_free_m <= look_ahead_m, got "
+                             f"{self.ray_start_m} + {self.ray_step_m}, {self.min_free_m}, "
+                             f"{self.look_ahead_m}")
+        if self.align_angle > math.pi:
+            raise ValueError(f"align_angle must be <= pi, got {self.align_angle}")

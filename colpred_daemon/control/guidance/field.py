@@ -1,0 +1,61 @@
+"""The collision field the guidance layer looks at: is a camera position free, for this image?
+
+:class:`CollisionField` is what the layer needs; :class:`NetworkField` asks the NMPC's own head
+(``NeuralNMPC.collision_logits``: the same C0 transform and range limit as the OCP's nodes), the
+simulator's oracle answers with exact geometry (tools.sim.controllers.ExactField).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Protocol
+
+import numpy as np
+
+from ...geometry import Pose
+
+
+class CollisionField(Protocol):
+    half_fov: float  # horizontal half FOV of the camera (rad)
+
+    def view(self) -> Pose | None:
+        """W_T_C of the image the field belongs to; None before the first image."""
+
+    def free(self, points_w: np.ndarray) -> np.ndarray:
+        """(K,) bool: is a camera at each of the W points (K, 3) free of collision."""
+
+
+class NetworkField:
+    """The network's field, from the controller that holds the current image's code."""
+
+    def __init__(self, ctrl: Any, margin_logit: float = 0.0) -> None:
+        self.ctrl = ctrl
+        self.margin = float(margin_logit)
+        camera = getattr(getattr(ctrl, "head", None), "camera", None)
+        self.half_fov = float(camera.alpha_h) if camera is not None else math.pi / 4
+
+    def view(self) -> Pose | None:
+        return self.ctrl.image_pose
+
+    def free(self, points_w: np.ndarray) -> np.ndarray:
+        return self.ctrl.collision_logits(points_w) <= self.ctrl.free_logit - self.margin
+
+
+def camera_yaw(view: Pose) -> float:
+    """Yaw (rad, ENU) of the optical axis z_C of a camera pose."""
+    axis = view.rot[:, 2]
+    return math.atan2(axis[1], axis[0])
+
+
+def ray_free_depths(field: CollisionField, origin: np.ndarray, yaws: np.ndarray,
+                    start: float, step: float, depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """Free depth (m) of horizontal rays from ``origin`` at world ``yaws``: the depth of the last
+    free sample before the first blocked one (``depth`` if none is blocked; ``start`` less a step
+    if the first is). Returns (free depths (H,), sample depths (S,)). One field query."""
+    ds = np.arange(start, depth + 1e-9, step)
+    u = np.stack([np.cos(yaws), np.sin(yaws), np.zeros_like(yaws)], axis=1)  # (H, 3)
+    pts = origin[None, None, :] + ds[None, :, None] * u[:, None, :]  # (H, S, 3)
+    ok = np.asarray(field.free(pts.reshape(-1, 3)), dtype=bool).reshape(len(yaws), len(ds))
+    first_blocked = np.where(ok.all(axis=1), len(ds), np.argmin(ok, axis=1))
+    free = np.where(first_blocked == 0, max(start - step, 0.0), ds[np.maximum(first_blocked - 1, 0)])
+    free = np.where(first_blocked == len(ds), depth, free)
+    return free, ds

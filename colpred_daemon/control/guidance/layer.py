@@ -1,0 +1,242 @@
+"""The guidance layer: mission goal + state + the image's collision field -> the NMPC's reference.
+
+Each control tick :meth:`Guidance.update` returns a :class:`Reference`; the daemon hands the NMPC
+``set_goal(reference.goal, reference.speed)`` and the NMPC, with its network constraint, stays the
+safety layer underneath. With ``reference.yaw_rate`` set the command is zero velocity plus that
+yaw rate instead (a turn in place: translation-free, so safe without the NMPC).
+
+Modes:
+* ``direct``  the straight line to the goal is in view and free: the mission goal itself;
+* ``detour``  it is not, and the vehicle slowed below ``intervene_speed`` x speed (while it
+              keeps its pace the NMPC copes, e.g. with a pillar): a sub-goal along the best
+              open heading (:mod:`.selector`), re-chosen at ``rate_hz`` with every new image;
+* ``scan``    no ray in view is open up to the sensing range: turn in place (the camera sees
+              +-45 deg), toward the goal first, the other way where memory says it is blocked,
+              until a way no longer than the distance + ``scan_accept_m`` shows; after a whole
+              turn without one, turn to the best way seen;
+* ``align``   the reference is far off the heading and the vehicle nearly stopped, or the goal
+              is near (``look_at_goal_m``) but out of view: turn toward it (the NMPC's velocity
+              cost has no yaw gradient at v = 0, so it would hover; following the view's edge
+              around a near goal would orbit it);
+* ``explore`` after a stall: up to ``explore_s`` (or ``explore_distance_m`` away from the
+              stall) the goal weighs little in the choice, visited cells and blocked headings
+              (:mod:`.memory`) as much as ever; no new stall is detected meanwhile.
+Events (``stall``, ``escape``, mode changes) are returned with the reference.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...geometry import CameraMount
+from ...geometry.frames import quat_to_euler, quat_to_rot
+from .config import GuidanceConfig
+from .field import CollisionField
+from .memory import Memory
+from .progress import StallDetector
+from .selector import Survey, survey, wrap
+
+DIRECT, DETOUR, SCAN, ALIGN, EXPLORE = "direct", "detour", "scan", "align", "explore"
+
+
+@dataclass(frozen=True)
+class GuidanceEvent:
+    kind: str  # "stall" | "escape" | a mode entered: "scan" | "align" | "explore"
+    detail: str
+
+
+@dataclass(frozen=True)
+class Reference:
+    goal: np.ndarray  # sub-goal in the odometry/world frame (W)
+    speed: float
+    mode: str
+    yaw_rate: float | None = None  # rad/s, ENU (counter-clockwise seen from above); None = NMPC
+    events: tuple[GuidanceEvent, ...] = ()
+
+
+@dataclass
+class GuidanceStatus:
+    mode: str = DIRECT
+    stalls: int = 0
+    escapes: int = 0
+    scans: int = 0
+    subgoal: list[float] | None = None
+
+    def as_dict(self) -> dict:
+        return {"mode": self.mode, "stalls": self.stalls, "escapes": self.escapes,
+                "scans": self.scans, "subgoal": self.subgoal}
+
+
+@dataclass
+class Guidance:
+    cfg: GuidanceConfig
+    field: CollisionField
+    mount: CameraMount = field(default_factory=CameraMount)
+
+    def __post_init__(self) -> None:
+        self.cfg.validate()
+        self.memory = Memory(self.cfg.cell_m, self.cfg.half_life_s)
+        self.stall = StallDetector(self.cfg.stall_window_s, self.cfg.stall_progress_m)
+        self.status = GuidanceStatus()
+        self.reset()
+
+    def reset(self) -> None:
+        """A new mission goal: forget the sub-goal and the progress record (memory stays)."""
+        self.mode = DIRECT
+        self._ref: Reference | None = None
+        self._last_t: float | None = None
+        self._next_select = -math.inf
+        self._view = None
+        self._explore_until = -math.inf
+        self._stall_p = np.zeros(3)
+        self._scan_dir = 1.0
+        self._last_look = -math.inf
+        self._turn_to: tuple[float, float] | None = None  # (world yaw, deadline) of a turn
+        self._scan_turned = 0.0
+        self._scan_best: tuple[float, float] | None = None  # (cost, yaw) seen during a scan
+        self._chosen_yaw: float | None = None
+        self.stall.reset(math.inf, 0.0)
+
+    # -- the tick --------------------------------------------------------------------------
+    def update(self, t: float, p: np.ndarray, q: np.ndarray, v: np.ndarray, goal: np.ndarray,
+               speed: float) -> Reference:
+        cfg = self.cfg
+        p, goal = np.asarray(p, float), np.asarray(goal, float)
+        events: list[GuidanceEvent] = []
+        dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
+        self._last_t = t
+        self.memory.visit(p, t, dt)
+        _, _, yaw = quat_to_euler(q)
+        dist = float(np.hypot(*(goal[:2] - p[:2])))
+        exploring = t < self._explore_until
+        if not exploring and self.stall.update(dist, t):
+            self.status.stalls += 1
+            self._explore_until = t + cfg.explore_s
+            self._stall_p = p.copy()
+            # what led here is blocked from this cell: the goal's heading and the current one
+            gy = math.atan2(goal[1] - p[1], goal[0] - p[0])
+            for y in (gy, yaw):
+                self.memory.mark_blocked(p, y, t, 1.0)
+            events.append(GuidanceEvent("stall", f"no {cfg.stall_progress_m:g} m of progress in "
+                                        f"{cfg.stall_window_s:g} s at {dist:.2f} m from the goal "
+                                        f"(mode {self.mode})"))
+        if exploring and t >= self._explore_until:  # explored for explore_s: look for progress
+            self.stall.restart(dist, t)
+        if self.stall.escaped(dist):
+            self.status.escapes += 1
+            events.append(GuidanceEvent("escape", f"progress again: {dist:.2f} m from the goal"))
+        if self.mode == SCAN and self._ref is not None and self._ref.yaw_rate is not None:
+            self._scan_turned += abs(self._ref.yaw_rate) * dt
+        view = self.field.view()
+        fresh = view is not None and view is not self._view
+        if self._ref is None or (fresh and t >= self._next_select):
+            self._view = view
+            self._next_select = t + 1.0 / cfg.rate_hz
+            cam = p + quat_to_rot(q) @ np.asarray(self.mount.position, float)
+            self._ref = self._select(t, cam, goal, speed, yaw, float(np.hypot(*v[:2])))
+        ref = self._align(self._ref, p, yaw, float(np.hypot(*v[:2])), speed)
+        if ref.mode != self.status.mode:
+            if ref.mode in (SCAN, ALIGN, EXPLORE):  # direct <-> detour flips are status only
+                events.append(GuidanceEvent(ref.mode, f"{self.status.mode}->{ref.mode} at "
+                                            f"{dist:.2f} m from the goal"))
+            if ref.mode == SCAN:
+                self.status.scans += 1
+            self.status.mode = ref.mode
+        self.status.subgoal = [round(float(c), 3) for c in ref.goal]
+        if int(t) != int(t - dt):
+            self.memory.forget_old(t)
+        return Reference(ref.goal, ref.speed, ref.mode, ref.yaw_rate, tuple(events))
+
+    # -- choosing -----------------------------------------------------------------------------
+    def _select(self, t: float, cam: np.ndarray, goal: np.ndarray, speed: float, yaw: float,
+                v_h: float) -> Reference:
+        cfg = self.cfg
+        exploring = t < self._explore_until
+        if exploring and float(np.hypot(*(cam[:2] - self._stall_p[:2]))) > cfg.explore_distance_m:
+            self._explore_until = -math.inf  # far enough from where it stalled: back to the goal
+            self.stall.restart(float(np.hypot(*(goal[:2] - cam[:2]))), t)
+            exploring = False
+        if self._turn_to is not None:  # a turn in place toward a chosen heading goes on
+            target, deadline = self._turn_to
+            err = wrap(target - yaw)
+            if abs(err) > 0.3 and t < deadline:
+                return Reference(goal, speed, ALIGN, math.copysign(cfg.scan_yaw_rate, err))
+            self._turn_to = None
+        w_goal = cfg.explore_goal_weight if exploring else 1.0
+        s: Survey | None = survey(self.field, cfg, cam, goal, self.memory, t, w_goal,
+                                  self._chosen_yaw)
+        if s is None:  # no image yet: the NMPC holds anyway
+            return Reference(goal, speed, DIRECT)
+        if s.goal_line_free and not exploring:
+            self._chosen_yaw = None
+            return Reference(goal, speed, DIRECT)
+        if (self.mode == DIRECT and not exploring and self._turn_to is None
+                and v_h >= cfg.intervene_speed * speed):
+            # The line is blocked but the NMPC keeps its pace (a pillar it swerves around):
+            # it copes; the layer steps in once it slows down in front of what blocks the way.
+            return Reference(goal, speed, DIRECT)
+        dist = float(np.hypot(*(goal[:2] - cam[:2])))
+        goal_yaw = math.atan2(goal[1] - cam[1], goal[0] - cam[0])
+        if (not s.goal_in_view and dist < cfg.look_at_goal_m and not exploring
+                and self.memory.blocked(cam, goal_yaw, t) < 0.5
+                and t - self._last_look >= cfg.look_interval_s):
+            # The goal near but out of view: following the view's edge would orbit (pure pursuit at a fixed bearing is a circle); stop
+            # and turn to look, unless the goal was seen blocked from this cell already or was
+            # looked at just now.
+            self._last_look = t
+            return self._turn(t, goal_yaw, yaw, goal, speed)
+        scanning = self.mode == SCAN
+        if s.best is not None and scanning and s.best.cost > dist + cfg.scan_accept_m:
+            # Looking around: a way much longer than the straight distance is only taken once
+            # the whole turn has shown nothing better.
+            if self._scan_best is None or s.best.cost < self._scan_best[0]:
+                self._scan_best = (s.best.cost, s.best.yaw)
+            if self._scan_turned < 2 * math.pi:
+                return Reference(goal, speed, SCAN, self._scan_dir * cfg.scan_yaw_rate)
+            best_yaw = self._scan_best[1]
+            self._scan_best = None
+            self.mode = ALIGN  # turn to the best way seen; the survey after it takes it
+            return self._turn(t, best_yaw, yaw, goal, speed)
+        if s.best is not None:
+            self._chosen_yaw = s.best.yaw
+            u = np.array([math.cos(s.best.yaw), math.sin(s.best.yaw), 0.0])
+            sub = cam + u * max(s.best.free_m, cfg.carrot_m)
+            sub[2] = goal[2]
+            return Reference(sub, speed, EXPLORE if exploring else DETOUR)
+        # Nothing visible is open: look around in place before moving.
+        if not scanning:
+            self._scan_turned = 0.0
+            self._scan_best = None
+            gy = math.atan2(goal[1] - cam[1], goal[0] - cam[0])
+            d = 1.0 if wrap(gy - yaw) >= 0 else -1.0
+            # toward the goal, unless memory says that side was found blocked from here
+            side = [self.memory.blocked(cam, yaw + d * a, t) for a in (0.8, 1.6)]
+            other = [self.memory.blocked(cam, yaw - d * a, t) for a in (0.8, 1.6)]
+            self._scan_dir = -d if sum(side) > sum(other) + 0.5 else d
+        self.mode = SCAN
+        return Reference(goal, speed, SCAN, self._scan_dir * cfg.scan_yaw_rate)
+
+    def _turn(self, t: float, target: float, yaw: float, goal: np.ndarray,
+              speed: float) -> Reference:
+        """Start a turn in place to the world heading ``target`` (kept up until it faces it, at
+        most the time a half turn takes, twice)."""
+        cfg = self.cfg
+        self._turn_to = (target, t + 2.0 * math.pi / cfg.scan_yaw_rate)
+        return Reference(goal, speed, ALIGN, math.copysign(cfg.scan_yaw_rate, wrap(target - yaw)))
+
+    def _align(self, ref: Reference, p: np.ndarray, yaw: float, v_h: float,
+               speed: float) -> Reference:
+        """Turn in place toward a reference far off the heading while (nearly) stopped."""
+        self.mode = ref.mode
+        if ref.yaw_rate is not None:
+            return ref
+        bearing = wrap(math.atan2(ref.goal[1] - p[1], ref.goal[0] - p[0]) - yaw)
+        # hysteresis: once turning, turn until the reference is well inside the view
+        limit = self.cfg.align_angle * (0.5 if self.status.mode == ALIGN else 1.0)
+        if abs(bearing) > limit and v_h < self.cfg.align_speed:
+            rate = math.copysign(min(self.cfg.scan_yaw_rate, 2.0 * abs(bearing)), bearing)
+            return Reference(ref.goal, speed, ALIGN, rate)
+        return ref
+

@@ -1,0 +1,196 @@
+"""The guidance layer above the NMPC (issue 12): selector, scan, align, stall detector, memory."""
+import math
+
+import numpy as np
+import pytest
+
+from colpred_daemon.control.guidance import (ALIGN, DETOUR, DIRECT, EXPLORE, SCAN, Guidance,
+                                             GuidanceConfig, Memory, StallDetector, survey)
+from colpred_daemon.geometry import CameraMount, Pose, quat_from_euler
+
+Q0 = quat_from_euler(0.0, 0.0, 0.0)
+MOUNT = CameraMount()
+
+
+class BoxField:
+    """Synthetic field: the camera of ``view`` sees +-45 deg; points inside any box are blocked."""
+
+    half_fov = math.pi / 4
+
+    def __init__(self, boxes, yaw=0.0, p=(0.0, 0.0, 1.5)):
+        self.boxes = boxes  # [(x0, x1, y0, y1)]
+        self.set_view(yaw, p)
+
+    def set_view(self, yaw, p=(0.0, 0.0, 1.5)):
+        body = Pose(np.asarray(p, float), quat_from_euler(0.0, 0.0, yaw))
+        self._view = MOUNT.camera_pose(body)
+
+    def view(self):
+        return self._view
+
+    def free(self, pts):
+        pts = np.asarray(pts, float)
+        ok = np.ones(len(pts), bool)
+        for x0, x1, y0, y1 in self.boxes:
+            ok &= ~((pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1))
+        return ok
+
+
+GOAL = np.array([8.0, 0.0, 1.5])
+P0 = np.array([0.0, 0.0, 1.5])
+
+
+def _update(g, t, p=P0, yaw=0.0, v=(0.0, 0.0, 0.0), goal=GOAL):
+    return g.update(t, np.asarray(p, float), quat_from_euler(0.0, 0.0, yaw), np.asarray(v, float),
+                    goal, 1.5)
+
+
+def test_free_line_goes_direct():
+    g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
+    ref = _update(g, 0.0)
+    assert ref.mode == DIRECT and ref.yaw_rate is None and np.allclose(ref.goal, GOAL)
+
+
+def test_blocked_centre_picks_the_free_side():
+    # a wall 2 m ahead from y = -3 to y = 0.6: the centre and the right are blocked, the left free
+    g = Guidance(GuidanceConfig(), BoxField([(2.0, 2.3, -3.0, 0.6)]), MOUNT)
+    ref = _update(g, 0.0)
+    assert ref.mode == DETOUR and ref.yaw_rate is None
+    assert ref.goal[1] > 0.5  # the sub-goal lies to the left, beyond the wall's end
+    assert ref.goal[2] == GOAL[2]
+    # mirrored wall: the right side
+    g = Guidance(GuidanceConfig(), BoxField([(2.0, 2.3, -0.6, 3.0)]), MOUNT)
+    assert _update(g, 0.0).goal[1] < -0.5
+
+
+def test_selector_prefers_the_shorter_way_around():
+    # a wall 2 m ahead, 1 m past the line on the left, 3 m on the right: left is shorter
+    cfg = GuidanceConfig()
+    s = survey(BoxField([(2.0, 2.3, -3.0, 1.0)]), cfg, P0, GOAL, Memory(1.0, 40.0), 0.0)
+    assert not s.goal_line_free and s.best is not None and s.best.yaw > 0.3
+
+
+def test_nothing_free_scans_toward_the_goal_side_in_place():
+    # walled in ahead and on both sides of the view; the goal is to the right (negative ENU yaw)
+    goal = np.array([3.0, -6.0, 1.5])
+    g = Guidance(GuidanceConfig(), BoxField([(1.0, 1.3, -9.0, 9.0)]), MOUNT)
+    ref = _update(g, 0.0, goal=goal)
+    assert ref.mode == SCAN and ref.yaw_rate == pytest.approx(-GuidanceConfig().scan_yaw_rate)
+    assert [e.kind for e in ref.events] == ["scan"]
+    # the camera turned right past the wall's end: a free way shows, the scan ends
+    g.field = BoxField([(1.0, 1.3, -9.0, 9.0)], yaw=-1.4)
+    ref = _update(g, 0.2, yaw=-1.4, goal=goal)
+    assert ref.yaw_rate is None and ref.mode in (DETOUR, DIRECT)
+
+
+def test_stopped_with_the_goal_behind_turns_in_place():
+    """The NMPC hovers with the goal > 90 deg off the heading at v = 0 (no yaw gradient): the
+    layer turns toward it, translation-free, and stops turning once it faces it."""
+    goal = P0 + 0.73 * np.array([math.cos(2.3), math.sin(2.3), 0.0])
+    f = BoxField([])
+    g = Guidance(GuidanceConfig(), f, MOUNT)
+    ref = _update(g, 0.0, goal=goal)
+    assert ref.mode == ALIGN and ref.yaw_rate > 0  # counter-clockwise toward +2.3 rad
+    f.set_view(2.3)
+    ref = _update(g, 0.2, yaw=2.3, goal=goal)
+    assert ref.mode == DIRECT and ref.yaw_rate is None
+
+
+def test_nmpc_hovers_with_the_goal_behind_at_rest():
+    """The diagnosis of the 0.73 m hover: at v = 0 with the goal behind, the NMPC's optimum is
+    the zero command (the oracle solver from the shared cache; no obstacle near)."""
+    from colpred_daemon.control.heads import obstacle_params
+    from tools.sim.controllers import episode_solver
+    from tools.sim.episode import EpisodeSpec
+
+    spec = EpisodeSpec(scenario="behind_wall", controller="oracle")
+    ctrl, _, _ = episode_solver(spec)
+    ctrl.set_odometry(P0, Q0, np.zeros(3))
+    ctrl.set_image(obstacle_params([], 8), spec.mount.camera_pose(Pose(P0, Q0)))
+    out = {}
+    for bearing in (1.0, 2.3):
+        ctrl.reset()
+        ctrl.set_goal(P0 + 0.73 * np.array([math.cos(bearing), math.sin(bearing), 0.0]), 1.5)
+        for _ in range(20):
+            cmd = ctrl.step()
+        out[bearing] = cmd
+    assert out[1.0].forward > 0.1 and abs(out[1.0].yaw_rate) > 0.1  # goal ahead-left: it goes
+    assert abs(out[2.3].forward) < 1e-3 and abs(out[2.3].yaw_rate) < 1e-3  # behind: it hovers
+    assert float(np.max(out[2.3].scores)) < 0.01
+
+
+def test_stall_detector_fires_once_per_window_and_sees_the_escape():
+    d = StallDetector(window_s=5.0, progress_m=0.5)
+    assert not any(d.update(10.0 - 0.2 * k, 0.5 * k) for k in range(20))  # steady progress
+    t0 = 10.0
+    fired = [t0 + 0.1 * k for k in range(120) if d.update(6.0, t0 + 0.1 * k)]
+    # 5 s after the last 0.5 m of progress (t = 9.0, d = 6.4), then a window later
+    assert len(fired) == 2 and fired[0] == pytest.approx(14.0) and fired[1] == pytest.approx(19.0)
+    assert not d.escaped(5.8)  # not 0.5 m better than the closest before the stall (6.0)
+    assert d.escaped(5.4) and not d.escaped(5.0)  # once
+
+
+def test_memory_cells_decay_and_tolerate_drift():
+    m = Memory(cell_m=1.0, half_life_s=10.0)
+    for k in range(50):
+        m.visit(np.array([2.5, 3.5, 1.5]), 0.1 * k, 0.1)
+    spent = (1 - 0.5 ** 0.5) / (math.log(2) / 10.0)  # 5 s spent, decaying meanwhile: 4.23 s
+    assert m.visits(np.array([2.5, 3.5, 0.0]), 5.0) == pytest.approx(spent, rel=0.02)
+    # drift of 0.3 m keeps the coarse cell
+    assert m.visits(np.array([2.8, 3.2, 1.5]), 5.0) == pytest.approx(m.visits(np.array([2.5, 3.5, 1.5]), 5.0))
+    assert m.visits(np.array([2.5, 3.5, 1.5]), 15.0) == pytest.approx(spent / 2, rel=0.02)  # half-life
+    assert m.visits(np.array([5.5, 3.5, 1.5]), 5.0) == 0.0
+    m.mark_blocked(np.array([2.5, 3.5, 1.5]), 0.0, 5.0)
+    assert m.blocked(np.array([2.5, 3.5, 1.5]), 0.1, 5.0) == pytest.approx(1.0)  # same bin
+    assert m.blocked(np.array([2.5, 3.5, 1.5]), math.pi, 5.0) == 0.0
+    assert m.blocked(np.array([2.5, 3.5, 1.5]), 0.0, 15.0) == pytest.approx(0.5, rel=0.05)
+    n = len(m)
+    m.forget_old(200.0)
+    assert n == 2 and len(m) == 0
+
+
+def test_memory_keeps_it_from_the_dead_end_it_found():
+    """Two symmetric ways; the one found blocked from this cell is not taken again."""
+    f = BoxField([(2.0, 2.3, -0.8, 0.8)])
+    cfg = GuidanceConfig()
+    free_mem = survey(f, cfg, P0, GOAL, Memory(1.0, 40.0), 0.0)
+    m = Memory(1.0, 40.0)
+    m.mark_blocked(P0, free_mem.best.yaw, 0.0, 1.0)
+    other = survey(f, cfg, P0, GOAL, m, 0.0)
+    assert np.sign(other.best.yaw) == -np.sign(free_mem.best.yaw)
+
+
+def test_stall_switches_to_explore_with_an_event():
+    f = BoxField([(2.0, 2.3, -0.6, 3.0)])
+    cfg = GuidanceConfig(stall_window_s=2.0)
+    g = Guidance(cfg, f, MOUNT)
+    kinds = []
+    for k in range(40):  # the vehicle does not move: no progress
+        f.set_view(0.0)  # a new image each tick
+        ref = _update(g, 0.1 * k)
+        kinds += [e.kind for e in ref.events]
+    assert "stall" in kinds and ref.mode == EXPLORE and g.status.stalls == 1
+    assert g.status.as_dict()["mode"] == EXPLORE
+
+
+def test_config_validation_and_mission_section(tmp_path):
+    from colpred_daemon.config import ConfigError
+    from colpred_daemon.config.mission import load_mission
+
+    with pytest.raises(ValueError, match="headings"):
+        GuidanceConfig(headings=1).validate()
+    with pytest.raises(ValueError, match="min_free_m"):
+        GuidanceConfig(min_free_m=5.0).validate()
+    good = tmp_path / "m.yaml"
+    good.write_text("guidance:\n  enabled: true\n  scan_yaw_rate: 0.5\n")
+    cfg = load_mission(good)
+    assert cfg.guidance.enabled is True and cfg.guidance.scan_yaw_rate == 0.5
+    assert GuidanceConfig().enabled is False  # off unless the mission turns it on
+    assert load_mission(tmp_path / "m.yaml").guidance.stall_window_s == GuidanceConfig().stall_window_s
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("guidance:\n  scan_rate: 0.5\n")
+    with pytest.raises(ConfigError, match=r"bad.yaml: guidance.scan_rate: unknown key"):
+        load_mission(bad)
+    bad.write_text("guidance:\n  stall_window_s: -1\n")
+    with pytest.raises(ConfigError, match="guidance"):
+        load_mission(bad)
