@@ -223,6 +223,9 @@ class Daemon:
                          if self.guidance is not None else {"enabled": False}),
             "ticks": s.ticks, "frames": s.frames,
             "frames_rejected": s.frames_rejected, "solver_failures": self.gate.total_failures,
+            "overruns": s.overruns, "zero_setpoint_reasons": dict(s.zero_reasons),
+            "recorder": None if self.parts.recorder is None else {
+                "written": self.parts.recorder.written, "dropped": self.parts.recorder.dropped},
             "events": s.events[-5:],
             "recent": self._recent_stats(),
         }
@@ -235,8 +238,7 @@ class Daemon:
         out = {}
         for name, buf in (("jitter_ms", s.jitter_ms), ("late_ms", s.late_ms),
                           ("solve_ms", s.solve_ms), ("frame_to_setpoint_ms", s.frame_latency_ms)):
-            tail = list(buf)[-n:]
-            d = pct(tail)
+            d = pct(buf.tail(n))
             out[name] = {k: (round(v, 3) if isinstance(v, float) else v)
                          for k, v in d.items() if k in ("n", "p50", "p99")}
         return out

@@ -1,21 +1,68 @@
 """Run statistics for the summary (dry-run, bench, `ctl status`): bounded sample buffers."""
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
 MAX_SAMPLES = 200_000  # ~30 min at 100 Hz; older samples fall off
 
 
-def _buf() -> deque[float]:
-    return deque(maxlen=MAX_SAMPLES)
+class SampleRing:
+    """The newest ``capacity`` float samples in one preallocated float64 array.
+
+    A ``deque`` of Python floats costs ~32 bytes per sample and grows the heap for the first 30
+    minutes of a flight (tens of MB, seen by the soak as RSS growth); this costs 8 bytes per
+    sample, all of it touched at construction, so the daemon's memory is flat from the start.
+    """
+
+    def __init__(self, capacity: int = MAX_SAMPLES) -> None:
+        self._a = np.full(capacity, np.nan)  # np.full writes every page: resident now, not later
+        self._n = 0  # samples ever appended
+
+    def append(self, x: float) -> None:
+        self._a[self._n % self._a.size] = x
+        self._n += 1
+
+    def __len__(self) -> int:
+        return min(self._n, self._a.size)
+
+    def values(self) -> np.ndarray:
+        """The kept samples, oldest first (a copy)."""
+        cap = self._a.size
+        if self._n <= cap:
+            return self._a[:self._n].copy()
+        i = self._n % cap
+        return np.concatenate((self._a[i:], self._a[:i]))
+
+    def tail(self, n: int) -> np.ndarray:
+        """The newest ``n`` samples, oldest first, without copying the whole buffer."""
+        n = min(n, len(self))
+        cap = self._a.size
+        end = self._n % cap if self._n > cap else self._n
+        if n <= end:
+            return self._a[end - n:end].copy()
+        return np.concatenate((self._a[cap - (n - end):], self._a[:end]))
+
+    def __getitem__(self, k: int) -> float:
+        n = len(self)
+        if not -n <= k < n:
+            raise IndexError("sample index out of range")
+        k = k % n
+        start = self._n - n
+        return float(self._a[(start + k) % self._a.size])
+
+    def __iter__(self) -> Iterator[float]:
+        return iter(self.values().tolist())
+
+
+def _buf() -> SampleRing:
+    return SampleRing(MAX_SAMPLES)
 
 
 def pct(x: Any) -> dict[str, float | None]:
-    a = np.asarray(list(x), float)
+    a = x.values() if isinstance(x, SampleRing) else np.asarray(list(x), float)
     if a.size == 0:
         return {"n": 0, "p50": None, "p99": None, "max": None, "mean": None}
     return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
@@ -25,15 +72,15 @@ def pct(x: Any) -> dict[str, float | None]:
 @dataclass
 class RunStats:
     nominal_period: float = 0.01
-    period_ms: deque = field(default_factory=_buf)  # wake-to-wake period
-    jitter_ms: deque = field(default_factory=_buf)  # |period - nominal|
-    late_ms: deque = field(default_factory=_buf)  # wake time - scheduled time
-    solve_ms: deque = field(default_factory=_buf)
-    frame_latency_ms: deque = field(default_factory=_buf)  # capture -> first setpoint using it
-    perception_start_ms: deque = field(default_factory=_buf)  # capture -> filling starts
-    latent_ready_ms: deque = field(default_factory=_buf)  # capture -> latent in its slot
-    fill_ms: deque = field(default_factory=_buf)
-    encode_ms: deque = field(default_factory=_buf)
+    period_ms: SampleRing = field(default_factory=_buf)  # wake-to-wake period
+    jitter_ms: SampleRing = field(default_factory=_buf)  # |period - nominal|
+    late_ms: SampleRing = field(default_factory=_buf)  # wake time - scheduled time
+    solve_ms: SampleRing = field(default_factory=_buf)
+    frame_latency_ms: SampleRing = field(default_factory=_buf)  # capture -> first setpoint using it
+    perception_start_ms: SampleRing = field(default_factory=_buf)  # capture -> filling starts
+    latent_ready_ms: SampleRing = field(default_factory=_buf)  # capture -> latent in its slot
+    fill_ms: SampleRing = field(default_factory=_buf)
+    encode_ms: SampleRing = field(default_factory=_buf)
     ticks: int = 0
     overruns: int = 0
     frames: int = 0

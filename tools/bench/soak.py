@@ -1,0 +1,444 @@
+"""Soak: the production daemon at real pace for minutes to hours, checked for leaks and stalls.
+
+``python -m tools.bench soak --minutes 60 [--period-s 60] [--warmup-s 60] [--model models/default]
+[--backend acados|casadi] [--workdir DIR] [--json out.json] [--log daemon.log]``
+
+The daemon is the real process (``python -m colpred_daemon.cli --config ...``: mock camera at
+30 fps rendering from the vehicle's pose, MAVSDK link, control socket, MCAP recording) flying
+the fake PX4 (:class:`tools.sim.fake_px4.FakePX4`, over UDP, in this process) engaged, on a
+looping square route: each leg is a ``goto`` on the control socket, sent when the previous goal
+is reached (or after ``--leg-timeout-s``), so the NMPC replans every few seconds for the whole run.
+systemd's watchdog is played by this process: ``NOTIFY_SOCKET`` + ``WATCHDOG_USEC`` (2 s, the
+unit's ``WatchdogSec``) are set and every ``WATCHDOG=1`` datagram is timed.
+
+Per period (a minute by default) it reports: RSS, open file descriptors and threads of the daemon
+(``/proc``), control-loop jitter p99 (the worst of the 10 s windows ``ctl status`` reports in the
+period), watchdog pets and missed ones (a gap over ``WATCHDOG_USEC``: systemd would have killed
+the service), solver failures, legs flown, engaged or not, and the recording's size on disk.
+
+Checks (exit 1 if one fails): RSS growth <= 10 MB from the end of the warm-up to the end (the
+lowest of the first 3 rows after warm-up against the lowest of the last 3), no fd
+growth after warm-up, no missed watchdog, engaged at every sample, daemon alive until the end and
+exit 0 on SIGTERM.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[2]
+WATCHDOG_USEC = 2_000_000  # systemd/colpred-daemon.service: WatchdogSec=2s
+STATUS_WINDOW_S = 10.0  # `ctl status` "recent" covers the last 1000 ticks = 10 s at 100 Hz
+ROUTE = ((5.0, 0.0, 0.0), (5.0, 5.0, 0.0), (0.0, 5.0, 0.0), (0.0, 0.0, 0.0))  # goal frame: start
+RSS_GROWTH_MAX_MB = 10.0
+FLOOR_ROWS = 3  # RSS growth compares the lowest of the first and of the last rows after warm-up
+
+
+class WatchdogListener:
+    """The systemd side of sd_notify: a datagram socket that times every message."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(str(path))
+        self.sock.settimeout(0.2)
+        self.pets: list[float] = []
+        self.ready_at: float | None = None
+        self.stopping_at: float | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="soak-notify", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.sock.recv(4096).decode("utf-8", "replace")
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            t = time.monotonic()
+            with self._lock:
+                for line in msg.splitlines():
+                    if line == "WATCHDOG=1":
+                        self.pets.append(t)
+                    elif line == "READY=1" and self.ready_at is None:
+                        self.ready_at = t
+                    elif line == "STOPPING=1" and self.stopping_at is None:
+                        self.stopping_at = t
+
+    def pets_between(self, t0: float, t1: float) -> list[float]:
+        with self._lock:
+            return [t for t in self.pets if t0 <= t < t1]
+
+    def gaps(self, t0: float, t1: float) -> list[float]:
+        """Intervals between consecutive pets (and from t0 to the first) inside [t0, t1)."""
+        with self._lock:
+            ts = [t0] + [t for t in self.pets if t0 <= t < t1] + [t1]
+        return [b - a for a, b in zip(ts, ts[1:])]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self.sock.close()
+
+
+def proc_sample(pid: int) -> dict[str, float]:
+    """RSS (MB), threads and open fds of a process, from /proc."""
+    out: dict[str, float] = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        key, _, val = line.partition(":")
+        if key == "VmRSS":
+            out["rss_mb"] = int(val.split()[0]) / 1024.0
+        elif key == "Threads":
+            out["threads"] = int(val)
+    out["fds"] = len(os.listdir(f"/proc/{pid}/fd"))
+    return out
+
+
+@dataclass
+class Row:
+    """One period of the soak."""
+
+    minute: float  # end of the period, minutes since engaged
+    rss_mb: float
+    fds: int
+    threads: int
+    jitter_p99_ms: float | None
+    pets: int
+    missed_pets: int
+    max_pet_gap_s: float
+    solver_failures: int
+    legs: int
+    legs_timed_out: int
+    engaged: bool
+    recording_mb: float
+    zero_reasons: dict[str, int] = field(default_factory=dict)
+    load1: float = 0.0
+
+
+def mission_yaml(work: Path, port: int, model: str, backend: str | None) -> Path:
+    raw = yaml.safe_load((ROOT / "config" / "mission.yaml").read_text())
+
+    def merge(dst: dict, src: dict) -> None:
+        for k, v in src.items():
+            if isinstance(v, dict) and isinstance(dst.get(k), dict):
+                merge(dst[k], v)
+            else:
+                dst[k] = v
+
+    merge(raw, {
+        "log_level": "warning",
+        "connection": {"url": f"udpin://127.0.0.1:{port}", "connect_timeout_s": 30.0},
+        "source": {"camera": "mock", "pose": "mavlink", "fps": 30},
+        "model": {"path": str(Path(model).resolve()), "device": "cpu"},
+        "goal": {"position": list(ROUTE[0]), "frame": "start"},
+        "vehicle": {"auto_start": True, "allow_arm": False},
+        "recording": {"enabled": True, "path": str(work / "soak.mcap")},
+        "control": {"enabled": True, "socket_path": str(work / "control.sock")},
+    })
+    if backend:
+        raw.setdefault("nmpc", {})["backend"] = backend
+    path = work / "mission.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+class Soak:
+    def __init__(self, a: argparse.Namespace, work: Path) -> None:
+        self.a = a
+        self.work = work
+        self.rows: list[Row] = []
+        self.notes: list[str] = []
+
+    def ctl(self, *words: str) -> dict[str, Any]:
+        from colpred_daemon.runtime.control_socket import request
+
+        return request(self.work / "control.sock", list(words), timeout=5.0)
+
+    def run(self) -> dict[str, Any]:
+        from tools.sim.fake_px4 import FakePX4, KinematicVehicle, free_udp_port
+
+        a, work = self.a, self.work
+        port = free_udp_port()
+        cfg = mission_yaml(work, port, a.model, a.backend)
+        fake = FakePX4(port, model=KinematicVehicle(position=(0.0, 0.0, 1.5), tau=0.3),
+                       armed=True, mode="POSCTL").start()
+        wd = WatchdogListener(work / "notify.sock")
+        env = dict(os.environ, NOTIFY_SOCKET=str(work / "notify.sock"),
+                   WATCHDOG_USEC=str(WATCHDOG_USEC), PYTHONPATH=str(ROOT),
+                   OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "2"), PYTHONUNBUFFERED="1")
+        env.pop("WATCHDOG_PID", None)
+        log_path = Path(a.log) if a.log else work / "daemon.log"
+        log_f = open(log_path, "w")
+        proc = subprocess.Popen([sys.executable, "-m", "colpred_daemon.cli", "--config", str(cfg)],
+                                cwd=ROOT, env=env, stdout=log_f, stderr=subprocess.STDOUT)
+        result: dict[str, Any] = {"daemon_pid": proc.pid, "log": str(log_path)}
+        try:
+            self._fly(proc, wd, fake, result)
+        finally:
+            if proc.poll() is None:
+                t0 = time.monotonic()
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    result["exit_code"] = proc.wait(timeout=10)
+                    result["sigterm_exit_s"] = time.monotonic() - t0
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    result["exit_code"] = proc.wait()
+                    self.notes.append("daemon did not exit within 10 s of SIGTERM (killed)")
+            else:
+                result["exit_code"] = proc.returncode
+                self.notes.append(f"daemon exited early with code {proc.returncode}")
+            fake.stop()
+            wd.close()
+            log_f.close()
+        rec = work / "soak.mcap"
+        result["recording_mb_final"] = rec.stat().st_size / 1e6 if rec.exists() else None
+        return result
+
+    def _wait(self, cond: Any, timeout: float, proc: subprocess.Popen, what: str) -> None:
+        t_end = time.monotonic() + timeout
+        while not cond():
+            if proc.poll() is not None:
+                raise RuntimeError(f"daemon exited with code {proc.returncode} while waiting "
+                                   f"for {what}")
+            if time.monotonic() > t_end:
+                raise RuntimeError(f"timed out after {timeout:g} s waiting for {what}")
+            time.sleep(0.2)
+
+    def _fly(self, proc: subprocess.Popen, wd: WatchdogListener, fake: Any,
+             result: dict[str, Any]) -> None:
+        a = self.a
+        t_launch = time.monotonic()
+        self._wait(lambda: wd.ready_at is not None, a.ready_timeout_s, proc, "READY=1")
+        result["ready_s"] = wd.ready_at - t_launch
+
+        def engaged() -> bool:
+            try:
+                return self.ctl("status").get("state") == "engaged"
+            except (OSError, ValueError):
+                return False
+
+        self._wait(engaged, 60.0, proc, "engaged")
+        t0 = time.monotonic()
+        result["engaged_s"] = t0 - t_launch
+        total = a.minutes * 60.0
+        t_end = t0 + total
+        leg, legs, timed_out = 0, 0, 0
+        leg_started = t0
+        next_window = t0 + STATUS_WINDOW_S
+        next_row = t0 + a.period_s
+        windows: list[float] = []
+        failures0 = 0
+        period_start = t0
+        legs_row = timed_row = 0
+        print(f"soak: daemon pid {proc.pid} engaged after {result['engaged_s']:.1f} s "
+              f"(READY {result['ready_s']:.1f} s); {a.minutes:g} min, a row every "
+              f"{a.period_s:g} s", file=sys.stderr, flush=True)
+        while True:
+            now = time.monotonic()
+            if proc.poll() is not None:
+                self.notes.append(f"daemon died at {(now - t0) / 60:.2f} min "
+                                  f"(code {proc.returncode})")
+                break
+            try:
+                st = self.ctl("status")
+            except (OSError, ValueError) as e:
+                self.notes.append(f"status failed at {(now - t0) / 60:.2f} min: {e}")
+                st = {}
+            if st:
+                if st.get("goal_reached") or now - leg_started > a.leg_timeout_s:
+                    if not st.get("goal_reached"):
+                        timed_out += 1
+                    else:
+                        legs += 1
+                    leg = (leg + 1) % len(ROUTE)
+                    self.ctl("goto", *(f"{v:g}" for v in ROUTE[leg]))
+                    leg_started = now
+            if now >= next_window and st:
+                p99 = (st.get("recent", {}).get("jitter_ms") or {}).get("p99")
+                if p99 is not None:
+                    windows.append(float(p99))
+                next_window += STATUS_WINDOW_S
+            if now >= next_row:
+                ps = proc_sample(proc.pid)
+                gaps = wd.gaps(period_start, now)
+                failures = int(st.get("solver_failures", failures0)) if st else failures0
+                rec = self.work / "soak.mcap"
+                row = Row(
+                    minute=round((now - t0) / 60.0, 3), rss_mb=round(ps["rss_mb"], 2),
+                    fds=int(ps["fds"]), threads=int(ps["threads"]),
+                    jitter_p99_ms=round(max(windows), 3) if windows else None,
+                    pets=len(wd.pets_between(period_start, now)),
+                    missed_pets=sum(g > WATCHDOG_USEC / 1e6 for g in gaps),
+                    max_pet_gap_s=round(max(gaps), 3), solver_failures=failures - failures0,
+                    legs=legs - legs_row, legs_timed_out=timed_out - timed_row,
+                    engaged=st.get("state") == "engaged" if st else False,
+                    recording_mb=round(rec.stat().st_size / 1e6, 2) if rec.exists() else 0.0,
+                    zero_reasons=dict(st.get("zero_setpoint_reasons", {})) if st else {},
+                    load1=round(os.getloadavg()[0], 2))
+                self.rows.append(row)
+                failures0, legs_row, timed_row = failures, legs, timed_out
+                windows = []
+                period_start = now
+                next_row += a.period_s
+                done = now - t0
+                eta = max(0.0, total - done)
+                print(f"soak: {row.minute:6.2f}/{a.minutes:g} min  RSS {row.rss_mb:7.1f} MB  "
+                      f"fds {row.fds}  threads {row.threads}  jitter p99 "
+                      f"{row.jitter_p99_ms if row.jitter_p99_ms is not None else float('nan'):.2f}"
+                      f" ms  pets {row.pets} (missed {row.missed_pets})  solver failures "
+                      f"{row.solver_failures}  legs {row.legs}  rec {row.recording_mb:.1f} MB  "
+                      f"load {row.load1:.1f}  ETA {eta / 60:.1f} min", file=sys.stderr,
+                      flush=True)
+            if now >= t_end:
+                break
+            time.sleep(max(0.0, min(1.0, t_end - time.monotonic())))
+        result["duration_min"] = round((time.monotonic() - t0) / 60.0, 3)
+        try:
+            result["final_status"] = self.ctl("status")
+        except (OSError, ValueError) as e:
+            result["final_status"] = {"error": str(e)}
+        result["fake_px4_mode"] = fake.mode
+        result["watchdog_gap_max_s"] = round(max(wd.gaps(t0, time.monotonic())), 3)
+
+
+def checks(rows: list[Row], warmup_min: float, result: dict[str, Any],
+           minutes: float) -> dict[str, dict[str, Any]]:
+    after = [r for r in rows if r.minute > warmup_min - 1e-6]
+    base = next((r for r in rows if r.minute >= warmup_min - 1e-6), None)
+    out: dict[str, dict[str, Any]] = {}
+    if base is None or not after:
+        out["enough samples"] = {"ok": False, "value": len(rows)}
+        return out
+    # The floor (min over FLOOR_ROWS rows) at the start and at the end: a leak raises the
+    # floor; a transient allocation (a glibc arena grown and given back) does not.
+    first, last = after[:FLOOR_ROWS], after[-FLOOR_ROWS:]
+    growth = min(r.rss_mb for r in last) - min(r.rss_mb for r in first)
+    out["RSS growth after warm-up <= 10 MB"] = {
+        "ok": growth <= RSS_GROWTH_MAX_MB, "value": round(growth, 2),
+        "floor_from": min(r.rss_mb for r in first), "floor_to": min(r.rss_mb for r in last),
+        "last_minus_first": round(after[-1].rss_mb - base.rss_mb, 2),
+        "max": max(r.rss_mb for r in after)}
+    fd_growth = max(r.fds for r in after) - base.fds
+    out["no fd growth after warm-up"] = {"ok": fd_growth <= 0, "value": fd_growth}
+    missed = sum(r.missed_pets for r in rows)
+    out["no missed watchdog"] = {"ok": missed == 0, "value": missed,
+                                 "max_gap_s": result.get("watchdog_gap_max_s")}
+    out["engaged at every sample"] = {"ok": all(r.engaged for r in rows),
+                                      "value": sum(not r.engaged for r in rows)}
+    ran = result.get("duration_min", 0.0)
+    out["ran the whole time, exit 0 on SIGTERM"] = {
+        "ok": ran >= minutes - 0.05 and result.get("exit_code") == 0,
+        "value": {"minutes": ran, "exit_code": result.get("exit_code")}}
+    return out
+
+
+def print_table(rows: list[Row]) -> None:
+    print("| min | RSS MB | fds | threads | jitter p99 ms | pets (missed) | max pet gap s | "
+          "solver failures | legs (timed out) | engaged | recording MB | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        jit = f"{r.jitter_p99_ms:.2f}" if r.jitter_p99_ms is not None else "-"
+        print(f"| {r.minute:.1f} | {r.rss_mb:.1f} | {r.fds} | {r.threads} | {jit} | {r.pets} "
+              f"({r.missed_pets}) | {r.max_pet_gap_s:.2f} | {r.solver_failures} | {r.legs} "
+              f"({r.legs_timed_out}) | {'yes' if r.engaged else 'NO'} | {r.recording_mb:.1f} | "
+              f"{r.load1:.1f} |")
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
+                              capture_output=True, timeout=5).stdout.strip()
+    except OSError:
+        return ""
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench soak",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=60.0)
+    ap.add_argument("--period-s", type=float, default=60.0, help="seconds per row")
+    ap.add_argument("--warmup-s", type=float, default=60.0,
+                    help="RSS/fd growth is measured from the first row at or after this")
+    ap.add_argument("--model", default=str(ROOT / "models" / "default"))
+    ap.add_argument("--backend", choices=("acados", "casadi"), help="override nmpc.backend")
+    ap.add_argument("--leg-timeout-s", type=float, default=30.0)
+    ap.add_argument("--ready-timeout-s", type=float, default=400.0,
+                    help="a cold acados build takes minutes")
+    ap.add_argument("--workdir", type=Path, help="keep the mission, recording and log here")
+    ap.add_argument("--log", help="daemon log path (default: WORKDIR/daemon.log)")
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args(argv)
+    if a.minutes <= 0 or a.period_s <= 0 or a.warmup_s < 0:
+        print("error: --minutes and --period-s must be > 0, --warmup-s >= 0", file=sys.stderr)
+        return 2
+    if a.warmup_s >= a.minutes * 60.0:
+        print("error: --warmup-s must be shorter than the run", file=sys.stderr)
+        return 2
+    if not (Path(a.model) / "model.json").is_file():
+        print(f"error: {a.model}: not a model directory (no model.json)", file=sys.stderr)
+        return 2
+    if a.json is not None:
+        try:
+            a.json.parent.mkdir(parents=True, exist_ok=True)
+            a.json.touch()
+        except OSError as e:
+            print(f"error: {a.json}: cannot write ({e.strerror or e})", file=sys.stderr)
+            return 2
+    tmp = None
+    if a.workdir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="soak-")
+        work = Path(tmp.name)
+    else:
+        work = a.workdir
+        work.mkdir(parents=True, exist_ok=True)
+    load0 = os.getloadavg()
+    soak = Soak(a, work)
+    t_wall = time.time()
+    try:
+        result = soak.run()
+    except RuntimeError as e:
+        result = {"error": str(e)}
+        soak.notes.append(str(e))
+    load1 = os.getloadavg()
+    chk = checks(soak.rows, a.warmup_s / 60.0, result, a.minutes)
+    ok = bool(chk) and all(c["ok"] for c in chk.values()) and "error" not in result
+    print(f"soak: {a.minutes:g} min, commit {_git_commit()}, {os.cpu_count()} CPUs, load "
+          f"{load0[0]:.1f} -> {load1[0]:.1f}")
+    print_table(soak.rows)
+    for name, c in chk.items():
+        print(f"{'PASS' if c['ok'] else 'FAIL'}  {name}: {c['value']}")
+    for n in soak.notes:
+        print(f"note: {n}")
+    res = {"benchmark": "soak", "date": time.strftime("%Y-%m-%d %H:%M:%S %Z", time.gmtime(t_wall)),
+           "commit": _git_commit(), "minutes": a.minutes, "period_s": a.period_s,
+           "warmup_s": a.warmup_s, "model": a.model, "backend": a.backend,
+           "machine": {"cpus": os.cpu_count(), "loadavg_before": load0, "loadavg_after": load1},
+           "rows": [asdict(r) for r in soak.rows], "checks": chk, "passed": ok,
+           "notes": soak.notes, **{k: v for k, v in result.items() if k != "final_status"},
+           "final_status": result.get("final_status")}
+    if a.json is not None:
+        a.json.write_text(json.dumps(res, indent=1, default=str))
+    if tmp is not None:
+        tmp.cleanup()
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
