@@ -206,6 +206,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"  failsafe events: {s.get('failsafe_events', [])}",
         f"  recording: {s.get('recording')}",
     ]
+    if s.get("input_note"):
+        lines.append(f"  input: {s['input_note']}")
     return "\n".join(lines)
 
 
@@ -249,24 +251,36 @@ def cmd_run(argv: Sequence[str]) -> int:
     if a.fast and not a.dry_run:
         return _fail("--fast needs --dry-run")
     from .config.mission import load_mission
-    from .runtime.assemble import assemble
+    from .recording.outputs import check_outputs
+    from .runtime.assemble import assemble, default_dry_run_output
     from .runtime.notify import Notifier
     from .vehicle.base import LinkError
 
     from .runtime.instance_lock import InstanceLock
 
+    if not a.dry_run and (a.out or a.summary):
+        return _fail("--out and --summary need --dry-run")
     instance: InstanceLock | None = None
     try:
         cfg = load_mission(a.config)
         setup_logging(a.log_level or cfg.log_level)
-        if not a.dry_run:  # a flight: one per control socket and MAVLink port, before any opens
+        summary_path = None
+        out = a.out
+        if a.dry_run:  # every output checked before anything is built, read or written
+            out = Path(a.out) if a.out else default_dry_run_output(Path(a.dry_run))
+            summary_path = Path(a.summary) if a.summary else out.with_suffix(".summary.json")
+            check_outputs({"--out": out, "--summary": summary_path},
+                          {"input recording": Path(a.dry_run)})
+        else:  # a flight: one per control socket and MAVLink port, before any opens
             instance = InstanceLock.acquire(cfg)
-        asm = assemble(cfg, dry_run=a.dry_run, fast=a.fast, out=a.out,
+        asm = assemble(cfg, dry_run=a.dry_run, fast=a.fast, out=out,
                        notifier=Notifier.from_env())
     except (ConfigError, ValueError, OSError) as e:
         if instance is not None:
             instance.release()
         return _fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
+    if asm.input_note:
+        print(f"colpred-daemon: warning: {asm.input_note}", file=sys.stderr)
     code = EXIT_OK
     try:
         code = asyncio.run(_run_daemon(asm))
@@ -289,14 +303,14 @@ def cmd_run(argv: Sequence[str]) -> int:
         s["input"] = str(a.dry_run)
         s["exit_code"] = code
         s["failsafe_events"] = [e for e in s["events"] if e["kind"] in FAILSAFE_KINDS]
-        summary_path = Path(a.summary) if a.summary else (
-            asm.recording_path.with_suffix(".summary.json") if asm.recording_path else None)
-        if summary_path is not None:
-            summary_path.parent.mkdir(parents=True, exist_ok=True)
-            summary_path.write_text(json.dumps(s, indent=1, default=float))
+        s["input_note"] = asm.input_note
         print(format_summary(s))
-        if summary_path is not None:
+        try:
+            summary_path.write_text(json.dumps(s, indent=1, default=float))
             print(f"  summary: {summary_path}")
+        except OSError as e:  # checked before the run; the directory changed since
+            code = _fail(f"--summary {summary_path}: cannot write ({e.strerror or e})",
+                         EXIT_FAILURE)
     return code
 
 

@@ -102,10 +102,13 @@ def test_startup_errors_exit_2_before_any_mavlink(tmp_path, tiny_model, kind, au
         from colpred_daemon.sources.base import Intrinsics
         import numpy as np
         r = Recorder(tmp_path / "ok.mcap")
+        head = (tmp_path / "ok.mcap").stat().st_size  # header, schemas, metadata: on disk
         r.depth(np.ones((270, 480), np.float32), 1.0, 1, Intrinsics.from_camera(CameraModel()))
         r.close()
         data = (tmp_path / "ok.mcap").read_bytes()
-        (tmp_path / "r.mcap").write_bytes(data[:-100])
+        # torn inside the only data chunk: nothing complete to recover (a file cut after a
+        # complete chunk is read up to there: test_recording.py)
+        (tmp_path / "r.mcap").write_bytes(data[:head + 40])
         extra = ["--dry-run", str(tmp_path / "r.mcap")]
     cfg = _mission(tmp_path, **sections)
     listening = FakePX4(port) if autopilot == "px4" else FakeArduCopter(port)

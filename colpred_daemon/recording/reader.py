@@ -21,47 +21,135 @@ class RecordingError(ValueError):
 @dataclass(frozen=True)
 class Message:
     topic: str
-    stamp: float  # log time, seconds on the recording daemon's clock
+    stamp: float  # seconds on the recording daemon's clock (log time less the epoch offset)
     data: dict[str, Any]
+    log_time_ns: int = 0  # MCAP log time as written (Unix epoch ns since the epoch change)
 
 
 class RecordingReader:
-    """Opens and checks an MCAP flight recording: readable, closed (has a summary), has depth."""
+    """Opens and checks an MCAP flight recording: readable, has depth.
+
+    A closed recording is read through its summary. An unfinished one (the daemon was killed,
+    the power cut) has none: it is read up to its last complete chunk, ``truncated_at`` is the
+    last stamp recovered and ``truncation_note`` says so ("truncated at t = ..."), for the caller
+    to report. Recordings written
+    before log times became epoch nanoseconds (no ``clock`` metadata) read as before.
+    """
 
     def __init__(self, path: str | Path, require_depth: bool = True) -> None:
         self.path = Path(path)
+        self.truncated_at: float | None = None  # set for an unfinished recording
         try:
             self._f = open(self.path, "rb")
         except OSError as e:
             raise RecordingError(f"{self.path}: cannot read recording ({e.strerror or e})") from None
         try:
+            self._open()
+        except BaseException:
+            self._f.close()
+            raise
+        if require_depth and self.counts.get(S.TOPIC_DEPTH, 0) == 0:
+            self._f.close()
+            raise RecordingError(f"{self.path}: recording has no {S.TOPIC_DEPTH} messages")
+
+    def _open(self) -> None:
+        summary = None
+        try:
             self._reader = make_reader(self._f)
-            summary = self._reader.get_summary()
+            self._reader.get_header()
         except Exception as e:  # mcap raises several exception types for broken files
-            self._f.close()
             raise RecordingError(f"{self.path}: not a valid MCAP recording ({e})") from None
+        try:
+            summary = self._reader.get_summary()
+        except Exception:  # no footer: unfinished, recovered below
+            summary = None
         if summary is None or summary.statistics is None:
-            self._f.close()
-            raise RecordingError(f"{self.path}: truncated recording (no summary section)")
+            self._recover()
+            return
+        self.metadata = self._read_metadata()
+        self.epoch_offset_ns = _epoch_offset(self.metadata, self.path)
         self.counts: dict[str, int] = {}
         for cid, n in summary.statistics.channel_message_counts.items():
             ch = summary.channels.get(cid)
             if ch is not None:
                 self.counts[ch.topic] = self.counts.get(ch.topic, 0) + n
-        self.start = summary.statistics.message_start_time * 1e-9
-        self.end = summary.statistics.message_end_time * 1e-9
-        if require_depth and self.counts.get(S.TOPIC_DEPTH, 0) == 0:
-            self._f.close()
-            raise RecordingError(f"{self.path}: recording has no {S.TOPIC_DEPTH} messages")
+        self.start = (summary.statistics.message_start_time - self.epoch_offset_ns) * 1e-9
+        self.end = (summary.statistics.message_end_time - self.epoch_offset_ns) * 1e-9
+
+    def _read_metadata(self) -> dict[str, dict[str, str]]:
         try:
-            self.metadata = {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+            return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
         except Exception:
-            self.metadata = {}
+            return {}
+
+    def _scan(self) -> Iterator[Any]:
+        """Records of the file in order up to the first incomplete one (chunks broken up)."""
+        from mcap.stream_reader import StreamReader
+
+        self._f.seek(0)
+        records = StreamReader(self._f, record_size_limit=1 << 30).records
+        while True:
+            try:
+                rec = next(records)
+            except StopIteration:
+                return
+            except Exception:  # EndOfFile, a torn record or chunk: the rest is lost
+                return
+            yield rec
+
+    def _recover(self) -> None:
+        """Index an unfinished file by reading it through: metadata, counts, time span."""
+        from mcap.records import Channel, Message as McapMessage, Metadata
+
+        self.metadata = {}
+        channels: dict[int, str] = {}
+        self.counts = {}
+        first = last = None
+        for rec in self._scan():
+            if isinstance(rec, Metadata):
+                self.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec.topic
+            elif isinstance(rec, McapMessage):
+                topic = channels.get(rec.channel_id)
+                if topic is None:
+                    continue
+                self.counts[topic] = self.counts.get(topic, 0) + 1
+                first = rec.log_time if first is None else min(first, rec.log_time)
+                last = rec.log_time if last is None else max(last, rec.log_time)
+        self._channels = channels
+        self.epoch_offset_ns = _epoch_offset(self.metadata, self.path)
+        if first is None or last is None:
+            raise RecordingError(f"{self.path}: unfinished recording with no complete data "
+                                 "(nothing to recover)")
+        self.start = (first - self.epoch_offset_ns) * 1e-9
+        self.end = self.truncated_at = (last - self.epoch_offset_ns) * 1e-9
+
+    @property
+    def truncation_note(self) -> str | None:
+        """One line for summaries, or None for a closed recording."""
+        if self.truncated_at is None:
+            return None
+        return (f"{self.path}: unfinished recording, truncated at t = {self.truncated_at:.3f} s "
+                f"({self.truncated_at - self.start:.3f} s after its start)")
 
     def messages(self, topics: list[str] | None = None) -> Iterator[Message]:
+        off = self.epoch_offset_ns
         try:
+            if self.truncated_at is not None:
+                from mcap.records import Message as McapMessage
+
+                wanted = None if topics is None else set(topics)
+                for rec in self._scan():
+                    if isinstance(rec, McapMessage):
+                        topic = self._channels.get(rec.channel_id)
+                        if topic is not None and (wanted is None or topic in wanted):
+                            yield Message(topic, (rec.log_time - off) * 1e-9, loads(rec.data),
+                                          rec.log_time)
+                return
             for _schema, channel, msg in self._reader.iter_messages(topics=topics):
-                yield Message(channel.topic, msg.log_time * 1e-9, loads(msg.data))
+                yield Message(channel.topic, (msg.log_time - off) * 1e-9, loads(msg.data),
+                              msg.log_time)
         except (ValueError, KeyError, OSError) as e:
             raise RecordingError(f"{self.path}: corrupt recording ({e})") from None
         except Exception as e:  # decompression / record errors from mcap
@@ -76,6 +164,15 @@ class RecordingReader:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def _epoch_offset(metadata: dict[str, dict[str, str]], path: Path) -> int:
+    """Unix epoch ns minus the daemon's clock ns; 0 for recordings written before it existed."""
+    try:
+        return int(metadata.get("clock", {}).get("epoch_offset_ns", 0))
+    except (TypeError, ValueError):
+        raise RecordingError(f"{path}: clock metadata: epoch_offset_ns is not an integer") \
+            from None
 
 
 def loads(data: bytes) -> dict[str, Any]:

@@ -6,6 +6,7 @@ into exit code 2 with nothing sent to any vehicle.
 """
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import Any
 from ..config.loader import to_plain
 from ..config.mission import MissionConfig
 from ..perception.filling import DepthPreprocessor
+from ..recording.outputs import check_outputs
 from ..recording.schemas import TOPIC_POSE
 from ..recording.writer import Recorder
 from ..sources.base import SourceError
@@ -33,6 +35,7 @@ class Assembled:
     clock: Any
     recording_path: Path | None
     fast: bool
+    input_note: str | None = None  # e.g. "REC: unfinished recording, truncated at t = ..."
 
 
 def _load_model(cfg: MissionConfig) -> Any:
@@ -77,14 +80,20 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
              out: str | Path | None = None, notifier: Notifier | None = None) -> Assembled:
     from ..sources.replay import Replay
 
+    dry_out = None
+    if dry_run is not None:  # before anything is built or written
+        dry_out = Path(out) if out else default_dry_run_output(Path(dry_run))
+        check_outputs({"--out": dry_out}, {"input recording": Path(dry_run)})
     core = build_core(cfg)
     model, encoder, controller_factory, pre = (core.model, core.encoder, core.controller_factory,
                                                core.preprocessor)
     mount = cfg.camera.mount()
     pose_source = None
+    input_note = None
     rt = cfg.runtime
     if dry_run is not None:
-        replay = Replay(dry_run)  # RecordingError (ValueError) if unreadable/truncated
+        replay = Replay(dry_run)  # RecordingError (ValueError) if unreadable
+        input_note = replay.truncation_note
         if replay.counts.get(TOPIC_POSE, 0) == 0:
             # Without poses every setpoint would be a stale-pose zero: nothing to dry-run.
             raise StartupError(f"{dry_run}: recording has no {TOPIC_POSE} messages; the dry-run "
@@ -93,7 +102,7 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
         depth_source: Any = replay.depth_source()
         pose_source = replay.pose_source()
         link: Any = NullLink()
-        rec_path = Path(out) if out else default_dry_run_output(Path(dry_run))
+        rec_path = dry_out
         import dataclasses
 
         cfg = dataclasses.replace(
@@ -127,10 +136,10 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
         rec_path = Path(time.strftime(cfg.recording.path)) if cfg.recording.enabled else None
     recorder = None
     if rec_path is not None:
-        meta = {"mission": {"yaml": repr(to_plain(cfg))},
+        meta = {"mission": {"json": json.dumps(to_plain(cfg), default=str)},
                 "model": {"path": str(model.path), "encoder": encoder.backend},
                 "run": {"mode": "dry-run" if dry_run is not None else "flight",
-                        "input": str(dry_run or ""), "fast": str(fast)}}
+                        "input": str(dry_run or ""), "fast": fast}}
         try:
             recorder = Recorder(rec_path, metadata=meta)
         except OSError as e:
@@ -147,7 +156,7 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
             return None if s is None else s.pose
 
         depth_source.body_pose_fn = body_pose
-    return Assembled(daemon, clock, rec_path, fast)
+    return Assembled(daemon, clock, rec_path, fast, input_note)
 
 
 __all__ = ["Assembled", "Core", "LinkError", "build_core", "SourceError", "StartupError", "assemble",

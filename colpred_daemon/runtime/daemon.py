@@ -270,6 +270,9 @@ class Daemon:
         except _StopRequested:
             await self._shutdown()
             return 0
+        except BaseException:  # failed start (no autopilot, controller build error)
+            await self._close_recorder()
+            raise
         self.event("link_connected", "sends_to_vehicle=%s" % self.link.sends_to_vehicle,
                    logging.INFO)
         # Everything allocated so far (torch, casadi, the solver: ~10^6 objects) is long-lived:
@@ -348,8 +351,15 @@ class Daemon:
                 await self.link.close()
         except Exception as e:
             log.warning("event=link_close_failed detail=%r", e)
-        if self.parts.recorder is not None:
-            await asyncio.get_running_loop().run_in_executor(None, self.parts.recorder.close)
+        await self._close_recorder()
+
+    async def _close_recorder(self) -> None:
+        """Close the recording (a recording with no data is removed, see Recorder.close)."""
+        rec = self.parts.recorder
+        if rec is not None:
+            await asyncio.get_running_loop().run_in_executor(None, rec.close)
+            if getattr(rec, "removed", False):
+                log.info("event=recording_removed path=%s detail=\"no data recorded\"", rec.path)
 
     # -- tasks ----------------------------------------------------------------------------------
     async def _capture_task(self) -> None:

@@ -29,6 +29,7 @@ class Replay:
             self.s0 = rec.start
             self.duration = rec.end - rec.start
             self.metadata = rec.metadata
+            self.truncation_note = rec.truncation_note  # None for a closed recording
         self._t0: float | None = None
         self.finished = {"depth": False, "pose": False}
 

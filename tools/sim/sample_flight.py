@@ -90,7 +90,7 @@ def make_sample(model: str, out: Path, duration: float, seed: int, config: Path,
     rec = Recorder(out, metadata={
         "run": {"mode": "sample_flight", "seed": seed, "duration_s": duration, "vehicle": vehicle,
                 "tool": "python -m tools.sim.sample_flight"},
-        "mission": {"yaml": json.dumps(to_plain(cfg), default=str)},
+        "mission": {"json": json.dumps(to_plain(cfg), default=str)},
         "model": {"path": model, "encoder": core_parts.encoder.backend},
         "world": {"pillars": json.dumps([dataclasses.asdict(c) for c in src.cylinders]),
                   "ground_z": str(ground_z)}})
