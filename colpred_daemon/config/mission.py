@@ -201,6 +201,10 @@ class RuntimeConfig:
     # Where the MAVLink-port instance lock lives ("" = the control socket's directory, the
     # service's RuntimeDirectory); see runtime/instance_lock.py.
     lock_dir: str = ""
+    # Threads of the numeric libraries' own pools (OpenBLAS, OpenCV) per call. 1: a small
+    # multi-threaded BLAS/OpenCV call waits for a thread on the other core, so with that core
+    # busy a 1 ms call takes 100+ ms (issue 15: stale depth under load).
+    compute_threads: int = 1
 
     def validate(self) -> None:
         if not 0.0 <= self.spin_s <= 0.005:
@@ -209,6 +213,8 @@ class RuntimeConfig:
             raise ValueError("background_nice must be in 0..19")
         if self.workers < 1:
             raise ValueError("workers must be >= 1")
+        if self.compute_threads < 1:
+            raise ValueError("compute_threads must be >= 1")
 
 
 @dataclass(frozen=True)

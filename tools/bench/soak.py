@@ -44,6 +44,10 @@ WATCHDOG_USEC = 2_000_000  # systemd/colpred-daemon.service: WatchdogSec=2s
 STATUS_WINDOW_S = 10.0  # `ctl status` "recent" covers the last 1000 ticks = 10 s at 100 Hz
 ROUTE = ((5.0, 0.0, 0.0), (5.0, 5.0, 0.0), (0.0, 5.0, 0.0), (0.0, 0.0, 0.0))  # goal frame: start
 RSS_GROWTH_MAX_MB = 10.0
+STALE_REASONS = ("stale_pose", "stale_depth", "stale_latent", "no_pose", "no_depth",
+                 "no_latent")
+STALE_MAX_PCT = 2.0  # issue 15: engaged ticks zeroed for staleness under a busy core
+DEPTH_TO_SETPOINT_P99_MAX_MS = 30.0
 FLOOR_ROWS = 3  # RSS growth compares the lowest of the first and of the last rows after warm-up
 
 
@@ -53,6 +57,7 @@ class WatchdogListener:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        path.unlink(missing_ok=True)  # left by an earlier soak in the same --workdir
         self.sock.bind(str(path))
         self.sock.settimeout(0.2)
         self.pets: list[float] = []
@@ -107,6 +112,8 @@ def proc_sample(pid: int) -> dict[str, float]:
         elif key == "Threads":
             out["threads"] = int(val)
     out["fds"] = len(os.listdir(f"/proc/{pid}/fd"))
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    out["cpu_s"] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime+stime
     return out
 
 
@@ -127,8 +134,16 @@ class Row:
     legs_timed_out: int
     engaged: bool
     recording_mb: float
+    cpu_pct: float = 0.0  # the daemon's CPU time over the period (100 = one core)
+    ticks: int = 0
+    stale_ticks: int = 0  # engaged ticks zeroed for stale pose/depth/latent in the period
+    depth_to_setpoint_p99_ms: float | None = None
     zero_reasons: dict[str, int] = field(default_factory=dict)
     load1: float = 0.0
+
+    @property
+    def stale_pct(self) -> float:
+        return 100.0 * self.stale_ticks / self.ticks if self.ticks else 0.0
 
 
 def mission_yaml(work: Path, port: int, model: str, backend: str | None) -> Path:
@@ -142,7 +157,7 @@ def mission_yaml(work: Path, port: int, model: str, backend: str | None) -> Path
                 dst[k] = v
 
     merge(raw, {
-        "log_level": "warning",
+        "log_level": "info",  # state changes and goals in the log: what happened, when
         "connection": {"url": f"udpin://127.0.0.1:{port}", "connect_timeout_s": 30.0},
         "source": {"camera": "mock", "pose": "mavlink", "fps": 30},
         "model": {"path": str(Path(model).resolve()), "device": "cpu"},
@@ -176,18 +191,42 @@ class Soak:
         a, work = self.a, self.work
         port = free_udp_port()
         cfg = mission_yaml(work, port, a.model, a.backend)
+        if a.rt_priority:
+            # The fake PX4 stands for the autopilot, another computer: its telemetry must not
+            # starve on this machine's load, so it runs real-time above the daemon.
+            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                                  os.sched_param(a.rt_priority + 1))
         fake = FakePX4(port, model=KinematicVehicle(position=(0.0, 0.0, 1.5), tau=0.3),
                        armed=True, mode="POSCTL").start()
         wd = WatchdogListener(work / "notify.sock")
         env = dict(os.environ, NOTIFY_SOCKET=str(work / "notify.sock"),
                    WATCHDOG_USEC=str(WATCHDOG_USEC), PYTHONPATH=str(ROOT),
-                   OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "2"), PYTHONUNBUFFERED="1")
+                   OMP_NUM_THREADS=a.omp_threads or os.environ.get("OMP_NUM_THREADS", "2"),
+                   PYTHONUNBUFFERED="1")
         env.pop("WATCHDOG_PID", None)
         log_path = Path(a.log) if a.log else work / "daemon.log"
         log_f = open(log_path, "w")
+        busy = None
+        if a.busy_core is not None:  # a CPU-bound process pinned to one core (like `stress`)
+            def busy_policy() -> None:  # an ordinary process (not this one's real-time class)
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                os.sched_setaffinity(0, {a.busy_core})
+
+            busy = subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                                    preexec_fn=busy_policy)
+        rt = a.rt_priority
+
+        def daemon_policy() -> None:  # systemd's CPUSchedulingPolicy=fifo, CPUSchedulingPriority
+            if rt:  # children (mavsdk_server) start non-real-time: CPUSchedulingResetOnFork
+                os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
+                                      os.sched_param(rt))
+
         proc = subprocess.Popen([sys.executable, "-m", "colpred_daemon.cli", "--config", str(cfg)],
-                                cwd=ROOT, env=env, stdout=log_f, stderr=subprocess.STDOUT)
+                                cwd=ROOT, env=env, stdout=log_f, stderr=subprocess.STDOUT,
+                                preexec_fn=daemon_policy)
         result: dict[str, Any] = {"daemon_pid": proc.pid, "log": str(log_path)}
+        if busy is not None:
+            result["busy_pid"] = busy.pid
         try:
             self._fly(proc, wd, fake, result)
         finally:
@@ -204,6 +243,9 @@ class Soak:
             else:
                 result["exit_code"] = proc.returncode
                 self.notes.append(f"daemon exited early with code {proc.returncode}")
+            if busy is not None:
+                busy.kill()
+                busy.wait()
             fake.stop()
             wd.close()
             log_f.close()
@@ -244,7 +286,12 @@ class Soak:
         next_window = t0 + STATUS_WINDOW_S
         next_row = t0 + a.period_s
         windows: list[float] = []
+        lat_windows: list[float] = []
         failures0 = 0
+        cpu0 = proc_sample(proc.pid)["cpu_s"]
+        st0 = self.ctl("status")
+        ticks0 = int(st0.get("ticks", 0))
+        stale0 = _stale(st0)
         period_start = t0
         legs_row = timed_row = 0
         print(f"soak: daemon pid {proc.pid} engaged after {result['engaged_s']:.1f} s "
@@ -274,6 +321,9 @@ class Soak:
                 p99 = (st.get("recent", {}).get("jitter_ms") or {}).get("p99")
                 if p99 is not None:
                     windows.append(float(p99))
+                lat = (st.get("recent", {}).get("frame_to_setpoint_ms") or {}).get("p99")
+                if lat is not None:
+                    lat_windows.append(float(lat))
                 next_window += STATUS_WINDOW_S
             if now >= next_row:
                 ps = proc_sample(proc.pid)
@@ -290,11 +340,18 @@ class Soak:
                     legs=legs - legs_row, legs_timed_out=timed_out - timed_row,
                     engaged=st.get("state") == "engaged" if st else False,
                     recording_mb=round(rec.stat().st_size / 1e6, 2) if rec.exists() else 0.0,
+                    cpu_pct=round(100.0 * (ps["cpu_s"] - cpu0) / max(1e-6, now - period_start),
+                                  1),
+                    ticks=int(st.get("ticks", ticks0)) - ticks0 if st else 0,
+                    stale_ticks=_stale(st) - stale0 if st else 0,
+                    depth_to_setpoint_p99_ms=round(max(lat_windows), 2) if lat_windows else None,
                     zero_reasons=dict(st.get("zero_setpoint_reasons", {})) if st else {},
                     load1=round(os.getloadavg()[0], 2))
                 self.rows.append(row)
-                failures0, legs_row, timed_row = failures, legs, timed_out
-                windows = []
+                failures0, legs_row, timed_row, cpu0 = failures, legs, timed_out, ps["cpu_s"]
+                if st:
+                    ticks0, stale0 = int(st.get("ticks", ticks0)), _stale(st)
+                windows, lat_windows = [], []
                 period_start = now
                 next_row += a.period_s
                 done = now - t0
@@ -303,7 +360,9 @@ class Soak:
                       f"fds {row.fds}  threads {row.threads}  jitter p99 "
                       f"{row.jitter_p99_ms if row.jitter_p99_ms is not None else float('nan'):.2f}"
                       f" ms  pets {row.pets} (missed {row.missed_pets})  solver failures "
-                      f"{row.solver_failures}  legs {row.legs}  rec {row.recording_mb:.1f} MB  "
+                      f"{row.solver_failures}  legs {row.legs}  stale {row.stale_pct:.1f} %  "
+                      f"depth->setpoint p99 {row.depth_to_setpoint_p99_ms}  rec "
+                      f"{row.recording_mb:.1f} MB  CPU {row.cpu_pct:.0f} %  "
                       f"load {row.load1:.1f}  ETA {eta / 60:.1f} min", file=sys.stderr,
                       flush=True)
             if now >= t_end:
@@ -318,8 +377,23 @@ class Soak:
         result["watchdog_gap_max_s"] = round(max(wd.gaps(t0, time.monotonic())), 3)
 
 
+def _stale(st: dict[str, Any]) -> int:
+    z = st.get("zero_setpoint_reasons", {}) or {}
+    return sum(int(z.get(k, 0)) for k in STALE_REASONS)
+
+
+def staleness(rows: list[Row], warmup_min: float) -> dict[str, Any]:
+    after = [r for r in rows if r.minute > warmup_min + 1e-6]
+    ticks = sum(r.ticks for r in after)
+    stale = sum(r.stale_ticks for r in after)
+    lat = [r.depth_to_setpoint_p99_ms for r in after if r.depth_to_setpoint_p99_ms is not None]
+    return {"ticks": ticks, "stale_ticks": stale,
+            "stale_pct": round(100.0 * stale / ticks, 3) if ticks else None,
+            "depth_to_setpoint_p99_ms_worst_window": max(lat) if lat else None}
+
+
 def checks(rows: list[Row], warmup_min: float, result: dict[str, Any],
-           minutes: float) -> dict[str, dict[str, Any]]:
+           minutes: float, freshness: bool = False) -> dict[str, dict[str, Any]]:
     after = [r for r in rows if r.minute > warmup_min - 1e-6]
     base = next((r for r in rows if r.minute >= warmup_min - 1e-6), None)
     out: dict[str, dict[str, Any]] = {}
@@ -342,6 +416,14 @@ def checks(rows: list[Row], warmup_min: float, result: dict[str, Any],
                                  "max_gap_s": result.get("watchdog_gap_max_s")}
     out["engaged at every sample"] = {"ok": all(r.engaged for r in rows),
                                       "value": sum(not r.engaged for r in rows)}
+    if freshness:
+        fr = staleness(rows, warmup_min)
+        out["engaged ticks zeroed for staleness <= 2 %"] = {
+            "ok": fr["stale_pct"] is not None and fr["stale_pct"] <= STALE_MAX_PCT,
+            "value": fr["stale_pct"], "ticks": fr["ticks"]}
+        lat = fr["depth_to_setpoint_p99_ms_worst_window"]
+        out["depth -> setpoint p99 <= 30 ms"] = {
+            "ok": lat is not None and lat <= DEPTH_TO_SETPOINT_P99_MAX_MS, "value": lat}
     ran = result.get("duration_min", 0.0)
     out["ran the whole time, exit 0 on SIGTERM"] = {
         "ok": ran >= minutes - 0.05 and result.get("exit_code") == 0,
@@ -351,14 +433,16 @@ def checks(rows: list[Row], warmup_min: float, result: dict[str, Any],
 
 def print_table(rows: list[Row]) -> None:
     print("| min | RSS MB | fds | threads | jitter p99 ms | pets (missed) | max pet gap s | "
-          "solver failures | legs (timed out) | engaged | recording MB | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "solver failures | legs (timed out) | engaged | stale % | depth->setpoint p99 ms | "
+          "recording MB | daemon CPU % | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         jit = f"{r.jitter_p99_ms:.2f}" if r.jitter_p99_ms is not None else "-"
         print(f"| {r.minute:.1f} | {r.rss_mb:.1f} | {r.fds} | {r.threads} | {jit} | {r.pets} "
               f"({r.missed_pets}) | {r.max_pet_gap_s:.2f} | {r.solver_failures} | {r.legs} "
-              f"({r.legs_timed_out}) | {'yes' if r.engaged else 'NO'} | {r.recording_mb:.1f} | "
-              f"{r.load1:.1f} |")
+              f"({r.legs_timed_out}) | {'yes' if r.engaged else 'NO'} | {r.stale_pct:.1f} | "
+              f"{r.depth_to_setpoint_p99_ms if r.depth_to_setpoint_p99_ms is not None else '-'} | "
+              f"{r.recording_mb:.1f} | {r.cpu_pct:.0f} | {r.load1:.1f} |")
 
 
 def _git_commit() -> str:
@@ -381,6 +465,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--leg-timeout-s", type=float, default=30.0)
     ap.add_argument("--ready-timeout-s", type=float, default=400.0,
                     help="a cold acados build takes minutes")
+    ap.add_argument("--busy-core", type=int, metavar="CPU",
+                    help="run a busy loop pinned to this CPU for the whole soak, and check depth "
+                    "freshness: engaged ticks zeroed for staleness <= 2 %%, depth -> setpoint "
+                    "p99 <= 30 ms")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help="run the daemon SCHED_FIFO N like the systemd unit (needs privileges); "
+                    "0 (default): SCHED_OTHER")
+    ap.add_argument("--omp-threads", default=None,
+                    help="OMP_NUM_THREADS for the daemon (default: inherited, else 2 as in the "
+                    "systemd unit)")
     ap.add_argument("--workdir", type=Path, help="keep the mission, recording and log here")
     ap.add_argument("--log", help="daemon log path (default: WORKDIR/daemon.log)")
     ap.add_argument("--json", type=Path)
@@ -408,6 +502,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         work = a.workdir
         work.mkdir(parents=True, exist_ok=True)
+    # SIGTERM (timeout, kill) unwinds like Ctrl-C: the daemon and the busy loop are stopped
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     load0 = os.getloadavg()
     soak = Soak(a, work)
     t_wall = time.time()
@@ -417,10 +513,13 @@ def main(argv: list[str] | None = None) -> int:
         result = {"error": str(e)}
         soak.notes.append(str(e))
     load1 = os.getloadavg()
-    chk = checks(soak.rows, a.warmup_s / 60.0, result, a.minutes)
+    chk = checks(soak.rows, a.warmup_s / 60.0, result, a.minutes,
+                 freshness=a.busy_core is not None)
     ok = bool(chk) and all(c["ok"] for c in chk.values()) and "error" not in result
     print(f"soak: {a.minutes:g} min, commit {_git_commit()}, {os.cpu_count()} CPUs, load "
-          f"{load0[0]:.1f} -> {load1[0]:.1f}")
+          f"{load0[0]:.1f} -> {load1[0]:.1f}, busy core "
+          f"{a.busy_core if a.busy_core is not None else 'none'}, daemon "
+          f"{'SCHED_FIFO ' + str(a.rt_priority) if a.rt_priority else 'SCHED_OTHER'}")
     print_table(soak.rows)
     for name, c in chk.items():
         print(f"{'PASS' if c['ok'] else 'FAIL'}  {name}: {c['value']}")
@@ -430,7 +529,9 @@ def main(argv: list[str] | None = None) -> int:
            "commit": _git_commit(), "minutes": a.minutes, "period_s": a.period_s,
            "warmup_s": a.warmup_s, "model": a.model, "backend": a.backend,
            "machine": {"cpus": os.cpu_count(), "loadavg_before": load0, "loadavg_after": load1},
-           "rows": [asdict(r) for r in soak.rows], "checks": chk, "passed": ok,
+           "busy_core": a.busy_core, "rt_priority": a.rt_priority,
+           "rows": [asdict(r) | {"stale_pct": round(r.stale_pct, 3)} for r in soak.rows],
+           "staleness": staleness(soak.rows, a.warmup_s / 60.0), "checks": chk, "passed": ok,
            "notes": soak.notes, **{k: v for k, v in result.items() if k != "final_status"},
            "final_status": result.get("final_status")}
     if a.json is not None:
