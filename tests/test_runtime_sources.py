@@ -171,3 +171,34 @@ def test_mock_camera_follows_the_device_depth_convention():
     assert (holed == 0).mean() == pytest.approx(0.05, abs=0.03)
     blind = first(no_hit_m=0.0)
     assert ((blind == 0) == ~pillar).all()
+def test_mock_camera_empty_world_costs_no_ray_casting(monkeypatch):
+    """No geometry: every pixel reads the no-hit value (what ray casting gives), without casting
+    130k rays per frame on the daemon's CPU (issue 15: the mock's own cost aged its frames)."""
+    from colpred_daemon.geometry import CameraModel, CameraMount, Pose
+    from colpred_daemon.sources import mock
+    from colpred_daemon.sources.mock import Cylinder, MockDepthSource, render_depth
+
+    cam = CameraModel(32, 18, 0.785, 0.442, 5.0)
+    far = render_depth(cam, CameraMount().camera_pose(Pose.identity()),
+                       (Cylinder(100.0, 0.0, 0.5),), None, no_hit_m=7.5)  # ray cast, no hit
+    assert np.array_equal(render_depth(cam, Pose.identity(), (), None, no_hit_m=7.5), far)
+    monkeypatch.setattr(mock, "render_depth", lambda *a, **k: pytest.fail("ray cast"))
+    src = MockDepthSource(camera=cam, rate_hz=10.0, max_frames=3)
+
+    async def main():
+        clock = SimClock()
+        got = []
+
+        async def consume():
+            async for f in src.frames(clock):
+                got.append(f)
+
+        t = asyncio.create_task(consume())
+        await clock.advance_to(1.0)
+        await t
+        return got
+
+    got = asyncio.run(main())
+    assert len(got) == 3 and all(f.depth_m.shape == (18, 32) for f in got)
+    assert all(np.all(f.depth_m == f.depth_m.flat[0]) and f.depth_m.flat[0] > cam.d_max
+               for f in got)  # the far return everywhere (default no_hit_m)

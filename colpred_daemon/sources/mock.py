@@ -38,6 +38,8 @@ def render_depth(camera: CameraModel, cam_pose: Pose, cylinders: Sequence[Cylind
                  no_hit_m: float = 0.0) -> np.ndarray:
     """Depth along z_C (m) of the first hit per pixel; ``no_hit_m`` where nothing is hit within
     d_max (0 by default: the bare geometry; the mock source passes its device reading)."""
+    if not cylinders and ground_z is None:  # nothing to hit: every pixel reads no_hit_m
+        return np.full((camera.height, camera.width), no_hit_m, np.float32)
     rays_c = camera.pixel_rays() if rays is None else rays  # (H, W, 3), z = 1
     d = rays_c.reshape(-1, 3) @ cam_pose.rot.T  # world directions, scaled so that t = z_C depth
     o = cam_pose.p
@@ -97,9 +99,16 @@ class MockDepthSource:
             body = self.body_pose_fn() if self.body_pose_fn is not None else Pose.identity()
             if body is None:
                 continue
-            depth = await clock.run_blocking(render_depth, self.camera,
-                                             self.mount.camera_pose(body), self.cylinders,
-                                             self.ground_z, rays, no_hit, lane="background")
+            if not self.cylinders and self.ground_z is None:
+                # An empty world reads no_hit everywhere: no ray casting, no worker hop. The
+                # mock then costs what a real camera's driver costs the daemon (next to
+                # nothing); ray-casting 480x270 rays took 9-190 ms a frame on 2 loaded cores,
+                # and the frame aged by that before it reached the depth slot (issue 15).
+                depth = np.full(self.camera.shape, no_hit, np.float32)
+            else:
+                depth = await clock.run_blocking(render_depth, self.camera,
+                                                 self.mount.camera_pose(body), self.cylinders,
+                                                 self.ground_z, rays, no_hit, lane="background")
             if self.noise_m > 0:
                 hit = (depth > 0) & (depth <= self.camera.d_max)
                 depth = np.where(hit, depth + rng.normal(0, self.noise_m, depth.shape),
