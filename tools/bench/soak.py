@@ -512,6 +512,9 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as e:
         result = {"error": str(e)}
         soak.notes.append(str(e))
+    except (KeyboardInterrupt, SystemExit):  # stopped early: still report the rows so far
+        result = {"error": "interrupted"}
+        soak.notes.append(f"interrupted after {len(soak.rows)} rows")
     load1 = os.getloadavg()
     chk = checks(soak.rows, a.warmup_s / 60.0, result, a.minutes,
                  freshness=a.busy_core is not None)
