@@ -164,3 +164,52 @@ def test_solver_gate_zero_on_failure_and_hold_after_k():
     assert v.reason == "non_finite_command" and v.hold  # third consecutive failure
     v = gate.check(Cmd(forward=0.5))
     assert v.motion and gate.consecutive_failures == 0 and gate.total_failures == 3
+
+
+_POLICY_PROBE = """
+import asyncio, os
+from colpred_daemon.runtime.clock import WallClock
+flag = os.SCHED_RESET_ON_FORK
+def me():
+    return os.sched_getscheduler(0) & ~flag, os.sched_getparam(0).sched_priority
+async def main():
+    c = WallClock(workers=1, background_nice=5)
+    ctl = await c.run_blocking(me)
+    bg = await c.run_blocking(me, lane="background")
+    print(ctl[0], ctl[1], bg[0], bg[1])
+asyncio.run(main())
+import threading
+from colpred_daemon.runtime.threads import promote_library_threads
+got, go = [], threading.Event()
+t = threading.Thread(target=lambda: (go.wait(), got.append(me())))  # like MAVSDK's I/O thread
+t.start()
+n = promote_library_threads()
+go.set(); t.join()
+print(n >= 1, got[0][0], got[0][1])
+"""
+
+
+def test_workers_of_a_realtime_daemon_are_realtime_like_under_systemd():
+    """systemd starts the daemon SCHED_FIFO 10 with reset-on-fork, which new threads inherit
+    as SCHED_OTHER: the NMPC-step worker must be raised to the loop's priority, background
+    workers to a lower real-time one (issue 15: stale depth while another core is busy)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    def fifo_reset_on_fork():
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(10))
+
+    try:
+        res = subprocess.run([sys.executable, "-c", _POLICY_PROBE], capture_output=True,
+                             text=True, timeout=60, preexec_fn=fifo_reset_on_fork,
+                             env=dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1])))
+    except subprocess.SubprocessError as e:
+        pytest.skip(f"cannot start a SCHED_FIFO process here ({e})")
+    assert res.returncode == 0, res.stderr
+    workers, library = res.stdout.splitlines()
+    ctl_pol, ctl_prio, bg_pol, bg_prio = map(int, workers.split())
+    assert (ctl_pol, ctl_prio) == (os.SCHED_FIFO, 10)  # the NMPC step: the loop's priority
+    assert (bg_pol, bg_prio) == (os.SCHED_FIFO, 7)  # background: real-time, 1 + 5 // 2 lower
+    assert library.split() == ["True", str(os.SCHED_FIFO), "9"]  # a library's thread: loop - 1

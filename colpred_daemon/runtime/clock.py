@@ -29,25 +29,61 @@ __all__ = ["Clock", "SimClock", "WallClock", "lower_thread_priority"]
 T = TypeVar("T")
 
 
+def process_policy() -> tuple[int, int]:
+    """The main thread's scheduling policy (without SCHED_RESET_ON_FORK) and priority.
+
+    Read from the main thread (tid = pid), not the caller: under systemd
+    (``CPUSchedulingPolicy=fifo`` + ``CPUSchedulingResetOnFork=yes``) only the main thread is
+    real-time; every thread it creates starts SCHED_OTHER (reset-on-fork applies to threads
+    too), so a worker asking for its own policy would see SCHED_OTHER."""
+    pid = os.getpid()
+    try:
+        pol = os.sched_getscheduler(pid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+        return pol, os.sched_getparam(pid).sched_priority
+    except (AttributeError, OSError):
+        return 0, 0
+
+
+def _set_thread_realtime(pol: int, prio: int) -> bool:
+    """The calling thread to ``pol``/``prio`` (reset-on-fork kept: children start normal)."""
+    return _set_thread_realtime_tid(0, pol, prio)
+
+
+def _set_thread_realtime_tid(tid: int, pol: int, prio: int) -> bool:
+    try:
+        flag = getattr(os, "SCHED_RESET_ON_FORK", 0)
+        os.sched_setscheduler(tid, pol | flag, os.sched_param(prio))
+        return True
+    except (AttributeError, OSError):  # no CAP_SYS_NICE / RLIMIT_RTPRIO (systemd: LimitRTPRIO)
+        return False
+
+
+def match_loop_priority() -> None:
+    """Give the calling thread (an NMPC-step worker) the event loop's real-time priority.
+
+    Without it the NMPC step of a real-time daemon ran SCHED_OTHER (see process_policy) and
+    waited behind any busy process: stale latents and late setpoints under load (issue 15)."""
+    pol, prio = process_policy()
+    if pol in (os.SCHED_FIFO, os.SCHED_RR):
+        _set_thread_realtime(pol, prio)
+
+
 def lower_thread_priority(nice: int) -> None:
     """Make the calling thread a background thread, below the event loop and the NMPC step.
 
     Normal (SCHED_OTHER) process: raise the thread's nice value by ``nice``. Real-time process
-    (systemd ``CPUSchedulingPolicy=fifo``): stay real-time but ``1 + nice // 2`` priority levels
-    lower. Not SCHED_OTHER: a background thread holding the GIL and preempted by other
-    processes' threads would stall the real-time loop (priority inversion through the GIL);
-    as a lower real-time thread it only yields to the loop and drops the GIL within the switch
-    interval. Lowering needs no privileges; failures are ignored."""
+    (systemd ``CPUSchedulingPolicy=fifo``): real-time but ``1 + nice // 2`` priority levels
+    below the main thread. Not SCHED_OTHER: a background thread holding the GIL and preempted
+    by other processes' threads would stall the real-time loop (priority inversion through the
+    GIL); as a lower real-time thread it only yields to the loop and drops the GIL within the
+    switch interval. Setting a real-time policy on a new thread needs CAP_SYS_NICE or
+    RLIMIT_RTPRIO (the unit's ``LimitRTPRIO``); without either, the thread is niced."""
     import threading
 
-    try:
-        pol = os.sched_getscheduler(0)
-        if pol in (os.SCHED_FIFO, os.SCHED_RR):
-            prio = os.sched_getparam(0).sched_priority
-            os.sched_setscheduler(0, pol, os.sched_param(max(1, prio - 1 - nice // 2)))
-            return
-    except (AttributeError, OSError):
-        pass
+    pol, prio = process_policy()
+    if pol in (os.SCHED_FIFO, os.SCHED_RR) and _set_thread_realtime(
+            pol, max(1, prio - 1 - nice // 2)):
+        return
     try:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
     except (AttributeError, OSError):
@@ -63,7 +99,8 @@ class WallClock:
     ``background_nice``, so under CPU contention the event loop and the NMPC step win."""
 
     def __init__(self, workers: int = 2, spin_s: float = 0.0, background_nice: int = 5) -> None:
-        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="colpred-ctl")
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="colpred-ctl",
+                                        initializer=match_loop_priority)
         # +1: a camera driver may park one background worker in a blocking frame wait
         self._bg = ThreadPoolExecutor(max_workers=workers + 1, thread_name_prefix="colpred-bg",
                                       initializer=_lower_priority, initargs=(background_nice,))

@@ -51,7 +51,7 @@ from .notify import Notifier
 from .pose_history import PoseHistory, PoseSample
 from .slots import Slot
 from .stats import RunStats
-from .threads import limit_compute_threads
+from .threads import limit_compute_threads, promote_library_threads
 
 log = logging.getLogger("colpred.daemon")
 
@@ -277,6 +277,7 @@ class Daemon:
             raise
         self.event("link_connected", "sends_to_vehicle=%s" % self.link.sends_to_vehicle,
                    logging.INFO)
+        promote_library_threads()  # MAVSDK's I/O threads exist now
         # Everything allocated so far (torch, casadi, the solver: ~10^6 objects) is long-lived:
         # freeze it out of the cyclic GC, whose full passes over it would stall ticks by ~10 ms.
         gc.collect()
@@ -567,8 +568,12 @@ class Daemon:
 
     async def _supervisor_task(self) -> None:
         fs = self.cfg.failsafe
+        k = 0
         while True:
             await self.clock.sleep(0.05)
+            k += 1
+            if k % 100 == 0:  # every 5 s: threads a library started since (cheap: /proc)
+                promote_library_threads()
             now = self.clock.now()
             vs = self.link.status()
             if self.state == ENGAGED:
