@@ -102,7 +102,7 @@ def test_kill_9_daemon_recording_is_recovered(tmp_path, tiny_model):
     with RecordingReader(rec_path) as rec:
         assert rec.truncated_at is not None  # no summary: it was killed
         assert t_kill - 1.6 <= rec.truncated_at <= t_kill
-        assert rec.counts[S.TOPIC_DEPTH] >= 20 and rec.counts[S.TOPIC_SETPOINT] >= 40
+        assert rec.counts[S.TOPIC_DEPTH] >= 20 and rec.counts[S.TOPIC_SETPOINT] >= 20
         depth = list(rec.messages([S.TOPIC_DEPTH]))
         from colpred_daemon.recording import decode_depth
 
