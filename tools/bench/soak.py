@@ -19,7 +19,8 @@ the service), solver failures, legs flown, engaged or not, and the recording's s
 Checks (exit 1 if one fails): RSS growth <= 10 MB from the end of the warm-up to the end (the
 lowest of the first 3 rows after warm-up against the lowest of the last 3), no fd
 growth after warm-up, no missed watchdog, daemon alive until the end and exit 0 on SIGTERM; with
-``--busy-core``: engaged ticks zeroed for staleness <= 2 % and depth -> setpoint p99 <= 30 ms.
+``--busy-core``: engaged ticks zeroed for staleness <= 2 % and depth -> setpoint p99 <= 30 ms
+(every frame after warm-up, read back from the recording).
 When the daemon leaves offboard (a safety reaction, e.g. to a telemetry gap) the soak sends
 ``start`` as an operator would and lists each time with its reason (not a failed check).
 """
@@ -198,9 +199,10 @@ class Soak:
         cfg = mission_yaml(work, port, a.model, a.backend)
         if a.rt_priority:
             # The fake PX4 stands for the autopilot, another computer: its telemetry must not
-            # starve on this machine's load, so it runs real-time above the daemon.
-            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK,
-                                  os.sched_param(a.rt_priority + 1))
+            # starve on this machine's load, so it runs real-time above the daemon. No
+            # reset-on-fork here: its thread (started below) must inherit the policy; the
+            # busy loop and the daemon get theirs explicitly.
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.rt_priority + 1))
         fake = FakePX4(port, model=KinematicVehicle(position=(0.0, 0.0, 1.5), tau=0.3),
                        armed=True, mode="POSCTL").start()
         wd = WatchdogListener(work / "notify.sock")
@@ -393,12 +395,26 @@ class Soak:
         except (OSError, ValueError) as e:
             result["final_status"] = {"error": str(e)}
         result["fake_px4_mode"] = fake.mode
+        result["t_engaged_monotonic"] = t0  # = the daemon's clock (both time.monotonic)
         result["watchdog_gap_max_s"] = round(max(wd.gaps(t0, time.monotonic())), 3)
 
 
 def _stale(st: dict[str, Any]) -> int:
     z = st.get("zero_setpoint_reasons", {}) or {}
     return sum(int(z.get(k, 0)) for k in STALE_REASONS)
+
+
+def recorded_latency(recording: Path, t_from: float) -> dict[str, Any]:
+    """depth -> setpoint latency of every frame after ``t_from`` (daemon clock), read back from
+    the recording's /control/status: the whole run's p50/p99, not `ctl status` windows."""
+    from colpred_daemon.recording import RecordingReader
+    from colpred_daemon.recording import schemas as S
+    from colpred_daemon.runtime.stats import pct
+
+    with RecordingReader(recording) as rec:
+        lat = [m.data["frame_latency_ms"] for m in rec.messages([S.TOPIC_STATUS])
+               if m.stamp >= t_from and m.data.get("frame_latency_ms") is not None]
+    return pct(lat)
 
 
 def staleness(rows: list[Row], warmup_min: float) -> dict[str, Any]:
@@ -443,9 +459,12 @@ def checks(rows: list[Row], warmup_min: float, result: dict[str, Any],
         out["engaged ticks zeroed for staleness <= 2 %"] = {
             "ok": fr["stale_pct"] is not None and fr["stale_pct"] <= STALE_MAX_PCT,
             "value": fr["stale_pct"], "ticks": fr["ticks"]}
-        lat = fr["depth_to_setpoint_p99_ms_worst_window"]
+        lat = (result.get("depth_to_setpoint_ms") or {}).get("p99")
         out["depth -> setpoint p99 <= 30 ms"] = {
-            "ok": lat is not None and lat <= DEPTH_TO_SETPOINT_P99_MAX_MS, "value": lat}
+            "ok": lat is not None and lat <= DEPTH_TO_SETPOINT_P99_MAX_MS,
+            "value": None if lat is None else round(lat, 2),
+            "n": (result.get("depth_to_setpoint_ms") or {}).get("n"),
+            "worst_window_p99": fr["depth_to_setpoint_p99_ms_worst_window"]}
     ran = result.get("duration_min", 0.0)
     out["ran the whole time, exit 0 on SIGTERM"] = {
         "ok": ran >= minutes - 0.05 and result.get("exit_code") == 0,
@@ -538,6 +557,13 @@ def main(argv: list[str] | None = None) -> int:
         result = {"error": "interrupted"}
         soak.notes.append(f"interrupted after {len(soak.rows)} rows")
     load1 = os.getloadavg()
+    rec = work / "soak.mcap"
+    if a.busy_core is not None and rec.exists() and "t_engaged_monotonic" in result:
+        try:
+            result["depth_to_setpoint_ms"] = recorded_latency(
+                rec, result["t_engaged_monotonic"] + a.warmup_s)
+        except ValueError as e:  # RecordingError
+            soak.notes.append(f"cannot read the recording back: {e}")
     chk = checks(soak.rows, a.warmup_s / 60.0, result, a.minutes,
                  freshness=a.busy_core is not None)
     ok = bool(chk) and all(c["ok"] for c in chk.values()) and "error" not in result
