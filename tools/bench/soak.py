@@ -488,7 +488,7 @@ def print_table(rows: list[Row]) -> None:
 
 def _git_commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
+        return subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, text=True,
                               capture_output=True, timeout=5).stdout.strip()
     except OSError:
         return ""
