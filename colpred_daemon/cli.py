@@ -281,6 +281,9 @@ def cmd_run(argv: Sequence[str]) -> int:
         return _fail(str(e).splitlines()[0] if str(e) else type(e).__name__)
     if asm.input_note:
         print(f"colpred-daemon: warning: {asm.input_note}", file=sys.stderr)
+    from .runtime.threads import limit_compute_threads
+
+    limit_compute_threads(cfg.runtime.compute_threads)  # process-wide: the daemon's own process
     code = EXIT_OK
     try:
         code = asyncio.run(_run_daemon(asm))

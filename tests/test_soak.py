@@ -13,14 +13,27 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _may_use_fifo(prio: int) -> bool:
+    """Whether a child process may be started SCHED_FIFO ``prio`` here (tried, not guessed)."""
+    try:
+        subprocess.run(["true"], preexec_fn=lambda: os.sched_setscheduler(
+            0, os.SCHED_FIFO, os.sched_param(prio)), check=True, timeout=10)
+        return True
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
 @pytest.mark.slow
 def test_soak_one_minute_no_leak_no_missed_watchdog(tmp_path):
     out = tmp_path / "soak.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    # As the service runs (SCHED_FIFO 10, systemd unit) where this machine allows it: on a
+    # shared, loaded CI box a normal-priority daemon can miss the watchdog for the machine's sake
+    rt = ["--rt-priority", "10"] if _may_use_fifo(10) else []
     res = subprocess.run([sys.executable, "-m", "tools.bench", "soak", "--minutes", "1",
                           "--period-s", "10", "--warmup-s", "20", "--workdir", str(tmp_path / "w"),
-                          "--json", str(out)], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=600)
+                          "--json", str(out), *rt], cwd=ROOT, env=env, capture_output=True,
+                         text=True, timeout=600)
     assert out.exists(), res.stderr[-3000:]
     r = json.loads(out.read_text())
     failed = {k: c for k, c in r["checks"].items() if not c["ok"]}

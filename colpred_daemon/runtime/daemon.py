@@ -51,7 +51,7 @@ from .notify import Notifier
 from .pose_history import PoseHistory, PoseSample
 from .slots import Slot
 from .stats import RunStats
-from .threads import limit_compute_threads, promote_library_threads
+from .threads import promote_library_threads
 
 log = logging.getLogger("colpred.daemon")
 
@@ -252,7 +252,6 @@ class Daemon:
             sys.setswitchinterval(0.0005)  # the control loop must get the GIL back quickly
         except (AttributeError, ValueError):
             pass
-        limit_compute_threads(self.cfg.runtime.compute_threads)
         t0 = time.perf_counter()
         try:  # a signal during the (possibly minutes long) build or the connect ends the run
             self.controller = await self._unless_stopped(

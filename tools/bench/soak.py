@@ -553,6 +553,10 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as e:
         result = {"error": str(e)}
         soak.notes.append(str(e))
+    except subprocess.SubprocessError as e:  # preexec: SCHED_FIFO refused (no privilege)
+        print(f"error: cannot start the daemon or the busy loop ({e}); --rt-priority needs "
+              "CAP_SYS_NICE or RLIMIT_RTPRIO", file=sys.stderr)
+        return 2
     except (KeyboardInterrupt, SystemExit):  # stopped early: still report the rows so far
         result = {"error": "interrupted"}
         soak.notes.append(f"interrupted after {len(soak.rows)} rows")
