@@ -36,9 +36,10 @@ from . import schemas as S
 class Recorder:
     def __init__(self, path: str | Path, metadata: dict[str, dict[str, Any]] | None = None,
                  max_queue: int = 512, flush_interval_s: float = 1.0,
-                 epoch_offset_ns: int | None = None) -> None:
+                 epoch_offset_ns: int | None = None, stamp_clock: str = "monotonic") -> None:
         """``epoch_offset_ns``: Unix epoch ns minus the stamps' clock in ns (default: that of
-        ``time.monotonic``, the daemon's WallClock, taken now)."""
+        ``time.monotonic``, the daemon's WallClock, taken now; a simulated clock passes its
+        own). ``stamp_clock`` names the stamps' clock in the metadata."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.flush_interval_s = flush_interval_s
@@ -57,7 +58,7 @@ class Recorder:
                         sname, "jsonschema", S.schema_bytes(sname))
                 self._channels[topic] = self._writer.register_channel(topic, "json",
                                                                       schema_ids[sname])
-            meta = {"clock": {"stamp_clock": "monotonic",
+            meta = {"clock": {"stamp_clock": stamp_clock,
                               "epoch_offset_ns": str(self.epoch_offset_ns)}, **(metadata or {})}
             for name, data in meta.items():
                 self._writer.add_metadata(name, {k: metadata_value(v) for k, v in data.items()})

@@ -36,6 +36,7 @@ from colpred_daemon.sources.mock import Cylinder, MockDepthSource
 from .fake_px4 import CoreLink, FakePX4Core, KinematicVehicle
 
 ROOT = Path(__file__).resolve().parents[2]
+SAMPLE_EPOCH_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: simulated t = 0
 
 
 def pillars(seed: int, length: float = 15.0) -> tuple[Cylinder, ...]:
@@ -87,7 +88,9 @@ def make_sample(model: str, out: Path, duration: float, seed: int, config: Path,
                           cylinders=pillars(seed), ground_z=ground_z, hole_fraction=0.02, seed=seed,
                           body_pose_fn=true_pose)
     out.parent.mkdir(parents=True, exist_ok=True)
-    rec = Recorder(out, metadata={
+    # Simulated time starts at 0: log times are a fixed date plus it, so the same seed still
+    # gives the same bytes (up to wall-time fields) and Foxglove shows a date, not 1970.
+    rec = Recorder(out, epoch_offset_ns=SAMPLE_EPOCH_NS, stamp_clock="simulated", metadata={
         "run": {"mode": "sample_flight", "seed": seed, "duration_s": duration, "vehicle": vehicle,
                 "tool": "python -m tools.sim.sample_flight"},
         "mission": {"json": json.dumps(to_plain(cfg), default=str)},
