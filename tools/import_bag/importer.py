@@ -226,7 +226,9 @@ def import_bag(opts: ImportOptions, log=print) -> dict[str, Any]:
                        "mount_position": json.dumps(list(opts.mission_mount.position)),
                        "mount_pitch": repr(opts.mission_mount.pitch)}}
         opts.out.parent.mkdir(parents=True, exist_ok=True)
-        rec = Recorder(opts.out, metadata=meta, max_queue=2 * _QUEUE_AHEAD)
+        # stamps are the bag's header stamps less t0: log times are the bag's own epoch again
+        rec = Recorder(opts.out, metadata=meta, max_queue=2 * _QUEUE_AHEAD,
+                       epoch_offset_ns=int(round(t0 * 1e9)), stamp_clock="bag header, less t0")
         handed = 0
         n_frames = n_unsynced = n_bad = 0
         poses = iter(track.samples)
