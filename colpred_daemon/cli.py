@@ -204,7 +204,9 @@ def format_summary(s: dict[str, Any]) -> str:
         f"({s['motion_setpoints']} motion), overruns {s['overruns']}",
         f"  zero-setpoint reasons: {s['zero_setpoint_reasons']}",
         f"  failsafe events: {s.get('failsafe_events', [])}",
-        f"  recording: {s.get('recording')}",
+        f"  recording: {s.get('recording')}"
+        + (f" ({s['recording_dropped']} messages dropped: the disk fell behind)"
+           if s.get("recording_dropped") else ""),
     ]
     if s.get("input_note"):
         lines.append(f"  input: {s['input_note']}")
@@ -303,6 +305,8 @@ def cmd_run(argv: Sequence[str]) -> int:
         s = asm.daemon.stats.summary()
         s["fast"] = a.fast
         s["recording"] = str(asm.recording_path) if asm.recording_path else None
+        rec = asm.daemon.parts.recorder
+        s["recording_dropped"] = rec.dropped if rec is not None else 0
         s["input"] = str(a.dry_run)
         s["exit_code"] = code
         s["failsafe_events"] = [e for e in s["events"] if e["kind"] in FAILSAFE_KINDS]

@@ -110,6 +110,7 @@ def test_cli_dry_run_fast_replays_sends_nothing_and_summarises(tmp_path, tiny_mo
         assert r.counts[S.TOPIC_DEPTH] == 34 and r.counts[S.TOPIC_SETPOINT] >= 30
         assert r.counts[S.TOPIC_LATENT] >= 25 and r.counts.get(S.TOPIC_STATUS, 0) >= 30
         assert r.metadata["run"]["mode"] == "dry-run"
+    assert summ["recording_dropped"] == 0  # simulated time: the recording loses nothing
 
 
 @pytest.mark.slow

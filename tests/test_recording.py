@@ -95,6 +95,31 @@ def test_recorder_never_blocks_and_counts_drops(tmp_path):
     r.close()
 
 
+def test_lossless_recorder_waits_for_the_disk_and_keeps_every_message(tmp_path):
+    """A --fast dry-run (simulated time) records losslessly: a slow writer makes it wait."""
+    import threading
+    import time as _time
+
+    path = tmp_path / "l.mcap"
+    r = Recorder(path, max_queue=4, lossless=True)
+    r.depth(np.ones(CAM.shape, np.float32), 0.0, 1, Intrinsics.from_camera(CAM))  # readers want one
+    r._write_orig = r._write
+    r._write = lambda *a: (_time.sleep(0.001), r._write_orig(*a))
+    done = threading.Event()
+
+    def produce() -> None:
+        for i in range(200):
+            r.setpoint(float(i) * 0.01, 1.0, 0.0, 0.0, 0.0, True, "ok")
+        done.set()
+
+    threading.Thread(target=produce, daemon=True).start()
+    assert done.wait(30)
+    r.close()
+    assert r.dropped == 0
+    with RecordingReader(path) as rd:
+        assert rd.counts[S.TOPIC_SETPOINT] == 200
+
+
 def test_replay_paces_on_the_clock(tmp_path):
     p = tmp_path / "f.mcap"
     _write(p, 10)

@@ -36,10 +36,13 @@ from . import schemas as S
 class Recorder:
     def __init__(self, path: str | Path, metadata: dict[str, dict[str, Any]] | None = None,
                  max_queue: int = 512, flush_interval_s: float = 1.0,
-                 epoch_offset_ns: int | None = None, stamp_clock: str = "monotonic") -> None:
+                 epoch_offset_ns: int | None = None, stamp_clock: str = "monotonic",
+                 lossless: bool = False) -> None:
         """``epoch_offset_ns``: Unix epoch ns minus the stamps' clock in ns (default: that of
         ``time.monotonic``, the daemon's WallClock, taken now; a simulated clock passes its
-        own). ``stamp_clock`` names the stamps' clock in the metadata."""
+        own). ``stamp_clock`` names the stamps' clock in the metadata. ``lossless``: a full
+        queue makes the producer wait instead of dropping; only for runs on simulated time
+        (a ``--fast`` dry-run), where waiting costs no control period."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.flush_interval_s = flush_interval_s
@@ -68,6 +71,7 @@ class Recorder:
             self.path.unlink(missing_ok=True)
             raise
         self._q: queue.Queue[tuple[str, float, Any] | None] = queue.Queue(maxsize=max_queue)
+        self.lossless = lossless
         self.dropped = 0
         self.written = 0
         self.data_written = 0  # messages other than events: a run that got to fly
@@ -90,7 +94,10 @@ class Recorder:
         if self._closed:
             return
         try:
-            self._q.put_nowait((topic, stamp, payload))
+            if self.lossless:
+                self._q.put((topic, stamp, payload))
+            else:
+                self._q.put_nowait((topic, stamp, payload))
         except queue.Full:
             self.dropped += 1
 

@@ -141,7 +141,8 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
                 "run": {"mode": "dry-run" if dry_run is not None else "flight",
                         "input": str(dry_run or ""), "fast": fast}}
         try:
-            recorder = Recorder(rec_path, metadata=meta)
+            # On simulated time nothing is real-time, so the recording loses nothing.
+            recorder = Recorder(rec_path, metadata=meta, lossless=dry_run is not None and fast)
         except OSError as e:
             raise StartupError(f"{rec_path}: cannot write recording ({e.strerror or e})") from None
     parts = DaemonParts(clock=clock, depth_source=depth_source, link=link, encoder=encoder,
