@@ -28,33 +28,18 @@ from .sensing import add_sensing_arguments, sensing_from_args
 from .spec import CONTROLLERS, EpisodeSpec
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(prog="python -m tools.sim", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenario", default="corridor", help=f"one of {', '.join(SCENARIOS)}")
-    ap.add_argument("--scene", default=None, help="a scene YAML file (with start and goal) instead")
-    ap.add_argument("--controller", default="nmpc",
-                    help=f"{', '.join(CONTROLLERS)}, a comma list, or 'all' (same seeds for each)")
-    ap.add_argument("--episodes", type=int, default=1)
+def add_episode_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options every batch shares (tools.sim and its sweep): what build_base_spec reads."""
     ap.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    ap.add_argument("--speed", type=float, default=1.5, help="reference speed (m/s)")
     ap.add_argument("--workers", type=int, default=None, help=workers_help())
     add_cluster_argument(ap, "the same rows")
     ap.add_argument("--model", default="models/default", help="model directory for nmpc")
     ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
     ap.add_argument("--goal-radius", type=float, default=0.5)
-    add_sensing_arguments(ap)
     ap.add_argument("--hole-rule", default="fill", choices=HOLE_RULES,
                     help="the filler's rule for large no-return regions (fill = IP-Basic, free, near)")
     ap.add_argument("--hole-rule-px", type=int, default=2000,
                     help="a region of holes this large (pixels) is treated by --hole-rule")
-    ap.add_argument("--json", default=None, help="write per-episode rows and aggregates here")
-    ap.add_argument("--csv", default=None, help="write per-episode rows here")
-    ap.add_argument("--plots", default=None, help="directory for Fig. 3/4 per episode + summary chart")
-    ap.add_argument("--realtime", action="store_true",
-                    help="integration mode: the real daemon over MAVLink/UDP to the fake PX4, wall clock")
-    ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"),
-                    help="--realtime: the fake autopilot (PX4 through MAVSDK, or ArduPilot Copter "
-                         "GUIDED through the pymavlink link)")
     ap.add_argument("--engine", default="daemon", choices=("daemon", "direct"),
                     help="lockstep engine: the real daemon on simulated time (default) or the same "
                          "chain without the daemon's task graph")
@@ -66,6 +51,26 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--guidance", action="store_true",
                     help="the guidance layer above the NMPC (sub-goals around what blocks the line)")
     ap.add_argument("--no-progress", action="store_true")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m tools.sim", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="corridor", help=f"one of {', '.join(SCENARIOS)}")
+    ap.add_argument("--scene", default=None, help="a scene YAML file (with start and goal) instead")
+    ap.add_argument("--controller", default="nmpc",
+                    help=f"{', '.join(CONTROLLERS)}, a comma list, or 'all' (same seeds for each)")
+    ap.add_argument("--episodes", type=int, default=1)
+    ap.add_argument("--speed", type=float, default=1.5, help="reference speed (m/s)")
+    add_episode_arguments(ap)
+    add_sensing_arguments(ap)
+    ap.add_argument("--json", default=None, help="write per-episode rows and aggregates here")
+    ap.add_argument("--csv", default=None, help="write per-episode rows here")
+    ap.add_argument("--plots", default=None, help="directory for Fig. 3/4 per episode + summary chart")
+    ap.add_argument("--realtime", action="store_true",
+                    help="integration mode: the real daemon over MAVLink/UDP to the fake PX4, wall clock")
+    ap.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"),
+                    help="--realtime: the fake autopilot (PX4 through MAVSDK, or ArduPilot Copter "
+                         "GUIDED through the pymavlink link)")
     return ap.parse_args(argv)
 
 

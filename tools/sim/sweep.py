@@ -17,9 +17,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from colpred_daemon.perception.filling import HOLE_RULES
-
-from tools.cluster.cli import add_cluster_argument, workers_help
 
 from .outcome import SUCCESS
 from .scenarios import SCENARIOS
@@ -48,26 +45,17 @@ def _names(text: str, allowed: tuple[str, ...] | list[str], what: str) -> list[s
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    from .__main__ import add_episode_arguments
+
     ap = argparse.ArgumentParser(prog="python -m tools.sim sweep", description=__doc__.split("\n\n")[0])
     ap.add_argument("--speeds", default="1,1.5,2,2.5,3,3.5,4", help="reference speeds (m/s), comma list")
     ap.add_argument("--scenario", default="corridor,forest", help=f"comma list of {', '.join(SCENARIOS)}")
     ap.add_argument("--controller", default="nmpc,oracle", help=f"comma list of {', '.join(CONTROLLERS)}")
     ap.add_argument("--episodes", type=int, default=30, help="episodes per cell")
-    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed + i")
-    ap.add_argument("--workers", type=int, default=None, help=workers_help())
-    add_cluster_argument(ap, "the same rows")
-    ap.add_argument("--model", default="models/default")
-    ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
-    ap.add_argument("--goal-radius", type=float, default=0.5)
-    ap.add_argument("--engine", default="daemon", choices=("daemon", "direct"))
-    ap.add_argument("--no-hole-filling", action="store_true")
-    ap.add_argument("--hole-rule", default="fill", choices=HOLE_RULES)
-    ap.add_argument("--hole-rule-px", type=int, default=2000)
-    ap.add_argument("--nmpc", default=None, metavar="FILE")
+    add_episode_arguments(ap)
     add_sensing_arguments(ap, presets_list=True)
     ap.add_argument("--json", default=None, help="write cells (aggregates) and episode rows here")
     ap.add_argument("--plot", default=None, help="write the success-vs-speed plot (PNG) here")
-    ap.add_argument("--no-progress", action="store_true")
     return ap.parse_args(argv)
 
 
