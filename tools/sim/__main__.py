@@ -154,6 +154,26 @@ def write_batch_json(path: str, cmd: str, groups: list[dict], rows: list[dict], 
                                       "aggregates": groups, "episodes": slim}, indent=1))
 
 
+def dispatch_batch(a: argparse.Namespace, specs: list[EpisodeSpec],
+                   plots: Path | None = None) -> tuple[list[dict], bool] | None:
+    """Run the specs on the pool or cluster of ``a``: (rows, interrupted), or None after a
+    one-line cluster error. Ctrl-C keeps the rows finished so far."""
+    from tools.cluster.connect import ClusterError
+
+    from .batch import Interrupted, run_batch
+
+    try:
+        rows = run_batch(specs, workers=a.workers if a.cluster else (a.workers or 1), plots_dir=plots,
+                         progress=not a.no_progress, cluster=a.cluster)
+    except ClusterError as e:
+        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return None
+    except Interrupted as e:
+        print(f"interrupted: {len(e.rows)} of {len(specs)} episodes finished", file=sys.stderr)
+        return e.rows, True
+    return rows, False
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else list(argv)
     if args[:1] == ["sweep"]:
@@ -172,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
 
-    from .batch import Interrupted, aggregate, episode_specs, run_batch, table, write_csv
+    from .batch import aggregate, episode_specs, table, write_csv
 
     interrupted = False
 
@@ -191,18 +211,10 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(row)
     else:
         specs = episode_specs(base, ctrls, a.episodes, a.seed)
-        plots = Path(a.plots) if a.plots else None
-        from tools.cluster.connect import ClusterError
-
-        try:
-            rows = run_batch(specs, workers=a.workers if a.cluster else (a.workers or 1), plots_dir=plots,
-                             progress=not a.no_progress, cluster=a.cluster)
-        except ClusterError as e:
-            print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+        done = dispatch_batch(a, specs, Path(a.plots) if a.plots else None)
+        if done is None:
             return 2
-        except Interrupted as e:
-            rows, interrupted = e.rows, True
-            print(f"interrupted: {len(rows)} of {len(specs)} episodes finished", file=sys.stderr)
+        rows, interrupted = done
     groups = aggregate(rows)
     print(table(groups))
     print_errors(rows)

@@ -145,25 +145,17 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
-    from tools.cluster.connect import ClusterError
-
-    from .__main__ import print_errors, write_batch_json
-    from .batch import Interrupted, run_batch, table
+    from .__main__ import dispatch_batch, print_errors, write_batch_json
+    from .batch import table
 
     n_cells = len(specs) // a.episodes
     where = a.cluster or f"{a.workers or 1} worker(s)"
     print(f"sweep: {n_cells} cells x {a.episodes} episodes ({len(specs)} episodes, {where})",
           file=sys.stderr)
-    interrupted = False
-    try:
-        rows = run_batch(specs, workers=a.workers if a.cluster else (a.workers or 1),
-                         progress=not a.no_progress, cluster=a.cluster)
-    except ClusterError as e:
-        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
+    done = dispatch_batch(a, specs)
+    if done is None:
         return 2
-    except Interrupted as e:
-        rows, interrupted = e.rows, True
-        print(f"interrupted: {len(rows)} of {len(specs)} episodes finished", file=sys.stderr)
+    rows, interrupted = done
     if not interrupted:  # rows come back in spec order; error rows lack the label
         for r, s in zip(rows, specs):
             r.setdefault("sensing", s.sensing)
