@@ -403,3 +403,49 @@ def test_range_limited_keeps_the_ray_and_caps_the_depth():
     f = ca.Function("f", [x], [range_limited(x, 4.5)])
     for p in pts:
         assert np.allclose(np.array(f(p)).ravel(), range_limited(p[None], 4.5)[0], atol=1e-9)
+
+
+def test_lateral_lead_turns_the_setpoint_with_the_planned_yaw():
+    """With setpoint_lateral_lead the horizontal setpoint is the lead-off one turned by the
+    heading change over the lookahead (left turn -> FRD right < 0), same magnitude."""
+    cfgs = [NMPCConfig(backend="casadi", setpoint_lateral_lead=lead, setpoint_lookahead_s=0.35)
+            for lead in (False, True)]
+    cmds = []
+    for cfg in cfgs:
+        ctrl = NeuralNMPC.from_config(cfg, SphereHead(), CameraMount())
+        ctrl.set_image(SPHERE, Pose.identity())
+        ctrl.set_avoidance(False)
+        ctrl.set_state(level_state(p=(0, 0, 1), v=1.0))
+        ctrl.set_goal([0.0, 10.0, 1.0])  # 90 deg to the left
+        cmds.append(ctrl.step())
+    off, on = cmds
+    assert off.ok and on.ok and off.right == 0.0
+    w_z = on.u_horizon[0][2]
+    assert w_z > 0.1  # turning left (ENU)
+    assert on.right < 0
+    assert math.hypot(on.forward, on.right) == pytest.approx(off.forward, rel=1e-6)
+    assert math.atan2(-on.right, on.forward) == pytest.approx(w_z * 0.35, rel=1e-3)
+
+
+def test_speed_aware_horizon_and_terminal_braking():
+    cfg = NMPCConfig(backend="casadi", horizon_m=4.5, speed=3.0, v_max=3.6)
+    assert cfg.resolved().horizon_s == pytest.approx(1.5)
+    assert cfg.resolved().resolved() == cfg.resolved()
+    assert NMPCConfig(horizon_m=4.5, speed=1.0).resolved().horizon_s == 4.0  # capped by horizon_s
+    assert NMPCConfig(horizon_m=0.0, speed=3.0, v_max=3.6).resolved().horizon_s == 4.0
+    with pytest.raises(ValueError, match="terminal_speed_max"):
+        NMPCConfig(terminal_speed_max=5.0).validate()
+    with pytest.raises(ValueError, match="horizon_m"):
+        NMPCConfig(horizon_m=-1.0).validate()
+    ctrl = NeuralNMPC.from_config(
+        NMPCConfig(backend="casadi", horizon_m=4.5, speed=3.0, v_max=3.6, accel_min=-3.5,
+                   terminal_braking=True, terminal_speed_max=0.5), SphereHead(), CameraMount())
+    assert ctrl.cfg.horizon_s == pytest.approx(1.5) and ctrl.cfg.dt == pytest.approx(0.15)
+    ctrl.set_image(SPHERE, Pose.identity())
+    ctrl.set_avoidance(False)
+    ctrl.set_state(level_state(p=(0, 0, 1), v=3.0))
+    ctrl.set_goal(GOAL)
+    cmd = ctrl.step()
+    assert cmd.ok
+    assert cmd.x_horizon[-1][7] <= 0.5 + 1e-4  # the plan ends braked
+    assert cmd.x_horizon[2][7] > 2.0            # but it does not brake at once

@@ -45,7 +45,7 @@ from .ocp import H_LOWER, OcpDescription, initial_guess
 CODE_VERSION = "colpred-acados-1"
 # Config fields that do not reach the generated code (changing them must not rebuild).
 _RUNTIME_FIELDS = {"rate_hz", "speed", "arrival_radius", "altitude_reference", "avoidance",
-                   "setpoint_lookahead_s", "cache_dir", "backend", "casadi_solver",
+                   "setpoint_lookahead_s", "setpoint_lateral_lead", "cache_dir", "backend", "casadi_solver",
                    "casadi_max_iter", "casadi_hessian", "rti_iterations", "drone_radius"}
 
 _c_void_p, _c_int, _c_char_p = ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p
@@ -132,7 +132,8 @@ def _make_acados_ocp(ocp: OcpDescription, name: str, export_dir: Path):
     c.idxbx = np.array([V])
     c.lbx, c.ubx = np.array([0.0]), np.array([cfg.v_max])
     c.idxbx_e = np.array([V])
-    c.lbx_e, c.ubx_e = np.array([0.0]), np.array([cfg.v_max])
+    v_end = cfg.terminal_speed_max if cfg.terminal_braking else cfg.v_max
+    c.lbx_e, c.ubx_e = np.array([0.0]), np.array([v_end])
     c.lh, c.uh = np.array([H_LOWER]), np.array([cfg.collision_bound])
     c.lh_e, c.uh_e = np.array([H_LOWER]), np.array([cfg.collision_bound])
     if cfg.slack_l1 > 0 or cfg.slack_l2 > 0:

@@ -66,7 +66,8 @@ class CasadiBackend:
         for k in range(n + 1):
             lo, hi = [-big] * NX, [big] * NX
             if k > 0:
-                lo[V], hi[V] = 0.0, cfg.v_max
+                v_end = cfg.terminal_speed_max if cfg.terminal_braking else cfg.v_max
+                lo[V], hi[V] = 0.0, (v_end if k == n else cfg.v_max)
             self._x_idx.append(add(xs[k], lo, hi))
             if k > 0 and soft:
                 add(ss[k], [0.0], [big])

@@ -6,7 +6,7 @@ live in ``config/nmpc.yaml`` too. All units SI (m, s, rad).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 BACKENDS = ("acados", "casadi")
 # fatrop (in casadi 3.8) rejects this NLP's stage structure (slacks); ipopt is the reference.
@@ -18,6 +18,10 @@ ALTITUDE_REFERENCES = ("goal", "start")
 class NMPCConfig:
     # Receding horizon (paper: T = 4 s sampled in N = 10 shooting intervals) and control rate.
     horizon_s: float = 4.0
+    # Speed-aware horizon: > 0 caps the horizon at the time `speed` takes to fly horizon_m
+    # (see resolved()), so the plan reaches as far as the camera knows, not 12 m at 3 m/s, and
+    # its nodes stay as close together in metres at every speed. 0 = horizon_s at any speed.
+    horizon_m: float = 0.0
     nodes: int = 10
     rate_hz: float = 100.0
     # RK4 sub-steps per shooting interval (same discretisation in both backends).
@@ -44,6 +48,10 @@ class NMPCConfig:
     # HPIPM's interior-point settings: SPEED (fastest) | BALANCE | ROBUST (more careful
     # factorizations and step control, for ill-conditioned QPs: NaN solutions, status 3).
     qp_hpipm_mode: str = "SPEED"
+    # Terminal braking: the last node's v_x <= terminal_speed_max, so every plan ends (nearly)
+    # stopped and the stop itself is inside the checked, collision-free part of the horizon.
+    terminal_braking: bool = False
+    terminal_speed_max: float = 0.0
     # Bounds: 0 <= v_x <= v_max; a_x in [accel_min, accel_max]; |omega_y|, |omega_z| bounded.
     v_max: float = 2.0
     accel_min: float = -2.0
@@ -96,12 +104,24 @@ class NMPCConfig:
     # Setpoint mapping: the commanded velocity is the model's v_x + a_x * lookahead (see
     # controller.py); about the time constant of the autopilot's velocity loop.
     setpoint_lookahead_s: float = 0.2
+    # Turn the commanded velocity by the heading change over the lookahead too (a sideways
+    # component in PX4's heading frame): without it the real velocity lags the heading in a turn
+    # by about yaw_rate * tau and the vehicle slides outward of the planned path.
+    setpoint_lateral_lead: bool = False
     # Generated-code cache; empty -> ${XDG_CACHE_HOME:-~/.cache}/colpred-daemon/acados.
     cache_dir: str = ""
 
     @property
     def dt(self) -> float:
         return self.horizon_s / self.nodes
+
+    def resolved(self) -> "NMPCConfig":
+        """The config the solver is built with: horizon_s capped by horizon_m / speed (at the
+        nominal speed; a lower speed given later through set_goal keeps that horizon, which only
+        plans less far ahead than it could)."""
+        if self.horizon_m <= 0 or self.speed <= 0:
+            return self
+        return replace(self, horizon_s=min(self.horizon_s, self.horizon_m / self.speed))
 
     def validate(self) -> None:
         if self.backend not in BACKENDS:
@@ -141,6 +161,11 @@ class NMPCConfig:
                    self.slack_l1, self.slack_l2, self.setpoint_lookahead_s)
         if any(not math.isfinite(w) or w < 0 for w in weights):
             raise ValueError("weights, slack penalties and setpoint_lookahead_s must be finite and >= 0")
+        if not (math.isfinite(self.horizon_m) and self.horizon_m >= 0):
+            raise ValueError(f"horizon_m must be >= 0 (0 = off), got {self.horizon_m}")
+        if not (math.isfinite(self.terminal_speed_max) and 0 <= self.terminal_speed_max <= self.v_max):
+            raise ValueError(f"terminal_speed_max must be in [0, v_max = {self.v_max}], "
+                             f"got {self.terminal_speed_max}")
         if not (math.isfinite(self.range_limit) and 0.0 <= self.range_limit <= 1.0):
             raise ValueError(f"range_limit must be in [0, 1] (a fraction of d_max; 0 = off), got {self.range_limit}")
         if min(self.w_input) <= 0:

@@ -106,6 +106,7 @@ class NeuralNMPC:
     def __init__(self, cfg: NMPCConfig, head: CollisionHead, mount: CameraMount,
                  cache_root: str | None = None) -> None:
         cfg.validate()
+        cfg = cfg.resolved()
         self.cfg = cfg
         self.head = head
         self.mount = mount
@@ -370,5 +371,17 @@ class NeuralNMPC:
         roll = math.atan2(2 * (qw0 * qx0 + qy0 * qz0), 1 - 2 * (qx0 * qx0 + qy0 * qy0))
         pitch = math.asin(min(1.0, max(-1.0, 2 * (qw0 * qy0 - qz0 * qx0))))
         yaw_rate_enu = (w_y * math.sin(roll) + w_z * math.cos(roll)) / max(math.cos(pitch), 1e-3)
-        return ControlCommand(status="ok", ok=True, forward=v * math.hypot(dx, dy) / dn, right=0.0,
+        v_h = v * math.hypot(dx, dy) / dn
+        right = 0.0
+        if cfg.setpoint_lateral_lead:
+            # The horizontal direction tau ahead, in the current heading frame (FRD right =
+            # -left): during a turn the setpoint leads the heading by about w_z tau, which is
+            # what a first-order velocity loop of time constant tau needs to keep the velocity
+            # on the heading instead of lagging it (sideslip toward the outside of the turn).
+            yaw0 = math.atan2(2 * (qw0 * qz0 + qx0 * qy0), 1 - 2 * (qy0 * qy0 + qz0 * qz0))
+            lead = math.atan2(dy, dx) - yaw0
+            forward, right = v_h * math.cos(lead), -v_h * math.sin(lead)
+        else:
+            forward = v_h
+        return ControlCommand(status="ok", ok=True, forward=forward, right=right,
                               down=-v * dz / dn, yaw_rate=-yaw_rate_enu)

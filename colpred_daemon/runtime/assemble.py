@@ -63,7 +63,8 @@ def build_core(cfg: MissionConfig) -> Core:
     encoder = Encoder.from_model(model, cfg.model.device, threads=cfg.model.threads or None,
                                  fallback=cfg.model.device_fallback)
     mount = cfg.camera.mount()
-    nmpc_cfg = cfg.nmpc
+    # The mission's speed is the NMPC's nominal one (the speed-aware horizon is built for it).
+    nmpc_cfg = dataclasses.replace(cfg.nmpc, speed=cfg.goal.speed)
 
     def controller_factory() -> Any:
         return NeuralNMPC.from_config(nmpc_cfg, model, mount)
