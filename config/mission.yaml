@@ -49,9 +49,9 @@ goal:
 limits:
   forward_max: 3.0
   backward_max: 0.5
-  lateral_max: 1.0
+  lateral_max: 2.0                 # the NMPC's turn lead is sideways (about speed * yaw rate * 0.35 s)
   vertical_max: 1.0
-  yaw_rate_max: 1.0
+  yaw_rate_max: 2.0                # >= nmpc.yaw_rate_max (1.8), or the clamp cuts the planned turns
 
 failsafe:
   depth_max_age_s: 0.2             # older depth -> zero velocity (recovers when fresh)

@@ -1,10 +1,12 @@
 # Neural NMPC defaults (the `nmpc:` section of a mission YAML; schema: colpred_daemon/control/config.py).
-# LMF-like values (paper Sec. V): T = 4 s in N = 10 intervals, 1.5 m/s cruise, 100 Hz control.
+# Paper Sec. V: T = 4 s in N = 10 intervals at 1.5 m/s. Here the horizon is speed-aware (3.5 m of
+# flight, N = 12) and the setpoint leads the autopilot's velocity loop; tuned for 3 m/s on seeds >= 1000.
 nmpc:
-  horizon_s: 4.0
-  nodes: 10
+  horizon_s: 4.0              # the longest horizon (at low speed)
+  horizon_m: 3.5               # speed-aware: horizon = min(horizon_s, horizon_m / speed): 1.17 s at 3 m/s, 2.33 s at 1.5
+  nodes: 12
   rate_hz: 100.0
-  integrator_steps: 2          # RK4 sub-steps per 0.4 s interval
+  integrator_steps: 2          # RK4 sub-steps per shooting interval
   backend: acados              # acados (SQP-RTI + HPIPM) | casadi (ipopt to convergence)
   casadi_solver: ipopt          # the only CasADi solver supported (fatrop rejects the slack structure)
   casadi_max_iter: 100
@@ -13,14 +15,14 @@ nmpc:
   qp_max_iter: 50
   qp_solver: PARTIAL_CONDENSING_HPIPM   # or FULL_CONDENSING_HPIPM
   qp_hpipm_mode: SPEED         # SPEED | BALANCE | ROBUST (HPIPM interior-point settings)
-  qp_cond_nodes: 10            # partial-condensing horizon (10 = none; 2 is faster but hit QP NaNs)
+  qp_cond_nodes: 12            # partial-condensing horizon (= nodes: none; 2 blocks were faster but hit QP NaNs)
   symbolics: SX                # SX: fastest code, minutes to compile a network; MX: seconds, ~1.5x slower
   # Bounds: 0 <= v_x <= v_max (m/s); a_x (m/s^2); body pitch / yaw rates (rad/s)
   v_max: 2.0
-  accel_min: -2.0
-  accel_max: 1.5
+  accel_min: -3.5
+  accel_max: 2.5
   pitch_rate_max: 0.5
-  yaw_rate_max: 1.0
+  yaw_rate_max: 1.8            # mission limits.yaw_rate_max must not cut it
   # Reference: horizontal velocity of norm `speed` toward the goal, altitude held at the goal z
   speed: 1.5
   arrival_radius: 1.0
@@ -37,5 +39,8 @@ nmpc:
   slack_l1: 1000.0             # soft-constraint penalties (0 and 0 = hard constraint)
   slack_l2: 10.0               # small: large L2 on a big violation made HPIPM return NaN
   drone_radius: 0.25           # must equal the model's drone_radius
-  setpoint_lookahead_s: 0.2    # command v_x + a_x * tau (autopilot velocity-loop time constant)
+  setpoint_lookahead_s: 0.35   # command the plan tau ahead: the autopilot's velocity-loop time constant
+  setpoint_lateral_lead: true  # turn the setpoint by the heading change over tau (the velocity follows the heading)
+  terminal_braking: false      # last node v_x <= terminal_speed_max (measured: slower, no safer; see benchmarks)
+  terminal_speed_max: 0.0
   cache_dir: ""                # "" -> ${XDG_CACHE_HOME:-~/.cache}/colpred-daemon/acados

@@ -191,8 +191,9 @@ def test_holds_before_first_image_and_without_state_or_goal():
     assert (cmd.forward, cmd.right, cmd.down, cmd.yaw_rate) == (0.0, 0.0, 0.0, 0.0)
     ctrl.set_image(SPHERE, Pose.identity())
     cmd = ctrl.step()
-    assert cmd.status == "ok" and cmd.x_horizon.shape == (11, 8) and cmd.u_horizon.shape == (10, 3)
-    assert cmd.scores.shape == (11,) and cmd.forward > 0
+    n = ctrl.cfg.nodes
+    assert cmd.status == "ok" and cmd.x_horizon.shape == (n + 1, 8) and cmd.u_horizon.shape == (n, 3)
+    assert cmd.scores.shape == (n + 1,) and cmd.forward > 0
 
 
 def test_bad_inputs_give_a_safe_zero_command(casadi_ctrl):
@@ -249,7 +250,7 @@ def test_solver_failure_returns_zero_and_resets_warm_start(casadi_ctrl):
     real_reset = ctrl.backend.reset
 
     def failing(x0, params, **kw):
-        return SolveResult(False, 4, "qp_failure", np.full((11, 8), np.nan), np.zeros((10, 3)), 1, 0.0)
+        return SolveResult(False, 4, "qp_failure", np.full((13, 8), np.nan), np.zeros((12, 3)), 1, 0.0)
 
     ctrl.backend.solve = failing
     ctrl.backend.reset = lambda: resets.append(1) or real_reset()
@@ -296,7 +297,7 @@ def test_first_failure_reseeds_from_last_good_solution_second_goes_cold(casadi_c
     guesses = []
 
     def failing(x0, params, **kw):
-        return SolveResult(False, 4, "qp_failure", np.full((11, 8), np.nan), np.zeros((10, 3)), 1, 0.0)
+        return SolveResult(False, 4, "qp_failure", np.full((13, 8), np.nan), np.zeros((12, 3)), 1, 0.0)
 
     ctrl.backend.solve = failing
     ctrl.backend.set_guess = lambda xs, us: guesses.append((xs.copy(), us.copy())) or real_guess(xs, us)
@@ -343,9 +344,10 @@ def test_setpoint_mapping_signs(casadi_ctrl):
     cmd = ctrl.step()
     u0 = cmd.u_horizon[0]
     assert u0[0] > 0 and u0[2] > 0  # a_x > 0, omega_z > 0 (left, ENU)
-    assert cmd.forward == pytest.approx(0.5 + u0[0] * ctrl.cfg.setpoint_lookahead_s, rel=1e-3, abs=1e-3)
+    assert math.hypot(cmd.forward, cmd.right) == pytest.approx(
+        0.5 + u0[0] * ctrl.cfg.setpoint_lookahead_s, rel=1e-3, abs=1e-3)
     assert cmd.yaw_rate == pytest.approx(-u0[2], rel=1e-6)  # FRD: yaw about down
-    assert cmd.right == 0.0 and abs(cmd.down) < 1e-3
+    assert cmd.right < 0 and abs(cmd.down) < 1e-3  # the turn's lead points left (FRD right < 0)
     # goal below: pitch down (omega_y > 0 in FLU) -> down > 0 (FRD)
     ctrl.reset()
     ctrl.set_state(level_state(p=(0, 0, 3), v=1.0))
@@ -438,7 +440,7 @@ def test_speed_aware_horizon_and_terminal_braking():
     with pytest.raises(ValueError, match="horizon_m"):
         NMPCConfig(horizon_m=-1.0).validate()
     ctrl = NeuralNMPC.from_config(
-        NMPCConfig(backend="casadi", horizon_m=4.5, speed=3.0, v_max=3.6, accel_min=-3.5,
+        NMPCConfig(backend="casadi", horizon_m=4.5, nodes=10, qp_cond_nodes=10, speed=3.0, v_max=3.6, accel_min=-3.5,
                    terminal_braking=True, terminal_speed_max=0.5), SphereHead(), CameraMount())
     assert ctrl.cfg.horizon_s == pytest.approx(1.5) and ctrl.cfg.dt == pytest.approx(0.15)
     ctrl.set_image(SPHERE, Pose.identity())

@@ -6,11 +6,12 @@ printed and the pictures (Fig. 3 top view, Fig. 4 predicted scores) and a JSON s
 written under ``out/demo/``. The first run also generates and compiles the NMPC solver for the
 model (cached afterwards).
 
-    python -m tools.demo [--seed 0] [--speed 1.5] [--controller nmpc] [--sensing ideal]
+    python -m tools.demo [--seed 0] [--speed 3.0] [--controller nmpc] [--sensing d455]
                          [--out out/demo] [--tiny]
 
-``--sensing`` picks a simulated-sensing preset (tools.sim.sensing: ideal, d455, harsh); the
-default stays ``ideal``.
+By default it flies at 3 m/s with the ``d455`` simulated-sensing preset (stereo noise, holes,
+drops, 40 ms camera latency, odometry noise and drift; tools.sim.sensing); ``--sensing ideal``
+is the noise-free camera, ``--speed 1.5`` the paper's cruise.
 
 ``--tiny`` flies a 3 s slice of the episode (for tests of the wiring). Exit code 0 when the
 episode ran (whatever its outcome), 2 on bad input or a missing model.
@@ -29,10 +30,10 @@ from pathlib import Path
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--speed", type=float, default=1.5)
+    ap.add_argument("--speed", type=float, default=3.0)
     ap.add_argument("--controller", default="nmpc", choices=("nmpc", "oracle", "no-avoidance"))
     ap.add_argument("--model", default="models/default")
-    ap.add_argument("--sensing", default="ideal", help="simulated sensing preset: ideal, d455, harsh")
+    ap.add_argument("--sensing", default="d455", help="simulated sensing preset: ideal, d455, harsh")
     ap.add_argument("--out", default="out/demo")
     ap.add_argument("--tiny", action="store_true", help="fly only 3 s (wiring check)")
     a = ap.parse_args(argv)

@@ -130,9 +130,11 @@ class LimitsConfig:
 
     forward_max: float = 3.0
     backward_max: float = 0.5
-    lateral_max: float = 1.0
+    # lateral: the NMPC's turn lead (setpoint_lateral_lead) commands about speed * yaw_rate * tau
+    # sideways in fast turns; yaw rate: at least nmpc.yaw_rate_max, or the clamp cuts the turns.
+    lateral_max: float = 2.0
     vertical_max: float = 1.0
-    yaw_rate_max: float = 1.0
+    yaw_rate_max: float = 2.0
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):

@@ -21,8 +21,8 @@ class NMPCConfig:
     # Speed-aware horizon: > 0 caps the horizon at the time `speed` takes to fly horizon_m
     # (see resolved()), so the plan reaches as far as the camera knows, not 12 m at 3 m/s, and
     # its nodes stay as close together in metres at every speed. 0 = horizon_s at any speed.
-    horizon_m: float = 0.0
-    nodes: int = 10
+    horizon_m: float = 3.5
+    nodes: int = 12
     rate_hz: float = 100.0
     # RK4 sub-steps per shooting interval (same discretisation in both backends).
     integrator_steps: int = 2
@@ -44,7 +44,7 @@ class NMPCConfig:
     # 2 blocks made each QP ~1.8x faster but HPIPM hit NaN (status 3) on ~1% of the steps with
     # the constraint active at every node; no condensing (= nodes) never failed in the same loop.
     qp_solver: str = "PARTIAL_CONDENSING_HPIPM"
-    qp_cond_nodes: int = 10
+    qp_cond_nodes: int = 12
     # HPIPM's interior-point settings: SPEED (fastest) | BALANCE | ROBUST (more careful
     # factorizations and step control, for ill-conditioned QPs: NaN solutions, status 3).
     qp_hpipm_mode: str = "SPEED"
@@ -54,10 +54,10 @@ class NMPCConfig:
     terminal_speed_max: float = 0.0
     # Bounds: 0 <= v_x <= v_max; a_x in [accel_min, accel_max]; |omega_y|, |omega_z| bounded.
     v_max: float = 2.0
-    accel_min: float = -2.0
-    accel_max: float = 1.5
+    accel_min: float = -3.5
+    accel_max: float = 2.5
     pitch_rate_max: float = 0.5
-    yaw_rate_max: float = 1.0
+    yaw_rate_max: float = 1.8
     # Reference: horizontal velocity of norm `speed` toward the goal (recomputed every step),
     # ramped down linearly inside `arrival_radius`; altitude held at the goal's or start's z.
     speed: float = 1.5
@@ -103,11 +103,11 @@ class NMPCConfig:
     drone_radius: float = 0.25
     # Setpoint mapping: the commanded velocity is the model's v_x + a_x * lookahead (see
     # controller.py); about the time constant of the autopilot's velocity loop.
-    setpoint_lookahead_s: float = 0.2
+    setpoint_lookahead_s: float = 0.35
     # Turn the commanded velocity by the heading change over the lookahead too (a sideways
     # component in PX4's heading frame): without it the real velocity lags the heading in a turn
     # by about yaw_rate * tau and the vehicle slides outward of the planned path.
-    setpoint_lateral_lead: bool = False
+    setpoint_lateral_lead: bool = True
     # Generated-code cache; empty -> ${XDG_CACHE_HOME:-~/.cache}/colpred-daemon/acados.
     cache_dir: str = ""
 

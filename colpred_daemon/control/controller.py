@@ -25,15 +25,20 @@ Setpoint mapping (NMPC solution -> PX4 velocity-body + yaw-rate setpoint)
     v     = clip(v_x0 + a_x0 * tau, 0, v_max)        # speed along the body x axis
     q_tau = q_0 (x) exp(tau/2 [0, 0, w_y0, w_z0])      # attitude after tau of constant rates
     d     = R(q_tau) e_x                               # unit flight direction in W (ENU)
-    forward = v * |d_xy|,  right = 0,  down = -v * d_z
+    forward = v * |d_xy| cos(lead),  right = -v * |d_xy| sin(lead),  down = -v * d_z
+    lead  = heading of d_xy - current yaw      (setpoint_lateral_lead; else lead = 0, right = 0)
     yaw_rate = -(w_y0 sin(roll) + w_z0 cos(roll)) / cos(pitch)   # Euler yaw rate, sign: ENU
                                                                   # z-up -> FRD/NED z-down
   Why not a node: node 0 is the measurement itself (commanding v_x0 means "no acceleration",
   so the vehicle would never speed up or brake), and node 1 is 0.4 s = 40 control periods ahead
   (commanding it would over-accelerate). tau about the autopilot velocity-loop time constant turns
   the planned acceleration into the velocity error the loop needs to realise it; at 100 Hz the
-  next step corrects with fresh state. Heading changes are commanded through the yaw rate,
-  never through sideslip (right = 0), so the camera keeps looking where the vehicle goes.
+  next step corrects with fresh state. Heading changes are commanded through the yaw rate; the
+  lead (about w_z tau) is what the same first-order loop needs to turn the *velocity* with the
+  heading: without it the velocity lags the heading by ~w_z tau in every turn, the vehicle slides
+  outward of the plan, and at 3 m/s even the exact-geometry oracle grazed pillars (8/20 corridor
+  tuning episodes without the lead, 20/20 with it). So the camera keeps looking where the
+  vehicle goes because the velocity follows the heading, not because right = 0.
 """
 from __future__ import annotations
 

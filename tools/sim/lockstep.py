@@ -156,8 +156,10 @@ def mission_for(spec: EpisodeSpec, goal: np.ndarray, nmpc: Any, url: str | None 
         model=ModelConfig(path=spec.model_dir, device="cpu"),
         goal=GoalConfig(position=tuple(float(x) for x in goal), frame="world", speed=spec.speed,
                         tolerance_m=spec.goal_radius),
-        limits=LimitsConfig(forward_max=max(3.0, 1.25 * spec.speed), lateral_max=max(1.0, 0.5 * spec.speed),
-                            yaw_rate_max=max(1.0, nmpc.yaw_rate_max)),
+        # The clamps must not cut what the NMPC plans (its turn lead is sideways, see controller.py).
+        limits=LimitsConfig(forward_max=max(3.0, 1.25 * spec.speed),
+                            lateral_max=max(LimitsConfig.lateral_max, 0.7 * spec.speed),
+                            yaw_rate_max=max(LimitsConfig.yaw_rate_max, nmpc.yaw_rate_max)),
         vehicle=VehicleConfig(allow_arm=False, auto_start=True),
         recording=RecordingConfig(enabled=False),
         control=ControlSocketConfig(enabled=False),
