@@ -57,8 +57,11 @@ def test_build_then_cached_start(acados_ctrl, acados_cache):
     assert again.backend.cached and again.backend.hash == be.hash
     assert time.perf_counter() - t0 < acados_ctrl.build_time_s / 3
     # runtime-only options share the compiled solver; a different head does not
-    other = NMPCConfig(backend="acados", speed=1.0, setpoint_lookahead_s=0.1)
+    other = NMPCConfig(backend="acados", speed=CFG.speed, setpoint_lookahead_s=0.1, arrival_radius=2.0)
     assert solver_hash(build_ocp(other, SphereHead(), CameraMount())) == be.hash
+    # the nominal speed sets the speed-aware horizon, so it reaches the generated code
+    faster = NMPCConfig(backend="acados", speed=CFG.speed * 1.5, v_max=CFG.speed * 2)
+    assert solver_hash(build_ocp(faster, SphereHead(), CameraMount())) != be.hash
     assert solver_hash(build_ocp(CFG, SphereHead(k=2.0), CameraMount())) != be.hash
 
 

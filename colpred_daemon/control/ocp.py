@@ -176,6 +176,7 @@ def sensing_range(cfg: NMPCConfig, head: CollisionHead) -> float:
 
 def build_ocp(cfg: NMPCConfig, head: CollisionHead, mount: CameraMount) -> OcpDescription:
     cfg.validate()
+    cfg = cfg.resolved()  # the speed-aware horizon (a no-op on a resolved config)
     layout = ParamLayout(head.n_params)
     # SX: scalar expression graphs (straight-line C); MX: matrix graphs, where the network's
     # layers stay dense mat-vec products (compact C that compiles in seconds, not minutes).
