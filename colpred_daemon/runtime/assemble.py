@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -64,7 +64,7 @@ def build_core(cfg: MissionConfig) -> Core:
                                  fallback=cfg.model.device_fallback)
     mount = cfg.camera.mount()
     # The mission's speed is the NMPC's nominal one (the speed-aware horizon is built for it).
-    nmpc_cfg = dataclasses.replace(cfg.nmpc, speed=cfg.goal.speed)
+    nmpc_cfg = replace(cfg.nmpc, speed=cfg.goal.speed)
 
     def controller_factory() -> Any:
         return NeuralNMPC.from_config(nmpc_cfg, model, mount)
