@@ -20,8 +20,17 @@ class Clock(Protocol):
 
     async def sleep(self, dt: float) -> None: ...
 
+    async def sleep_until_or(self, t: float, wake: Any) -> bool:
+        """Sleep until ``t`` or until the future ``wake`` completes; True if ``wake`` did."""
+
+    async def tick_until(self, t: float) -> None:
+        """``sleep_until`` for the control tick: as precise as the clock can wake (the other
+        sleepers may wake up to a millisecond late, never blocking the loop)."""
+
     async def run_blocking(self, fn: Callable[..., T], *args: Any, lane: str = "control") -> T:
         """Run CPU-bound ``fn(*args)`` without stalling the time base's other tasks.
 
-        ``lane`` = "control" (the NMPC step: latency-critical) or "background" (decoding,
-        preprocessing, encoding: lower CPU priority so it never delays the control loop)."""
+        ``lane`` = "control" (solver work: the loop's priority), "background" (decoding,
+        preprocessing, encoding: lower CPU priority so it never delays the control loop) or
+        "loop" (short latency-critical work, the NMPC step: run on the caller's thread, where a
+        thread hop would cost more than the work blocks the loop)."""

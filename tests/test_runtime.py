@@ -213,3 +213,86 @@ def test_workers_of_a_realtime_daemon_are_realtime_like_under_systemd():
     assert (ctl_pol, ctl_prio) == (os.SCHED_FIFO, 10)  # the NMPC step: the loop's priority
     assert (bg_pol, bg_prio) == (os.SCHED_FIFO, 7)  # background: real-time, 1 + 5 // 2 lower
     assert library.split() == ["True", str(os.SCHED_FIFO), "9"]  # a library's thread: loop - 1
+
+
+def test_slot_newer_future_done_on_put_or_at_once():
+    async def main():
+        s: Slot[int] = Slot()
+        f = s.newer(0)
+        assert not f.done()
+        s.put(1, 0.0)
+        assert f.done()
+        assert s.newer(0).done() and not s.newer(1).done()
+
+    asyncio.run(main())
+
+
+def test_wallclock_wakes_precisely_without_blocking_the_loop():
+    """Sleepers wake at their deadline (timerfd) while the loop keeps turning: a task doing
+    asyncio.sleep(0) in a loop progresses during the whole wait (the old tick wake-up blocked
+    the loop in time.sleep for its last spin_s: a wait shorter than spin_s gave <= 3 turns)."""
+    async def main():
+        c = WallClock(spin_s=0.002)
+        turns, stop = [0], [False]
+
+        async def spinner():
+            while not stop[0]:
+                turns[0] += 1
+                await asyncio.sleep(0)
+
+        task = asyncio.ensure_future(spinner())
+        lates, gaps = [], []
+        for _ in range(30):
+            t = c.now() + 0.0015
+            n0 = turns[0]
+            await c.tick_until(t)
+            lates.append(c.now() - t)
+            gaps.append(turns[0] - n0)
+        stop[0] = True
+        await task
+        c.close()
+        return lates, gaps
+
+    lates, gaps = asyncio.run(main())
+    assert min(lates) >= 0.0  # never early (how late depends on the machine's load)
+    assert np.median(gaps) > 10  # the loop ran other work during the waits
+
+
+def test_sleep_until_or_ends_on_the_future_or_the_deadline():
+    async def wall():
+        c = WallClock()
+        loop = asyncio.get_running_loop()
+        f = loop.create_future()
+        loop.call_later(0.005, f.set_result, None)
+        t0 = c.now()
+        woke = await c.sleep_until_or(t0 + 1.0, f)
+        early = c.now() - t0
+        t1 = c.now()
+        timed_out = await c.sleep_until_or(t1 + 0.01, loop.create_future())
+        c.close()
+        return woke, early, timed_out, c.now() - t1
+
+    woke, early, timed_out, waited = asyncio.run(wall())
+    assert woke and early < 0.5
+    assert not timed_out and waited >= 0.01
+
+    async def sim():
+        c = SimClock()
+        loop = asyncio.get_running_loop()
+        f = loop.create_future()
+        out = []
+
+        async def sleeper():
+            out.append((await c.sleep_until_or(1.0, f), c.now()))
+            out.append((await c.sleep_until_or(2.0, loop.create_future()), c.now()))
+
+        task = asyncio.ensure_future(sleeper())
+        await c.advance_to(0.5)
+        f.set_result(None)
+        await c.settle()
+        assert c.next_deadline() == 2.0  # the first deadline was dropped with its sleep
+        await c.advance_to(3.0)
+        await task
+        return out
+
+    assert asyncio.run(sim()) == [(True, 0.5), (False, 2.0)]

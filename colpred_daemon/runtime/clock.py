@@ -23,6 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Callable, TypeVar
 
 from ..timebase import Clock
+from . import timerfd
 
 __all__ = ["Clock", "SimClock", "WallClock", "lower_thread_priority"]
 
@@ -98,22 +99,74 @@ class WallClock:
     normal priority and ``background`` (replay decoding, hole filling, encoding) at
     ``background_nice``, so under CPU contention the event loop and the NMPC step win."""
 
-    def __init__(self, workers: int = 2, spin_s: float = 0.0, background_nice: int = 5) -> None:
+    def __init__(self, workers: int = 2, spin_s: float = 0.0, background_nice: int = 5,
+                 precise: bool | None = None) -> None:
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="colpred-ctl",
                                         initializer=match_loop_priority)
         # +1: a camera driver may park one background worker in a blocking frame wait
         self._bg = ThreadPoolExecutor(max_workers=workers + 1, thread_name_prefix="colpred-bg",
                                       initializer=_lower_priority, initargs=(background_nice,))
-        # Precise wake-ups: the event loop's selector timeout is rounded up to whole
-        # milliseconds, so a tick wakes 0-1 ms late. With spin_s > 0 the loop wakes spin_s early
-        # and sleeps the rest in time.sleep (high-resolution, GIL released): the loop is blocked
-        # for at most spin_s before a tick, which costs no CPU, unlike a busy-wait.
+        # Wake-ups: a timerfd per event loop (runtime/timerfd.py) wakes every sleeper at its
+        # deadline without blocking the loop. Without one (not Linux) asyncio's timer is used,
+        # 0-1 ms late (whole-ms selector timeouts), and the control tick (tick_until) wakes
+        # spin_s early and sleeps the rest in time.sleep (blocking the loop for that long).
         self._spin_s = spin_s
+        self._precise = timerfd.available() if precise is None else precise
+        self._timers: timerfd.LoopTimers | None = None
 
     def now(self) -> float:
         return time.monotonic()
 
+    def _loop_timers(self) -> "timerfd.LoopTimers | None":
+        if not self._precise:
+            return None
+        loop = asyncio.get_running_loop()
+        if self._timers is None or self._timers.loop is not loop:
+            self._timers = timerfd.LoopTimers(loop)
+        return self._timers
+
     async def sleep_until(self, t: float) -> None:
+        timers = self._loop_timers()
+        if timers is not None:
+            if t <= time.monotonic():
+                await asyncio.sleep(0)
+                return
+            fut = timers.wake_at(t)
+            try:
+                await fut
+            finally:
+                fut.cancel()
+            return
+        dt = t - time.monotonic()
+        await asyncio.sleep(dt if dt > 0 else 0)
+        while time.monotonic() < t:  # the loop woke early (timer resolution)
+            await asyncio.sleep(0)
+
+    async def sleep_until_or(self, t: float, wake: "asyncio.Future[Any]") -> bool:
+        """Sleep until ``t``, ending early when ``wake`` completes: True if it did."""
+        if wake.done():
+            return True
+        if t <= time.monotonic():
+            return False
+        timers = self._loop_timers()
+        if timers is None:
+            await asyncio.wait((wake,), timeout=t - time.monotonic())
+            return wake.done()
+        fut = timers.wake_at(t)
+        try:
+            await asyncio.wait((fut, wake), return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            fut.cancel()
+        return wake.done()
+
+    async def tick_until(self, t: float) -> None:
+        """The control tick's wake-up. With a timerfd, :meth:`sleep_until`. Without one, the
+        loop's timer to ``spin_s`` before ``t`` and a high-resolution ``time.sleep`` for the rest
+        (GIL released, but the loop blocked); only the tick does this: when every sleeper did
+        (pose and depth replay, supervisor), one's blocking rest delayed another's tick."""
+        if self._precise:
+            await self.sleep_until(t)
+            return
         dt = t - time.monotonic()
         if dt > self._spin_s:
             await asyncio.sleep(dt - self._spin_s)
@@ -133,6 +186,8 @@ class WallClock:
         await self.sleep_until(time.monotonic() + max(0.0, dt))
 
     async def run_blocking(self, fn: Callable[..., T], *args: Any, lane: str = "control") -> T:
+        if lane == "loop":  # short, latency-critical work: the hop would cost more than it blocks
+            return fn(*args)
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(self._bg if lane == "background" else self._pool,
                                           fn, *args)
@@ -140,6 +195,9 @@ class WallClock:
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
         self._bg.shutdown(wait=False, cancel_futures=True)
+        if self._timers is not None:
+            self._timers.close()
+            self._timers = None
 
 
 class SimClock:
@@ -170,6 +228,26 @@ class SimClock:
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         heapq.heappush(self._heap, (float(t), next(self._order), fut))
         await fut
+
+    async def sleep_until_or(self, t: float, wake: "asyncio.Future[Any]") -> bool:
+        """Sleep until ``t`` on simulated time, ending early when ``wake`` completes (True)."""
+        if wake.done():
+            return True
+        if t <= self._t:
+            await asyncio.sleep(0)
+            return wake.done()
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        heapq.heappush(self._heap, (float(t), next(self._order), fut))
+        try:
+            await asyncio.wait((fut, wake), return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            if not fut.done():
+                fut.cancel()  # dropped from the heap by _drop_cancelled
+        return wake.done()
+
+    async def tick_until(self, t: float) -> None:
+        """The control tick's wake-up: on simulated time exactly :meth:`sleep_until`."""
+        await self.sleep_until(t)
 
     async def sleep(self, dt: float) -> None:
         await self.sleep_until(self._t + max(0.0, dt))

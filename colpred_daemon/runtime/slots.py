@@ -50,6 +50,16 @@ class Slot(Generic[T]):
         """Forget the value (e.g. after a source restart) but keep seq monotonic."""
         self._latest = None
 
+    def newer(self, seq: int) -> "asyncio.Future[None]":
+        """A future that completes once an item with seq > ``seq`` is put (done already if one
+        is there). For waits that end on the first of several events (the control tick)."""
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        if self._seq > seq and self._latest is not None:
+            fut.set_result(None)
+        else:
+            self._waiters.append(fut)
+        return fut
+
     async def wait_newer(self, seq: int) -> Stamped[T]:
         """Return the latest item once its seq is > ``seq``."""
         while self._latest is None or self._latest.seq <= seq:
