@@ -145,3 +145,28 @@ def test_split_rti_matches_full_rti(acados_ctrl):
     # the preparation uses the parameters of the previous step (position 1.5 cm older): tiny drift
     assert np.abs(paths[0][:, :3] - paths[1][:, :3]).max() < 0.05
     assert not ctrl.prepare() or ctrl.step().ok  # prepare/step pairing stays consistent
+
+
+def test_new_image_discards_the_preparation(acados_ctrl):
+    """prepare(), then a new image: the next step is a full iteration with that image (the same
+    command as without the preparation), never a feedback step on the old linearisation."""
+    ctrl = acados_ctrl
+    x = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.8])
+    moved = np.array([2.0, 0.4, 1.0, 0.6])  # the ball 2 m closer and off-centre
+    cmds = []
+    for prepare_first in (False, True):
+        ctrl.reset()
+        ctrl.set_state(x)
+        ctrl.set_goal(GOAL)
+        ctrl.set_avoidance(True)
+        ctrl.set_image(SPHERE, Pose.identity())
+        for _ in range(20):
+            assert ctrl.step().ok
+        if prepare_first:
+            assert ctrl.prepare() and ctrl.backend.prepared
+        ctrl.set_image(moved, Pose.identity())
+        assert not ctrl.backend.prepared
+        cmd = ctrl.step()
+        assert cmd.ok, cmd.message
+        cmds.append(np.array([cmd.forward, cmd.down, cmd.yaw_rate]))
+    assert np.allclose(cmds[0], cmds[1], atol=1e-9)

@@ -9,7 +9,7 @@ Encoder and controller are the test-only doubles of runtime_doubles.py.
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -472,3 +472,92 @@ def test_guidance_off_by_default_and_without_a_field(autopilot):
         assert any(e["kind"] == "guidance_unavailable" for e in h.daemon.stats.events)
 
     assert run(h, body) == 0
+
+
+@dataclass
+class PreparingSeeker(GoalSeeker):
+    """GoalSeeker with a split-RTI preparation hook: counts the calls and when they ran."""
+
+    prepared: list = field(default_factory=list)
+    clock: Any = None
+
+    def prepare(self) -> bool:
+        self.prepared.append(self.clock.now())
+        return True
+
+
+def _grid(h: H, t: float) -> bool:
+    """Whether ``t`` is a 100 Hz grid tick of this run's control loop."""
+    k = (t - h.daemon.stats.first_tick) / h.daemon.period
+    return abs(k - round(k)) < 1e-6
+
+
+def test_new_latent_is_solved_on_arrival_not_at_the_next_tick(autopilot):
+    """The mock camera's 30 Hz frames land between the 100 Hz ticks; a latent that lands more
+    than the guard (3 ms) before the next tick gets its own solve at once, the others wait for
+    that tick. On simulated time compute is instant: the frame -> setpoint latency is 0 for the
+    former and at most the guard for the latter (it was up to a period before)."""
+    from colpred_daemon.runtime.daemon import LATENT_SOLVE_GUARD_S
+
+    h = make(autopilot)
+
+    async def body(h):
+        await h.until(4.0)
+        st = h.daemon.stats
+        assert h.daemon.state == ENGAGED and st.latent_solves > 30
+        lat = st.frame_latency_ms.values()[1:]  # the first: an image held before engaging
+        assert lat.size > 60 and lat.max() <= LATENT_SOLVE_GUARD_S * 1e3 + 1e-6
+        assert np.count_nonzero(lat < 1e-6) >= st.latent_solves - 1
+        off_grid = [t for t, sp in h.link.log if not _grid(h, t)]
+        assert len(off_grid) > 30 and all(not sp.is_zero for t, sp in h.link.log if t in off_grid)
+        assert all(abs(t * 30 - round(t * 30)) < 1e-6 for t in off_grid)  # at frame arrivals
+        # the grid is unchanged: 100 Hz, on schedule
+        assert st.overruns == 0 and abs(st.ticks / (st.last_tick - st.first_tick) - 100) < 1
+
+    run(h, body)
+
+
+def test_solve_on_arrival_never_sends_from_stale_inputs(autopilot):
+    """With the pose stale, a latent's arrival sends nothing: only the grid ticks send, zeros."""
+    h = make(autopilot)
+
+    async def body(h):
+        await h.until(3.0)
+        h.link.telemetry_paused = True
+        t0 = h.clock.now()
+        solves = h.daemon.stats.latent_solves
+        await h.until(t0 + 0.4)  # < link_timeout_s (0.5): still engaged, pose stale
+        t_stale = t0 + h.daemon.cfg.failsafe.pose_max_age_s + 0.011
+        after = [(t, sp) for t, sp in h.link.log if t > t_stale]
+        assert after and all(sp.is_zero and _grid(h, t) for t, sp in after)
+        assert h.daemon.stats.latent_solves - solves <= 2  # at most those before the age ran out
+        assert h.daemon.state == ENGAGED
+
+    run(h, body)
+
+
+def test_split_rti_prepares_after_each_command_and_runs_deterministically(autopilot):
+    """prepare() follows every command, except a solve on arrival too close to the next tick;
+    two runs give the same setpoint stream (times and values)."""
+    from colpred_daemon.runtime.daemon import PREPARE_GUARD_S
+
+    logs = []
+    for _ in range(2):
+        ctrl = PreparingSeeker()
+        h = make(autopilot, ctrl=ctrl)
+        ctrl.clock = h.clock
+
+        async def body(h):
+            await h.until(3.0)
+
+        run(h, body)
+        assert ctrl.steps > 200
+        skipped = ctrl.steps - len(ctrl.prepared)
+        assert 0 <= skipped <= h.daemon.stats.latent_solves
+        # a preparation never runs within the guard before a tick after a solve on arrival
+        late = [t for t in ctrl.prepared if not _grid(h, t)
+                and h.daemon.period - ((t - h.daemon.stats.first_tick) % h.daemon.period)
+                <= PREPARE_GUARD_S - 1e-9]
+        assert not late
+        logs.append([(round(t, 9), sp) for t, sp in h.link.log])
+    assert logs[0] == logs[1]

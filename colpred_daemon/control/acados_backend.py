@@ -364,6 +364,14 @@ class AcadosBackend:
             self._c_out.flush()  # its line reaches the log now, not at some later printf
         return int(status)
 
+    def discard_preparation(self) -> None:
+        """The next :meth:`solve` runs a full iteration (its parameters changed meanwhile)."""
+        self._prepared = False
+
+    @property
+    def prepared(self) -> bool:
+        return self._prepared
+
     def solve(self, x0: np.ndarray, params: np.ndarray, iterations: int = 1) -> SolveResult:
         t0 = time.perf_counter()
         if not self._has_guess:

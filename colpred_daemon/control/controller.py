@@ -159,6 +159,11 @@ class NeuralNMPC:
             self._errors["image"] = f"image rejected: {e}"
             return False
         self._theta = theta
+        # A preparation (split RTI) was linearised with the previous image: the next step runs a
+        # full iteration, so the first command after a new image is computed with it.
+        discard = getattr(self.backend, "discard_preparation", None)
+        if discard is not None:
+            discard()
         self._c0 = Pose(cp, cq / np.linalg.norm(cq))
         self._c0_rot = self._c0.rot
         # The image part of every node's parameter row, packed once per image.
@@ -252,9 +257,11 @@ class NeuralNMPC:
 
         Runs the RTI *preparation* phase (all linearisations, i.e. the network evaluations) with
         the current image, goal and state, so that the next ``step()`` only runs the *feedback*
-        phase (one QP with the new x0) and answers with a fraction of the latency. Parameters
-        given between ``prepare()`` and ``step()`` (a new image) are used from the next
-        preparation on. Never raises; False when not applicable (no image/state/goal, casadi).
+        phase (one QP with the new x0) and answers with a fraction of the latency. A new image
+        (``set_image``) between ``prepare()`` and ``step()`` discards the preparation: that step
+        runs a full iteration with it. A new goal or avoidance flag in between is used from the
+        next preparation on (one step later). Never raises; False when not applicable (no
+        image/state/goal, casadi).
         """
         try:
             if (self.backend.name != "acados" or self._errors or self._x is None

@@ -79,20 +79,21 @@ def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1
     # Inverted depth: 0 marks a hole, larger = nearer; offset so valid pixels are >= 0.1 and a
     # return beyond range (clipped to max_depth_m) is a valid, farthest value, never filled over.
     big = np.float32(max_depth_m + 0.1)
-    inv = big - np.minimum(depth_m, np.float32(max_depth_m))  # float32, new array
-    inv[depth_m <= min_depth_m] = 0.0
+    # In place and with masked copies (np.copyto where=): the same values as boolean-index
+    # assignment, without the gather/scatter passes (issue 17: filling <= 1.5 ms p99).
+    inv = np.minimum(depth_m, np.float32(max_depth_m))  # float32, new array
+    np.subtract(big, inv, out=inv)
+    np.copyto(inv, np.float32(0.0), where=depth_m <= min_depth_m)
     inv = cv2.dilate(inv, _DIAMOND_5)
     inv = cv2.morphologyEx(inv, cv2.MORPH_CLOSE, _FULL_5)
-    empty = inv < 0.05
-    dil = cv2.dilate(inv, _FULL_7)
-    inv[empty] = dil[empty]
+    np.copyto(inv, cv2.dilate(inv, _FULL_7), where=inv < 0.05)
     empty = inv < 0.05
     if empty.any():
-        dil = cv2.dilate(inv, _FULL_31)
-        inv[empty] = dil[empty]
+        np.copyto(inv, cv2.dilate(inv, _FULL_31), where=empty)
     inv = cv2.medianBlur(inv, 5)
-    out = big - inv
-    out[inv < 0.05] = 0.0
+    empty = inv < 0.05
+    out = np.subtract(big, inv, out=inv)
+    np.copyto(out, np.float32(0.0), where=empty)
     return out
 
 
@@ -169,7 +170,7 @@ class DepthPreprocessor:
         else:
             d = np.where(d > self.min_depth_m, d, 0.0).astype(np.float32)
         out = d * np.float32(1.0 / self.camera.d_max)
-        out[d <= 0.0] = 1.0  # no return within range
+        np.copyto(out, np.float32(1.0), where=d <= 0.0)  # no return within range
         np.clip(out, 0.0, 1.0, out=out)
         return out
 

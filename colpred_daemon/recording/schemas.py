@@ -70,6 +70,7 @@ SCHEMAS: dict[str, dict] = {
         "solve_ms": {"type": "number"}, "period_ms": {"type": "number"},
         "late_ms": {"type": "number"}, "latent_seq": {"type": "integer"},
         "frame_latency_ms": {"type": ["number", "null"]}, "state": {"type": "string"},
+        "trigger": {"type": "string"},
         "scores": {"type": "array", "items": {"type": "number"}},
     }, "colpred.ControlStatus"),
     "colpred.Event": _obj({

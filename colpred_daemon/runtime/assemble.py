@@ -72,6 +72,17 @@ def build_core(cfg: MissionConfig) -> Core:
     return Core(model, encoder, controller_factory, DepthPreprocessor(model.camera))
 
 
+def _wall_clock(cfg: MissionConfig) -> WallClock:
+    """The wall clock, with the numeric libraries' pools capped for it (process-wide, as the
+    CLI does; the pipeline benchmark and other embedders come through here too: uncapped, a
+    2-thread OpenCV call in the hole filling waited for the core the NMPC step was on)."""
+    from .threads import limit_compute_threads
+
+    rt = cfg.runtime
+    limit_compute_threads(rt.compute_threads)
+    return WallClock(rt.workers, rt.spin_s, rt.background_nice)
+
+
 def default_dry_run_output(recording: Path) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     return Path("out") / "dry-run" / f"{recording.stem}-dryrun-{stamp}.mcap"
@@ -99,7 +110,7 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
             # Without poses every setpoint would be a stale-pose zero: nothing to dry-run.
             raise StartupError(f"{dry_run}: recording has no {TOPIC_POSE} messages; the dry-run "
                                "needs poses (import the bag with its odometry)")
-        clock: Any = SimClock() if fast else WallClock(rt.workers, rt.spin_s, rt.background_nice)
+        clock: Any = SimClock() if fast else _wall_clock(cfg)
         depth_source: Any = replay.depth_source()
         pose_source = replay.pose_source()
         link: Any = NullLink()
@@ -110,7 +121,7 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
             cfg, vehicle=dataclasses.replace(cfg.vehicle, auto_start=True, allow_arm=False),
             control=dataclasses.replace(cfg.control, enabled=False))
     else:
-        clock = WallClock(rt.workers, rt.spin_s, rt.background_nice)
+        clock = _wall_clock(cfg)
         src = cfg.source
         if src.camera == "realsense":
             from ..sources.realsense import RealSenseDepthSource

@@ -57,6 +57,12 @@ log = logging.getLogger("colpred.daemon")
 
 IDLE, ENGAGING, ENGAGED, DISENGAGED, FAILSAFE, STOPPED = (
     "idle", "engaging", "engaged", "disengaged", "failsafe", "stopped")
+# A latent landing within this of the next grid tick waits for that tick (a full step started
+# then, 1-2 ms, would delay the tick); earlier ones are solved with at once.
+LATENT_SOLVE_GUARD_S = 0.003
+# Split RTI: no preparation after a latent's solve this close to the next tick (1-2 ms of work,
+# seen from the loop, that the tick would wait for); that tick then runs a full iteration.
+PREPARE_GUARD_S = 0.004
 
 
 class EncoderLike(Protocol):
@@ -138,6 +144,9 @@ class Daemon:
         self._image_stamp: float | None = None  # capture time of the image the NMPC holds
         self._latent_seq_used = 0
         self._pending_latency: float | None = None
+        self._latent_landed: float | None = None  # when the latent the NMPC holds was put
+        self._landed: tuple[int, float] = (0, 0.0)  # (latent slot seq, time it was put)
+        self._prepare: Callable[[], Any] | None = None  # the controller's split-RTI preparation
         self._engaged_at = -math.inf
         self._auto_started = False
         self._stop = asyncio.Event()
@@ -257,6 +266,7 @@ class Daemon:
             self.controller = await self._unless_stopped(
                 self.clock.run_blocking(self.parts.controller_factory))
             self.controller.set_avoidance(self.avoidance)
+            self._prepare = getattr(self.controller, "prepare", None)
             self.guidance = self._build_guidance(self.controller)
             self.event("controller_built", f"{time.perf_counter() - t0:.2f} s wall",
                        logging.INFO)
@@ -369,6 +379,7 @@ class Daemon:
         async for frame in self.parts.depth_source.frames(self.clock):
             self.stats.frames += 1
             self.depth_slot.put(frame, frame.stamp)
+            self.stats.capture_to_slot_ms.append((self.clock.now() - frame.stamp) * 1e3)
             if rec is not None and self.cfg.recording.record_depth:
                 rec.depth(frame.depth_m, frame.stamp, frame.seq, frame.intrinsics)
         self.event("depth_source_ended", "", logging.INFO)
@@ -424,17 +435,26 @@ class Daemon:
             self.stats.latents += 1
             self.stats.fill_ms.append(lat.fill_ms)
             self.stats.encode_ms.append(lat.encode_ms)
-            self.latent_slot.put(lat, item.stamp)
-            self.stats.latent_ready_ms.append((self.clock.now() - item.stamp) * 1e3)
+            put = self.latent_slot.put(lat, item.stamp)
+            now = self.clock.now()
+            self._landed = (put.seq, now)
+            self.stats.latent_ready_ms.append((now - item.stamp) * 1e3)
             if rec is not None:
                 rec.latent(item.stamp, lat.frame_seq, lat.z, lat.fill_ms, lat.encode_ms)
 
     async def _control_task(self) -> None:
+        """The 100 Hz grid (watchdog, setpoint stream, state updates) plus a solve as soon as a
+        new latent lands: a latent arriving more than ``latent_guard`` before the next tick is
+        solved with at once (``trigger=latent``) instead of waiting up to a period for the grid;
+        one arriving later is taken by that tick. After each command is out, the solver's
+        preparation phase runs (split RTI), so the next step is only the feedback phase."""
         clock = self.clock
         t0 = clock.now()
         k = 0
         prev: float | None = None
         notifier = self.parts.notifier
+        guard = min(0.5 * self.period, LATENT_SOLVE_GUARD_S)
+        wake: asyncio.Future[None] | None = None
         while True:
             k += 1
             t_sched = t0 + k * self.period
@@ -444,7 +464,15 @@ class Daemon:
                 k += missed
                 t_sched += missed * self.period
                 self.stats.overruns += missed
-            await clock.sleep_until(t_sched)
+            while self.state == ENGAGED and clock.now() < t_sched - guard:
+                if wake is None or wake.done():
+                    wake = self.latent_slot.newer(self._latent_seq_used)
+                if not await clock.sleep_until_or(t_sched - guard, wake):
+                    break
+                if clock.now() >= t_sched - guard or self.state != ENGAGED:
+                    break  # reached the guard meanwhile: the tick takes it
+                await self._tick(clock.now(), None, t_sched)
+            await clock.tick_until(t_sched)
             t = clock.now()
             self.stats.tick(t, t_sched, prev)
             prev = t
@@ -452,7 +480,12 @@ class Daemon:
             if notifier is not None:
                 notifier.watchdog(t)
 
-    async def _tick(self, t: float, t_sched: float) -> None:
+    async def _tick(self, t: float, t_sched: float | None, t_next: float | None = None) -> None:
+        """One control evaluation: a grid tick (``t_sched`` its scheduled time) or, with
+        ``t_sched`` None, the solve on a new latent's arrival (``t_next``: the next tick). The
+        latter publishes only what the solver made of fresh inputs; a gate that says no is left
+        to the grid tick (< 1 period later), which sends the zero and counts it, so the ticks'
+        accounting is unchanged."""
         ctrl = self.controller
         assert ctrl is not None
         pose = self.history.latest()
@@ -467,9 +500,14 @@ class Daemon:
                 ctrl.set_image(latent.value.z, self.mount.camera_pose(at_capture.pose))
                 self._image_stamp = latent.stamp
                 self._pending_latency = latent.stamp
+                self._latent_landed = self._landed[1] if self._landed[0] == latent.seq else None
         reason = stale_reason(t, None if pose is None else pose.stamp,
                               None if depth is None else depth.stamp, self._image_stamp,
                               self.cfg.failsafe)
+        on_latent = t_sched is None
+        if on_latent and (reason is not None or self.state != ENGAGED or self.goal_world is None
+                          or self._pending_latency is None):
+            return
         status, solve_ms, verdict = "idle", 0.0, None
         if self.state != ENGAGED:
             reason = reason or self.state
@@ -477,6 +515,8 @@ class Daemon:
             assert pose is not None
             now_pose = self.history.at(t) or pose
             if np.linalg.norm(now_pose.p - self.goal_world) <= self.cfg.goal.tolerance_m:
+                if on_latent:
+                    return  # the tick marks the goal reached
                 if not self.goal_reached:
                     self.goal_reached = True
                     self.event("goal_reached", f"p={np.round(now_pose.p, 2).tolist()}",
@@ -485,7 +525,11 @@ class Daemon:
             else:
                 ctrl.set_odometry(now_pose.p, now_pose.q, now_pose.v)
                 t_s = time.perf_counter()
-                cmd, ref = await self.clock.run_blocking(self._guided_step, t, now_pose)
+                # On the loop's own thread: the step is mostly C with the GIL released, and the
+                # executor hop (a worker to wake, the GIL to get back twice) cost 0.5 ms p50
+                # of a 1-2 ms step (docs/benchmarks.md "Photon to setpoint").
+                cmd, ref, cpu_ms = await self.clock.run_blocking(self._guided_step, t, now_pose,
+                                                                 lane="loop")
                 solve_ms = (time.perf_counter() - t_s) * 1e3
                 if ref is not None:
                     for ev in ref.events:
@@ -493,6 +537,9 @@ class Daemon:
                                    f"{ev.detail} p={np.round(now_pose.p, 2).tolist()}",
                                    logging.WARNING if ev.kind == "stall" else logging.INFO)
                 self.stats.solve_ms.append(solve_ms)
+                self.stats.solve_cpu_ms.append(cpu_ms)
+                if on_latent:
+                    self.stats.latent_solves += 1
                 verdict = self.gate.check(cmd)
                 status = str(getattr(cmd, "status", "?"))
                 if verdict.reason != "ok":
@@ -512,6 +559,8 @@ class Daemon:
         if verdict.reason == "ok" and self._pending_latency is not None and status != "idle":
             latency_ms = (t_out - self._pending_latency) * 1e3
             self.stats.frame_latency_ms.append(latency_ms)
+            if self._latent_landed is not None:
+                self.stats.latent_to_setpoint_ms.append((t_out - self._latent_landed) * 1e3)
             self._pending_latency = None
         rec = self.parts.recorder
         if rec is not None:
@@ -519,13 +568,36 @@ class Daemon:
             rec.setpoint(t_out, sp.forward, sp.right, sp.down, sp.yaw_rate, out.motion, out.reason)
             rec.status(t_out, status=status, ok=verdict.reason == "ok", solve_ms=solve_ms,
                        period_ms=(self.stats.period_ms[-1] if self.stats.period_ms else 0.0),
-                       late_ms=(t - t_sched) * 1e3, latent_seq=self._latent_seq_used,
-                       frame_latency_ms=latency_ms, state=self.state)
+                       late_ms=0.0 if t_sched is None else (t - t_sched) * 1e3,
+                       latent_seq=self._latent_seq_used, frame_latency_ms=latency_ms,
+                       state=self.state, trigger="latent" if on_latent else "tick")
         if verdict.hold and self.state == ENGAGED:
             self.event("solver_failsafe", f"{self.gate.consecutive_failures} consecutive "
                        f"failures ({verdict.reason}); requesting Hold")
             asyncio.get_running_loop().create_task(self._leave(FAILSAFE, "solver failures",
                                                                hold=True))
+        if status != "idle" and self._prepare is not None and (
+                t_next is None or t_next - self.clock.now() > PREPARE_GUARD_S):
+            # Split RTI: linearise for the next step now that the command is out (off the
+            # latency path); a new image before that step discards it (NeuralNMPC.set_image).
+            t_p = time.perf_counter()
+            # Off the loop (the control lane): the loop stays free to send the command just
+            # published and to land the next latent meanwhile.
+            await self.clock.run_blocking(self._prepare)
+            self.stats.prepare_ms.append((time.perf_counter() - t_p) * 1e3)
+
+    async def _prepare_off_loop(self) -> None:
+        """The split-RTI preparation on the control lane (the loop stays free to send the
+        command just published and to land the next latent). A cancelled control task (the
+        shutdown) still waits for it: the solver must never be left mid-call to a next user
+        (a simulator reuses the controller) or to the interpreter's exit."""
+        assert self._prepare is not None
+        task = asyncio.ensure_future(self.clock.run_blocking(self._prepare))
+        try:
+            await asyncio.shield(task)
+        except asyncio.CancelledError:
+            await asyncio.wait((task,))
+            raise
 
     def _build_guidance(self, ctrl: ControllerLike) -> Guidance | None:
         """The guidance layer over the controller's collision field (guidance.enabled)."""
@@ -542,11 +614,15 @@ class Daemon:
             return None
         return Guidance(cfg, fld, self.mount)
 
-    def _guided_step(self, t: float, pose: PoseSample) -> tuple[Any, Reference | None]:
-        """Off the loop: the guidance reference, then the NMPC toward it (or a turn in place)."""
+    def _guided_step(self, t: float, pose: PoseSample) -> tuple[Any, Reference | None, float]:
+        """Off the loop: the guidance reference, then the NMPC toward it (or a turn in place);
+        also the step's CPU time in this thread (ms; against the wall time it tells waiting
+        for the GIL or a core from a slower computation)."""
         assert self.controller is not None and self.goal_world is not None
-        return guided_step(self.guidance, self.controller, t, pose.p, pose.q, pose.v,
-                           self.goal_world, self.cfg.goal.speed)
+        c0 = time.thread_time()
+        cmd, ref = guided_step(self.guidance, self.controller, t, pose.p, pose.q, pose.v,
+                               self.goal_world, self.cfg.goal.speed)
+        return cmd, ref, (time.thread_time() - c0) * 1e3
 
     async def _offboard_task(self) -> None:
         seq = 0

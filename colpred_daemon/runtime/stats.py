@@ -75,10 +75,14 @@ class RunStats:
     period_ms: SampleRing = field(default_factory=_buf)  # wake-to-wake period
     jitter_ms: SampleRing = field(default_factory=_buf)  # |period - nominal|
     late_ms: SampleRing = field(default_factory=_buf)  # wake time - scheduled time
-    solve_ms: SampleRing = field(default_factory=_buf)
+    solve_ms: SampleRing = field(default_factory=_buf)  # NMPC step seen from the loop (hops too)
+    solve_cpu_ms: SampleRing = field(default_factory=_buf)  # its CPU time in the worker thread
+    prepare_ms: SampleRing = field(default_factory=_buf)  # split-RTI preparation after a command
     frame_latency_ms: SampleRing = field(default_factory=_buf)  # capture -> first setpoint using it
+    capture_to_slot_ms: SampleRing = field(default_factory=_buf)  # capture -> depth slot
     perception_start_ms: SampleRing = field(default_factory=_buf)  # capture -> filling starts
     latent_ready_ms: SampleRing = field(default_factory=_buf)  # capture -> latent in its slot
+    latent_to_setpoint_ms: SampleRing = field(default_factory=_buf)  # latent in slot -> setpoint
     fill_ms: SampleRing = field(default_factory=_buf)
     encode_ms: SampleRing = field(default_factory=_buf)
     ticks: int = 0
@@ -87,6 +91,7 @@ class RunStats:
     frames_rejected: int = 0
     latents: int = 0
     latents_without_pose: int = 0
+    latent_solves: int = 0  # solves on a latent's arrival, between grid ticks
     poses: int = 0
     poses_rejected: int = 0
     setpoints_sent: int = 0
@@ -122,13 +127,18 @@ class RunStats:
             "jitter_ms": pct(self.jitter_ms),
             "late_ms": pct(self.late_ms),
             "solve_ms": pct(self.solve_ms),
+            "solve_cpu_ms": pct(self.solve_cpu_ms),
+            "prepare_ms": pct(self.prepare_ms),
             "frame_to_setpoint_ms": pct(self.frame_latency_ms),
+            "capture_to_slot_ms": pct(self.capture_to_slot_ms),
             "perception_start_ms": pct(self.perception_start_ms),
             "latent_ready_ms": pct(self.latent_ready_ms),
+            "latent_to_setpoint_ms": pct(self.latent_to_setpoint_ms),
             "fill_ms": pct(self.fill_ms),
             "encode_ms": pct(self.encode_ms),
             "frames": self.frames, "frames_rejected": self.frames_rejected,
             "latents": self.latents, "latents_without_pose": self.latents_without_pose,
+            "latent_solves": self.latent_solves,
             "poses": self.poses, "poses_rejected": self.poses_rejected,
             "setpoints_sent": self.setpoints_sent, "motion_setpoints": self.motion_setpoints,
             "zero_setpoint_reasons": dict(self.zero_reasons),

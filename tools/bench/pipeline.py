@@ -94,6 +94,11 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
         "overruns": s["overruns"], "jitter_ms": _pct(jit), "late_ms": _pct(late),
         "frame_to_setpoint_ms": _pct(lat), "encode_ms": _pct(list(st.encode_ms)[3:]),
         "fill_in_pipeline_ms": _pct(list(st.fill_ms)[3:]), "solve_ms": _pct(solve),
+        "solve_cpu_ms": _pct(list(st.solve_cpu_ms)[20:]),
+        "prepare_ms": _pct(list(st.prepare_ms)[20:]),
+        "capture_to_slot_ms": _pct(list(st.capture_to_slot_ms)[3:]),
+        "latent_to_setpoint_ms": _pct(list(st.latent_to_setpoint_ms)[3:]),
+        "latent_solves": s["latent_solves"],
         "perception_start_ms": _pct(list(st.perception_start_ms)[3:]),
         "latent_ready_ms": _pct(list(st.latent_ready_ms)[3:]),
         "frames": s["frames"], "frames_rejected": s["frames_rejected"],
@@ -181,12 +186,17 @@ def main(argv: list[str] | None = None) -> int:
     print(_row("control period jitter", d["jitter_ms"], "p99 <= 1"))
     print(_row("control tick lateness", d["late_ms"]))
     print(_row("depth -> first setpoint", d["frame_to_setpoint_ms"], "p99 <= 20"))
+    print(_row("capture -> depth slot", d["capture_to_slot_ms"]))
     print(_row("capture -> filling starts", d["perception_start_ms"]))
     print(_row("fill in pipeline", d["fill_in_pipeline_ms"]))
     print(_row("encoder", d["encode_ms"]))
     print(_row("capture -> latent ready", d["latent_ready_ms"]))
-    print(_row("NMPC step", d["solve_ms"]))
-    print(f"overruns {d['overruns']}, frames {d['frames']} (rejected {d['frames_rejected']}), "
+    print(_row("latent in slot -> setpoint", d["latent_to_setpoint_ms"]))
+    print(_row("NMPC step (from the loop)", d["solve_ms"]))
+    print(_row("NMPC step CPU (worker)", d["solve_cpu_ms"]))
+    print(_row("split-RTI preparation", d["prepare_ms"]))
+    print(f"overruns {d['overruns']}, solves on latent arrival {d['latent_solves']}, "
+          f"frames {d['frames']} (rejected {d['frames_rejected']}), "
           f"motion setpoints {d['motion_setpoints']}/{d['setpoints']}")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)

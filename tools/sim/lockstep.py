@@ -92,6 +92,14 @@ class ProbedController:
             return self._exact
         return NetworkField(self.ctrl, margin_logit)
 
+    def prepare(self) -> bool:
+        """Split RTI as the daemon runs it; not for the oracle, whose obstacles replace the
+        image (set_image) before every step, which discards a preparation."""
+        if self.mode == "oracle":
+            return False
+        prep = getattr(self.ctrl, "prepare", None)
+        return bool(prep()) if prep is not None else False
+
     def step(self) -> Any:
         if self.mode == "oracle" and self._cam is not None and self._pos is not None:
             from colpred_daemon.control.heads import obstacle_params

@@ -81,6 +81,9 @@ async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
     else:
         fake = FakePX4(port, model=quad, armed=True, mode="POSCTL",
                        telemetry_hz=spec.odometry.rate_hz, odometry=odometry).start()
+    from colpred_daemon.runtime.threads import limit_compute_threads
+
+    limit_compute_threads(1)  # as the daemon's process (runtime.compute_threads)
     clock = WallClock()
     try:
         render = spec.controller == "nmpc"
