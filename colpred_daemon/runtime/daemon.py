@@ -540,6 +540,7 @@ class Daemon:
                 self.stats.solve_cpu_ms.append(cpu_ms)
                 if on_latent:
                     self.stats.latent_solves += 1
+                    self.stats.latent_solve_ms.append(solve_ms)
                 verdict = self.gate.check(cmd)
                 status = str(getattr(cmd, "status", "?"))
                 if verdict.reason != "ok":
@@ -581,9 +582,7 @@ class Daemon:
             # Split RTI: linearise for the next step now that the command is out (off the
             # latency path); a new image before that step discards it (NeuralNMPC.set_image).
             t_p = time.perf_counter()
-            # Off the loop (the control lane): the loop stays free to send the command just
-            # published and to land the next latent meanwhile.
-            await self.clock.run_blocking(self._prepare)
+            await self._prepare_off_loop()
             self.stats.prepare_ms.append((time.perf_counter() - t_p) * 1e3)
 
     async def _prepare_off_loop(self) -> None:
@@ -592,12 +591,18 @@ class Daemon:
         shutdown) still waits for it: the solver must never be left mid-call to a next user
         (a simulator reuses the controller) or to the interpreter's exit."""
         assert self._prepare is not None
-        task = asyncio.ensure_future(self.clock.run_blocking(self._prepare))
+        task = asyncio.ensure_future(self.clock.run_blocking(self._timed_prepare))
         try:
             await asyncio.shield(task)
         except asyncio.CancelledError:
             await asyncio.wait((task,))
             raise
+
+    def _timed_prepare(self) -> None:
+        assert self._prepare is not None
+        c0 = time.thread_time()
+        self._prepare()
+        self.stats.prepare_cpu_ms.append((time.thread_time() - c0) * 1e3)
 
     def _build_guidance(self, ctrl: ControllerLike) -> Guidance | None:
         """The guidance layer over the controller's collision field (guidance.enabled)."""

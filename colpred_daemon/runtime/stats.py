@@ -76,8 +76,10 @@ class RunStats:
     jitter_ms: SampleRing = field(default_factory=_buf)  # |period - nominal|
     late_ms: SampleRing = field(default_factory=_buf)  # wake time - scheduled time
     solve_ms: SampleRing = field(default_factory=_buf)  # NMPC step seen from the loop (hops too)
-    solve_cpu_ms: SampleRing = field(default_factory=_buf)  # its CPU time in the worker thread
+    solve_cpu_ms: SampleRing = field(default_factory=_buf)  # its CPU time in its thread
+    latent_solve_ms: SampleRing = field(default_factory=_buf)  # the solves on a latent's arrival
     prepare_ms: SampleRing = field(default_factory=_buf)  # split-RTI preparation after a command
+    prepare_cpu_ms: SampleRing = field(default_factory=_buf)  # ... its CPU time in its thread
     frame_latency_ms: SampleRing = field(default_factory=_buf)  # capture -> first setpoint using it
     capture_to_slot_ms: SampleRing = field(default_factory=_buf)  # capture -> depth slot
     perception_start_ms: SampleRing = field(default_factory=_buf)  # capture -> filling starts
@@ -128,7 +130,9 @@ class RunStats:
             "late_ms": pct(self.late_ms),
             "solve_ms": pct(self.solve_ms),
             "solve_cpu_ms": pct(self.solve_cpu_ms),
+            "latent_solve_ms": pct(self.latent_solve_ms),
             "prepare_ms": pct(self.prepare_ms),
+            "prepare_cpu_ms": pct(self.prepare_cpu_ms),
             "frame_to_setpoint_ms": pct(self.frame_latency_ms),
             "capture_to_slot_ms": pct(self.capture_to_slot_ms),
             "perception_start_ms": pct(self.perception_start_ms),

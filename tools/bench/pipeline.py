@@ -12,8 +12,14 @@ Measures, after warm-up:
   period jitter |dT - T|, tick lateness, depth frame -> first setpoint computed with its latent,
   encoder and NMPC step times.
 
-Targets (issue 5): jitter p99 <= 1 ms while encoding runs; depth -> setpoint p99 <= 20 ms; hole
-filling <= 3 ms. The 1 s after the first tick (solver warm-up, offboard engagement) is excluded.
+Targets (issue 17): idle, depth -> setpoint p99 <= 12 ms and jitter p99 <= 0.5 ms; with a busy
+loop on the other core, p99 <= 20 ms and jitter p99 <= 1 ms, no overruns; hole filling <= 1.5 ms
+p99 in the pipeline. The 1 s after the first tick (solver warm-up, engagement) is excluded.
+
+Per stage (the daemon's RunStats): capture -> depth slot -> filling starts -> fill -> encoder ->
+latent in its slot -> setpoint (a solve on arrival, or the next tick), the NMPC step seen from
+the loop and its CPU time in its thread (their difference: waiting for the GIL or a core), the
+split-RTI preparation, and the solves on latent arrival.
 """
 from __future__ import annotations
 
@@ -95,7 +101,9 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
         "frame_to_setpoint_ms": _pct(lat), "encode_ms": _pct(list(st.encode_ms)[3:]),
         "fill_in_pipeline_ms": _pct(list(st.fill_ms)[3:]), "solve_ms": _pct(solve),
         "solve_cpu_ms": _pct(list(st.solve_cpu_ms)[20:]),
+        "latent_solve_ms": _pct(list(st.latent_solve_ms)[3:]),
         "prepare_ms": _pct(list(st.prepare_ms)[20:]),
+        "prepare_cpu_ms": _pct(list(st.prepare_cpu_ms)[20:]),
         "capture_to_slot_ms": _pct(list(st.capture_to_slot_ms)[3:]),
         "latent_to_setpoint_ms": _pct(list(st.latent_to_setpoint_ms)[3:]),
         "latent_solves": s["latent_solves"],
@@ -132,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--spin-ms", type=float, help="override runtime.spin_s (ms)")
     ap.add_argument("--fill-samples", type=int, default=300)
     ap.add_argument("--repeat", type=int, default=1, help="dry-runs (the worst p99 is reported)")
+    ap.add_argument("--busy-core", type=int, metavar="CPU",
+                    help="run a busy loop (an ordinary process) pinned to this CPU during the "
+                    "dry-runs (issue 17's 'busy loop on the other core')")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
     from colpred_daemon.config.mission import load_mission
@@ -159,7 +170,9 @@ def main(argv: list[str] | None = None) -> int:
     load0 = os.getloadavg()
     fill = bench_fill(a.recording, cam, a.fill_samples)
     runs = []
-    with tempfile.TemporaryDirectory() as tmp:
+    from .busy import busy_core
+
+    with tempfile.TemporaryDirectory() as tmp, busy_core(a.busy_core):
         for k in range(a.repeat):
             runs.append(bench_dry_run(cfg, a.recording, Path(tmp) / f"dry{k}.mcap"))
     load1 = os.getloadavg()
@@ -168,33 +181,39 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "pipeline", "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": {"cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
                     "sched_policy": _policy(), "spin_s": cfg.runtime.spin_s,
+                    "busy_core": a.busy_core,
                     "platform": platform.platform(), "python": platform.python_version(),
                     "loadavg_before": load0, "loadavg_after": load1},
         "recording": str(a.recording), "model": cfg.model.path, "fill": fill, "dry_run": worst,
         "runs": runs,
-        "targets": {"jitter_p99_ms": 1.0, "frame_to_setpoint_p99_ms": 20.0, "fill_ms": 3.0},
+        "targets": {"idle": {"jitter_p99_ms": 0.5, "frame_to_setpoint_p99_ms": 12.0},
+                    "busy_core": {"jitter_p99_ms": 1.0, "frame_to_setpoint_p99_ms": 20.0,
+                                  "overruns": 0},
+                    "fill_in_pipeline_p99_ms": 1.5},
     }
     d = worst
     print(f"pipeline benchmark: {a.recording.name}, {d['ticks']} ticks at "
           f"{d['loop_rate_hz'] or 0:.2f} Hz, encoder {d['encoder_backend']}, NMPC "
           f"{d['nmpc_backend']}, {res['machine']['affinity']} CPUs, {_policy()}, spin "
-          f"{cfg.runtime.spin_s * 1e3:g} ms, load "
+          f"{cfg.runtime.spin_s * 1e3:g} ms, busy core {a.busy_core}, load "
           f"{load0[0]:.1f} -> {load1[0]:.1f}")
     print("| metric (ms) | p50 | p99 | max | n | target |")
     print("|---|---|---|---|---|---|")
-    print(_row("hole filling (alone)", fill["fill_ms"], "<= 3"))
-    print(_row("control period jitter", d["jitter_ms"], "p99 <= 1"))
+    print(_row("hole filling (alone)", fill["fill_ms"]))
+    print(_row("control period jitter", d["jitter_ms"], "p99 <= 0.5 idle, 1 busy"))
     print(_row("control tick lateness", d["late_ms"]))
-    print(_row("depth -> first setpoint", d["frame_to_setpoint_ms"], "p99 <= 20"))
+    print(_row("depth -> first setpoint", d["frame_to_setpoint_ms"], "p99 <= 12 idle, 20 busy"))
     print(_row("capture -> depth slot", d["capture_to_slot_ms"]))
     print(_row("capture -> filling starts", d["perception_start_ms"]))
-    print(_row("fill in pipeline", d["fill_in_pipeline_ms"]))
+    print(_row("fill in pipeline", d["fill_in_pipeline_ms"], "p99 <= 1.5"))
     print(_row("encoder", d["encode_ms"]))
     print(_row("capture -> latent ready", d["latent_ready_ms"]))
     print(_row("latent in slot -> setpoint", d["latent_to_setpoint_ms"]))
     print(_row("NMPC step (from the loop)", d["solve_ms"]))
-    print(_row("NMPC step CPU (worker)", d["solve_cpu_ms"]))
-    print(_row("split-RTI preparation", d["prepare_ms"]))
+    print(_row("NMPC step CPU (its thread)", d["solve_cpu_ms"]))
+    print(_row("NMPC step on latent arrival", d["latent_solve_ms"]))
+    print(_row("split-RTI preparation (from the loop)", d["prepare_ms"]))
+    print(_row("split-RTI preparation CPU", d["prepare_cpu_ms"]))
     print(f"overruns {d['overruns']}, solves on latent arrival {d['latent_solves']}, "
           f"frames {d['frames']} (rejected {d['frames_rejected']}), "
           f"motion setpoints {d['motion_setpoints']}/{d['setpoints']}")

@@ -42,6 +42,8 @@ from typing import Any
 
 import yaml
 
+from .busy import start_busy_loop, stop_busy_loop
+
 ROOT = Path(__file__).resolve().parents[2]
 WATCHDOG_USEC = 2_000_000  # systemd/colpred-daemon.service: WatchdogSec=2s
 STATUS_WINDOW_S = 10.0  # `ctl status` "recent" covers the last 1000 ticks = 10 s at 100 Hz
@@ -213,14 +215,7 @@ class Soak:
         env.pop("WATCHDOG_PID", None)
         log_path = Path(a.log) if a.log else work / "daemon.log"
         log_f = open(log_path, "w")
-        busy = None
-        if a.busy_core is not None:  # a CPU-bound process pinned to one core (like `stress`)
-            def busy_policy() -> None:  # an ordinary process (not this one's real-time class)
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-                os.sched_setaffinity(0, {a.busy_core})
-
-            busy = subprocess.Popen([sys.executable, "-c", "while True: pass"],
-                                    preexec_fn=busy_policy)
+        busy = start_busy_loop(a.busy_core) if a.busy_core is not None else None
         rt = a.rt_priority
 
         def daemon_policy() -> None:  # systemd's CPUSchedulingPolicy=fifo, CPUSchedulingPriority
@@ -250,9 +245,7 @@ class Soak:
             else:
                 result["exit_code"] = proc.returncode
                 self.notes.append(f"daemon exited early with code {proc.returncode}")
-            if busy is not None:
-                busy.kill()
-                busy.wait()
+            stop_busy_loop(busy)
             fake.stop()
             wd.close()
             log_f.close()
