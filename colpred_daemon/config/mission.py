@@ -192,8 +192,9 @@ class ControlSocketConfig:
 class RuntimeConfig:
     """Scheduling knobs of the wall clock (see runtime/clock.py)."""
 
-    # Wake spin_s before each control tick and sleep the rest with a high-resolution blocking
-    # sleep (selector timeouts are rounded up to 1 ms, so > 1 ms): jitter p99 ~1 ms -> ~0.1 ms; the
+    # Only where no timerfd exists (not Linux; runtime/timerfd.py wakes every sleeper precisely
+    # without blocking the loop): wake spin_s before each control tick and sleep the rest with a
+    # high-resolution blocking sleep (selector timeouts are rounded up to 1 ms, so > 1 ms); the
     # event loop is blocked for at most spin_s per tick. No CPU cost.
     spin_s: float = 0.002
     # Nice value of the background workers (decoding, hole filling, encoding) relative to the
