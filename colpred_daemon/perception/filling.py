@@ -34,8 +34,9 @@ the rule:
   what surrounds it); a region with no measured border (a blind frame) reads ``min_depth_m``.
   Conservative: a wide unknown region is an obstacle.
 
-Small holes (fewer pixels) are always filled as above. The closed-loop comparison of the rules is
-a command in docs/benchmarks.md (``python -m tools.sim --hole-rule ...``).
+Small holes (fewer pixels) are always filled as above. ``fill`` stays the default by the
+closed-loop comparison (docs/benchmarks.md, "Hole rule: closed-loop comparison"): with the same
+success, ``free`` passed closer to the obstacles and ``near`` crept into timeouts.
 """
 from __future__ import annotations
 
