@@ -71,9 +71,10 @@ def test_selector_prefers_the_shorter_way_around():
 
 
 def test_nothing_free_scans_toward_the_goal_side_in_place():
-    # walled in ahead and on both sides of the view; the goal is to the right (negative ENU yaw)
+    # walled in ahead and on both sides of the view; the goal is to the right (negative ENU yaw).
+    # Without the map's path (planner off, or no path) the layer scans in place.
     goal = np.array([3.0, -6.0, 1.5])
-    g = Guidance(GuidanceConfig(), BoxField([(1.0, 1.3, -9.0, 9.0)]), MOUNT)
+    g = Guidance(GuidanceConfig(planner=False), BoxField([(1.0, 1.3, -9.0, 9.0)]), MOUNT)
     ref = _update(g, 0.0, goal=goal)
     assert ref.mode == SCAN and ref.yaw_rate == pytest.approx(-GuidanceConfig().scan_yaw_rate)
     assert [e.kind for e in ref.events] == ["scan"]

@@ -66,19 +66,42 @@ class GuidanceConfig:
     visit_weight: float = 0.15  # score per second spent in the candidate's end cell
     blocked_weight: float = 1.0  # score of a heading found blocked from this cell
     turn_weight: float = 0.3  # score per rad away from the previous choice (hysteresis)
+    # The local map and its path (occupancy.py): with the line blocked, the sub-goal follows a
+    # path over what the field has shown (unknown cells optimistic) instead of the best ray.
+    planner: bool = True
+    map_cell_m: float = 0.2
+    map_size_m: float = 80.0
+    map_forget_s: float = 60.0
+    map_headings: int = 49  # rays per image into the map (finer than `headings`)
+    map_step_m: float = 0.1
+    map_fill_m: float = 0.25  # join two neighbouring rays' hits closer than this
+    plan_radius_m: float = 8.0
+    plan_rate_hz: float = 5.0
+    unknown_cost: float = 0.3  # extra cost per m of unknown cells over seen-free ones
+    near_cost: float = 4.0  # extra cost per m at a blocked cell, fading to 0 at near_band_m
+    near_band_m: float = 0.8
+    # The sub-goal: the path point path_lookahead_m along the path (pulled back until no
+    # blocked cell lies between it and the camera).
+    path_lookahead_m: float = 1.5
+    stall_block_s: float = 15.0  # after a stall, the cells ahead count as blocked this long
 
     def validate(self) -> None:
         positive = ("rate_hz", "fov_fraction", "ray_step_m", "look_ahead_m", "min_free_m",
                     "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "look_at_goal_m", "look_interval_s", "stall_window_s",
-                    "stall_progress_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s")
+                    "stall_progress_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
+                    "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
+                    "plan_radius_m", "plan_rate_hz", "near_band_m", "path_lookahead_m", "stall_block_s")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight"):
+        for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
+                     "unknown_cost", "near_cost"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.map_headings < 3:
+            raise ValueError(f"map_headings must be >= 3, got {self.map_headings}")
         if self.headings < 3:
             raise ValueError(f"headings must be >= 3, got {self.headings}")
         if self.fov_fraction > 1.0:

@@ -46,15 +46,23 @@ def camera_yaw(view: Pose) -> float:
     return math.atan2(axis[1], axis[0])
 
 
+def ray_samples(field: CollisionField, origin: np.ndarray, yaws: np.ndarray, start: float,
+                step: float, depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples every ``step`` from ``start`` to ``depth`` (m) along horizontal rays from
+    ``origin`` at world ``yaws``: (free (H, S) bool, sample depths (S,)). One field query."""
+    ds = np.arange(start, depth + 1e-9, step)
+    u = np.stack([np.cos(yaws), np.sin(yaws), np.zeros_like(yaws)], axis=1)  # (H, 3)
+    pts = origin[None, None, :] + ds[None, :, None] * u[:, None, :]  # (H, S, 3)
+    ok = np.asarray(field.free(pts.reshape(-1, 3)), dtype=bool).reshape(len(yaws), len(ds))
+    return ok, ds
+
+
 def ray_free_depths(field: CollisionField, origin: np.ndarray, yaws: np.ndarray,
                     start: float, step: float, depth: float) -> tuple[np.ndarray, np.ndarray]:
     """Free depth (m) of horizontal rays from ``origin`` at world ``yaws``: the depth of the last
     free sample before the first blocked one (``depth`` if none is blocked; ``start`` less a step
     if the first is). Returns (free depths (H,), sample depths (S,)). One field query."""
-    ds = np.arange(start, depth + 1e-9, step)
-    u = np.stack([np.cos(yaws), np.sin(yaws), np.zeros_like(yaws)], axis=1)  # (H, 3)
-    pts = origin[None, None, :] + ds[None, :, None] * u[:, None, :]  # (H, S, 3)
-    ok = np.asarray(field.free(pts.reshape(-1, 3)), dtype=bool).reshape(len(yaws), len(ds))
+    ok, ds = ray_samples(field, origin, yaws, start, step, depth)
     first_blocked = np.where(ok.all(axis=1), len(ds), np.argmin(ok, axis=1))
     free = np.where(first_blocked == 0, max(start - step, 0.0), ds[np.maximum(first_blocked - 1, 0)])
     free = np.where(first_blocked == len(ds), depth, free)

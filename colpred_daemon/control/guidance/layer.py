@@ -33,8 +33,9 @@ import numpy as np
 from ...geometry import CameraMount
 from ...geometry.frames import quat_to_euler, quat_to_rot
 from .config import GuidanceConfig
-from .field import CollisionField
+from .field import CollisionField, camera_yaw, ray_samples
 from .memory import Memory
+from .occupancy import OccupancyMap, plan
 from .progress import StallDetector
 from .selector import Survey, survey, wrap
 
@@ -80,6 +81,7 @@ class Guidance:
         self.memory = Memory(self.cfg.cell_m, self.cfg.half_life_s)
         self.stall = StallDetector(self.cfg.stall_window_s, self.cfg.stall_progress_m)
         self.status = GuidanceStatus()
+        self.map = OccupancyMap(self.cfg.map_cell_m, self.cfg.map_size_m, self.cfg.map_forget_s)
         self.reset()
 
     def reset(self) -> None:
@@ -97,6 +99,9 @@ class Guidance:
         self._scan_turned = 0.0
         self._scan_best: tuple[float, float] | None = None  # (cost, yaw) seen during a scan
         self._chosen_yaw: float | None = None
+        self._path: list[np.ndarray] | None = None
+        self._next_plan = -math.inf
+        self._sub: np.ndarray | None = None
         self.stall.reset(math.inf, 0.0)
 
     # -- the tick --------------------------------------------------------------------------
@@ -108,6 +113,8 @@ class Guidance:
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
         self.memory.visit(p, t, dt)
+        if cfg.planner:
+            self.map.mark_free(p[None, :], t)  # where the vehicle is, it may be
         _, _, yaw = quat_to_euler(q)
         dist = float(np.hypot(*(goal[:2] - p[:2])))
         exploring = t < self._explore_until
@@ -119,6 +126,8 @@ class Guidance:
             gy = math.atan2(goal[1] - p[1], goal[0] - p[0])
             for y in (gy, yaw):
                 self.memory.mark_blocked(p, y, t, 1.0)
+            if cfg.planner:
+                self._block_ahead(p, t)
             events.append(GuidanceEvent("stall", f"no {cfg.stall_progress_m:g} m of progress in "
                                         f"{cfg.stall_window_s:g} s at {dist:.2f} m from the goal "
                                         f"(mode {self.mode})"))
@@ -135,6 +144,8 @@ class Guidance:
             self._view = view
             self._next_select = t + 1.0 / cfg.rate_hz
             cam = p + quat_to_rot(q) @ np.asarray(self.mount.position, float)
+            if cfg.planner and view is not None:
+                self._observe(t, cam, view)
             self._ref = self._select(t, cam, goal, speed, yaw, float(np.hypot(*v[:2])))
         ref = self._align(self._ref, p, yaw, float(np.hypot(*v[:2])), speed)
         if ref.mode != self.status.mode:
@@ -187,6 +198,11 @@ class Guidance:
             # looked at just now.
             self._last_look = t
             return self._turn(t, goal_yaw, yaw, goal, speed)
+        if cfg.planner:
+            sub = self._plan_subgoal(t, cam, goal)
+            if sub is not None:
+                self._turn_to = None
+                return Reference(sub, speed, EXPLORE if exploring else DETOUR)
         scanning = self.mode == SCAN
         if s.best is not None and scanning and s.best.cost > dist + cfg.scan_accept_m:
             # Looking around: a way much longer than the straight distance is only taken once
@@ -217,6 +233,63 @@ class Guidance:
             self._scan_dir = -d if sum(side) > sum(other) + 0.5 else d
         self.mode = SCAN
         return Reference(goal, speed, SCAN, self._scan_dir * cfg.scan_yaw_rate)
+
+    # -- the map and its path ----------------------------------------------------------------
+    def _observe(self, t: float, cam: np.ndarray, view) -> None:
+        cfg = self.cfg
+        half = cfg.fov_fraction * self.field.half_fov
+        yaws = camera_yaw(view) + np.linspace(-half, half, cfg.map_headings)
+        ok, ds = ray_samples(self.field, cam, yaws, cfg.ray_start_m, cfg.map_step_m,
+                             cfg.look_ahead_m)
+        self.map.observe(cam, yaws, ds, ok, t, cfg.map_fill_m)
+
+    def _block_ahead(self, p: np.ndarray, t: float) -> None:
+        """After a stall: the way the vehicle was led (toward the sub-goal) counts as blocked for
+        ``stall_block_s`` (the NMPC would not take it: its constraint is the last word)."""
+        cfg = self.cfg
+        target = self._sub if self._sub is not None else None
+        if target is None:
+            return
+        d = target[:2] - p[:2]
+        n = float(np.hypot(*d))
+        if n < 1e-6:
+            return
+        u = d / n
+        pts = p[None, :2] + np.arange(0.5, 1.01, 0.1)[:, None] * u[None, :]
+        # stamped so that it fades after stall_block_s, not after the map's forget_s
+        self.map.mark_blocked(pts, t - cfg.map_forget_s + cfg.stall_block_s)
+        self._next_plan = -math.inf
+
+    def _plan_subgoal(self, t: float, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """The point ``path_lookahead_m`` along the map's path from the waypoint nearest to the
+        camera, pulled back along the path until no blocked cell lies between; None without a
+        path. (Following the path, not the farthest point in sight: a corner cut short lines
+        the vehicle up badly with an opening.)"""
+        cfg = self.cfg
+        if t >= self._next_plan or self._path is None:
+            self._next_plan = t + 1.0 / cfg.plan_rate_hz
+            self._path = plan(self.map, cam, goal, t, cfg.plan_radius_m, cfg.unknown_cost,
+                              cfg.near_cost, cfg.near_band_m,
+                              max_cells=int(3 * cfg.path_lookahead_m / cfg.map_cell_m) + 10)
+        if not self._path:
+            self._sub = None
+            return None
+        pts = np.vstack([cam[None, :2], np.asarray(self._path)])
+        k0 = int(np.argmin(np.hypot(*(pts[1:] - cam[:2]).T))) + 1  # nearest waypoint
+        pts = np.vstack([cam[None, :2], pts[k0:]])
+        arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
+        labels = self.map.labels(t)
+        k = int(np.searchsorted(arc, cfg.path_lookahead_m))
+        k = min(k, len(pts) - 1)
+        while k > 1 and self.map.blocked_on_segment(cam, pts[k], labels):
+            k -= 1
+        dist_goal = float(np.hypot(*(goal[:2] - cam[:2])))
+        if arc[-1] < cfg.path_lookahead_m and dist_goal <= arc[-1] + 2 * cfg.map_cell_m:
+            sub = np.asarray(goal, float).copy()  # the path ends at the goal itself
+        else:
+            sub = np.array([pts[k][0], pts[k][1], goal[2]])
+        self._sub = sub
+        return sub
 
     def _turn(self, t: float, target: float, yaw: float, goal: np.ndarray,
               speed: float) -> Reference:

@@ -1,0 +1,196 @@
+"""A local map of where the camera may be, built from the collision field, and a path over it.
+
+The field answers "is a camera at this point free" (the clearance is in it already), so the map
+is a configuration-space map at flight altitude: each image's horizontal rays mark their samples
+free up to the first blocked one, that one blocked, nothing beyond (hidden). It lives in the
+odometry frame on ``cell_m`` cells; a cell's label is the latest image's (an obstacle that moves
+or a mislabel is overwritten when seen again) and fades back to unknown after ``forget_s``, so
+odometry drift blurs old knowledge instead of walling the vehicle in.
+
+:func:`plan` is a Dijkstra wavefront from the goal over the cells within ``radius_m`` of the
+vehicle (numpy, vectorised): blocked cells are impassable, unknown ones are optimistic (a bit
+dearer than seen-free ones: the vehicle explores along what it knows), and cells next to blocked
+ones cost more (the path keeps to the middle of an opening). A goal outside the window seeds the
+window's edge with its straight distance.
+"""
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+UNKNOWN, FREE, BLOCKED = 0, 1, 2
+# (row, col) steps of the 8-neighbourhood and their lengths in cells
+_STEPS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+_LEN = tuple(math.hypot(a, b) for a, b in _STEPS)
+
+
+class OccupancyMap:
+    def __init__(self, cell_m: float, size_m: float, forget_s: float) -> None:
+        self.cell_m = float(cell_m)
+        self.n = int(math.ceil(size_m / cell_m))
+        self.forget_s = float(forget_s)
+        self.state = np.zeros((self.n, self.n), np.int8)
+        self.stamp = np.full((self.n, self.n), -np.inf)
+        self.origin: np.ndarray | None = None  # W xy of cell (0, 0)'s corner
+
+    def clear(self) -> None:
+        self.state[:] = UNKNOWN
+        self.stamp[:] = -np.inf
+        self.origin = None
+
+    def _anchor(self, p: np.ndarray) -> None:
+        if self.origin is None:  # the first point seen sits in the middle of the grid
+            self.origin = np.asarray(p[:2], float) - 0.5 * self.n * self.cell_m
+
+    def index(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(row = y, col = x) cells of W points (K, >=2) and a mask of those inside the grid."""
+        pts = np.asarray(pts, float).reshape(-1, np.shape(pts)[-1])
+        assert self.origin is not None
+        ij = np.floor((pts[:, :2] - self.origin) / self.cell_m).astype(int)
+        inside = (ij >= 0).all(axis=1) & (ij < self.n).all(axis=1)
+        return ij[:, 1], ij[:, 0], inside
+
+    def _set(self, pts: np.ndarray, label: int, t: float, keep: np.ndarray | None = None) -> None:
+        if len(pts) == 0:
+            return
+        r, c, ok = self.index(pts)
+        r, c = r[ok], c[ok]
+        if keep is not None:  # cells this image saw free stay free (see observe)
+            sel = ~keep[r, c]
+            r, c = r[sel], c[sel]
+        self.state[r, c] = label
+        self.stamp[r, c] = t
+
+    def mark_free(self, pts: np.ndarray, t: float) -> None:
+        self._anchor(np.asarray(pts, float).reshape(-1, np.shape(pts)[-1])[0])
+        self._set(pts, FREE, t)
+
+    def mark_blocked(self, pts: np.ndarray, t: float) -> None:
+        self._anchor(np.asarray(pts, float).reshape(-1, np.shape(pts)[-1])[0])
+        self._set(pts, BLOCKED, t)
+
+    def observe(self, origin: np.ndarray, yaws: np.ndarray, ds: np.ndarray, ok: np.ndarray,
+                t: float, fill_m: float, depth_m: float = 0.3) -> None:
+        """One image's rays from ``origin`` at world ``yaws`` (H,), samples at depths ``ds`` (S,),
+        ``ok`` (H, S) free. Free: each ray's samples before its first blocked one. Blocked: the
+        blocked samples from there to ``depth_m`` deeper (inside what it hit: the cells that
+        hold them lie wholly in blocked space, so another image's ray that passes a cell on the
+        border free cannot open a hole), and the line between two neighbouring rays' hits closer
+        than ``fill_m`` (a wall seen at a grazing angle has no holes; never across a gap wider).
+        Within an image a cell with a blocked sample is blocked; across images the latest wins."""
+        origin = np.asarray(origin, float)
+        self._anchor(origin)
+        u = np.stack([np.cos(yaws), np.sin(yaws)], axis=1)
+        pts = origin[None, None, :2] + ds[None, :, None] * u[:, None, :]  # (H, S, 2)
+        hit = ~ok.all(axis=1)
+        first = np.where(hit, np.argmin(ok, axis=1), ok.shape[1])
+        idx = np.arange(ok.shape[1])[None, :]
+        seen_free = idx < first[:, None]
+        deep = (idx >= first[:, None]) & (ds[None, :] <= ds[np.minimum(first, len(ds) - 1)][:, None]
+                                          + depth_m + 1e-9) & ~ok
+        self._set(np.vstack([pts[seen_free], origin[None, :2]]), FREE, t)
+        hits = pts[np.arange(len(yaws)), np.minimum(first, ok.shape[1] - 1)]  # (H, 2)
+        blocked = [pts[deep]]
+        pair = hit[:-1] & hit[1:] & (np.linalg.norm(hits[1:] - hits[:-1], axis=1) <= fill_m)
+        for f in (0.25, 0.5, 0.75):
+            blocked.append(hits[:-1][pair] * (1 - f) + hits[1:][pair] * f)
+        self._set(np.vstack(blocked), BLOCKED, t)
+
+    def labels(self, t: float) -> np.ndarray:
+        """The grid's labels now (observations older than forget_s are unknown again)."""
+        return np.where(t - self.stamp <= self.forget_s, self.state, UNKNOWN).astype(np.int8)
+
+    def blocked_on_segment(self, a: np.ndarray, b: np.ndarray, labels: np.ndarray) -> bool:
+        n = max(2, int(math.ceil(float(np.hypot(*(b[:2] - a[:2]))) / (0.5 * self.cell_m))) + 1)
+        f = np.linspace(0.0, 1.0, n)[:, None]
+        r, c, inside = self.index(a[None, :2] * (1 - f) + b[None, :2] * f)
+        return bool((labels[r[inside], c[inside]] == BLOCKED).any())
+
+
+def plan(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
+         unknown_cost: float, near_cost: float, band_m: float = 0.8,
+         max_cells: int = 80) -> list[np.ndarray] | None:
+    """Cell-centre waypoints (W xy) from the start's cell toward the goal, at most ``max_cells``
+    long; None if the goal cannot be reached inside the window (or nothing is mapped yet)."""
+    if m.origin is None:
+        return None
+    labels = m.labels(t)
+    rs, cs, inside = m.index(np.asarray(start, float)[None, :2])
+    if not inside[0]:
+        return None
+    rs, cs = int(rs[0]), int(cs[0])
+    k = int(math.ceil(radius_m / m.cell_m))
+    r0, r1 = max(rs - k, 0), min(rs + k + 1, m.n)
+    c0, c1 = max(cs - k, 0), min(cs + k + 1, m.n)
+    lab = labels[r0:r1, c0:c1]
+    blocked = lab == BLOCKED
+    blocked[rs - r0, cs - c0] = False  # the vehicle is where it is
+    # cost of entering a cell, per cell length: dearer in unknown cells, and within band_m of a
+    # blocked one (quadratic in the lack of clearance: the path keeps to the middle of an
+    # opening and crosses the band in front of a wall square on, lined up with the opening)
+    clear = cv2.distanceTransform((~blocked).astype(np.uint8), cv2.DIST_L2, 5) * m.cell_m
+    near = np.clip(1.0 - clear / band_m, 0.0, 1.0) ** 2
+    cost = 1.0 + unknown_cost * (lab == UNKNOWN) + near_cost * near
+    cost[blocked] = np.inf
+    h, w = blocked.shape
+    dist = np.full((h, w), np.inf)
+    yy, xx = np.mgrid[r0:r1, c0:c1]
+    centres = m.origin + (np.stack([xx, yy], axis=-1) + 0.5) * m.cell_m  # (h, w, 2) as (x, y)
+    rg, cg, gin = m.index(np.asarray(goal, float)[None, :2])
+    if gin[0] and r0 <= rg[0] < r1 and c0 <= cg[0] < c1:
+        dist[rg[0] - r0, cg[0] - c0] = 0.0
+    else:  # beyond the window: its edge, at the straight distance
+        edge = np.zeros((h, w), bool)
+        edge[0, :] = edge[-1, :] = edge[:, 0] = edge[:, -1] = True
+        d_edge = np.hypot(*(centres - np.asarray(goal, float)[:2]).transpose(2, 0, 1)) / m.cell_m
+        dist[edge] = d_edge[edge]
+    dist[blocked] = np.inf
+    # the cost of each step into a cell; a diagonal step needs both cells beside it open
+    steps = []
+    for (dr, dc), ln in zip(_STEPS, _LEN):
+        lc = ln * cost
+        if dr and dc:
+            lc = np.where(_shift(blocked, dr, 0, True) | _shift(blocked, 0, dc, True), np.inf, lc)
+        dst = (slice(max(dr, 0), h + min(dr, 0)), slice(max(dc, 0), w + min(dc, 0)))
+        src = (slice(max(-dr, 0), h + min(-dr, 0)), slice(max(-dc, 0), w + min(-dc, 0)))
+        steps.append((dst, src, lc[dst]))
+    for _ in range(4 * (h + w)):
+        before = dist.copy()
+        for dst, src, lc in steps:  # in place: what improves spreads within the sweep
+            np.minimum(dist[dst], dist[src] + lc, out=dist[dst])
+        if np.array_equal(before, dist):
+            break
+    if not math.isfinite(dist[rs - r0, cs - c0]):
+        return None
+    path, r, c = [], rs - r0, cs - c0
+    for _ in range(max_cells):
+        if dist[r, c] == 0.0 or r in (0, h - 1) or c in (0, w - 1):
+            break
+        best = None
+        for dr, dc in _STEPS:
+            rr, cc = r + dr, c + dc
+            if not (0 <= rr < h and 0 <= cc < w):
+                continue
+            if dr and dc and (blocked[r + dr, c] or blocked[r, c + dc]):
+                continue
+            if best is None or dist[rr, cc] < best[0]:
+                best = (dist[rr, cc], rr, cc)
+        if best is None or best[0] >= dist[r, c]:
+            break
+        _, r, c = best
+        path.append(centres[r, c].copy())
+    return path
+
+
+def _shift(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
+    """out[r, c] = a[r - dr, c - dc] (what lies one step back along (dr, dc)), ``fill`` outside."""
+    out = np.full_like(a, fill)
+    h, w = a.shape
+    rs = slice(max(dr, 0), h + min(dr, 0))
+    rd = slice(max(-dr, 0), h + min(-dr, 0))
+    cs = slice(max(dc, 0), w + min(dc, 0))
+    cd = slice(max(-dc, 0), w + min(-dc, 0))
+    out[rs, cs] = a[rd, cd]
+    return out
