@@ -34,12 +34,14 @@ def _label(m, x, y, t=0.0):
 
 
 def test_observe_marks_free_up_to_the_wall_and_the_wall_without_holes():
-    wall = BoxField([(2.0, 2.2, -6.0, 6.0)])
+    # the field is a clearance field: a wall's blocked band is as thick as the wall + 2 x the
+    # clearance (0.8 m here), and what lies beyond it is hidden
+    wall = BoxField([(2.0, 2.8, -6.0, 6.0)])
     m = OccupancyMap(0.2, 40.0, 60.0)
     cam = (0.0, 0.0, Z)
     _look(m, wall, cam, np.linspace(-1.2, 1.2, 9))
     assert _label(m, 1.0, 0.0) == FREE
-    assert _label(m, 3.0, 0.0) == UNKNOWN  # hidden behind the wall
+    assert _label(m, 3.2, 0.0) == UNKNOWN  # hidden behind the wall
     # the wall's face is blocked all along what the rays reached (|y| <= ~2 m at 2 m)
     for y in np.arange(-1.8, 1.81, 0.1):
         r, c, _ = m.index(np.array([[2.05, y], [2.15, y], [2.25, y]]))
@@ -51,12 +53,12 @@ def test_observe_marks_free_up_to_the_wall_and_the_wall_without_holes():
 def test_plan_goes_around_a_seen_wall_and_through_an_opening():
     m = OccupancyMap(0.2, 40.0, 60.0)
     # a wall across x = 2 with an opening 1.0 m wide at y in [1.5, 2.5]
-    field = BoxField([(2.0, 2.2, -8.0, 1.5), (2.0, 2.2, 2.5, 8.0)])
+    field = BoxField([(2.0, 2.8, -8.0, 1.5), (2.0, 2.8, 2.5, 8.0)])
     _look(m, field, (0.5, 0.0, Z), np.linspace(-1.2, 1.2, 9))
     goal = np.array([5.0, 0.0, Z])
     path = plan(m, np.array([0.5, 0.0]), goal, 0.0, 8.0, 0.3, 1.0, max_cells=200)
     assert path is not None and len(path) > 10
-    crossing = [w for w in path if 1.9 <= w[0] <= 2.3]
+    crossing = [w for w in path if 1.9 <= w[0] <= 2.9]
     assert crossing and all(1.5 < w[1] < 2.5 for w in crossing)  # through the opening
     assert float(np.hypot(*(path[-1] - goal[:2]))) < 0.3
 
@@ -72,7 +74,7 @@ def test_plan_returns_none_when_walled_in():
 def test_layer_leads_along_the_path_around_a_wall():
     # a wide wall 1.5 m ahead blocks every ray in view, yet the map's path goes around its end
     # in view (y = -0.9; unknown space beyond it is optimistic), not toward its hidden far end
-    field = BoxField([(1.6, 1.8, -0.9, 6.0)])
+    field = BoxField([(1.6, 2.4, -0.9, 6.0)])
     g = Guidance(GuidanceConfig(), field, MOUNT)
     p = np.array([0.0, 0.0, Z])
     ref = None
@@ -88,7 +90,7 @@ def test_with_the_path_far_off_the_heading_it_turns_in_place_toward_it():
     # walled in across the view, the goal to the right: the path goes right along the wall,
     # more than align_angle off the heading, and the vehicle is at rest: a turn in place, right
     goal = np.array([3.0, -6.0, Z])
-    g = Guidance(GuidanceConfig(), BoxField([(1.0, 1.3, -9.0, 9.0)]), MOUNT)
+    g = Guidance(GuidanceConfig(), BoxField([(1.0, 1.8, -9.0, 9.0)]), MOUNT)
     ref = g.update(0.0, np.array([0.0, 0.0, Z]), quat_from_euler(0.0, 0.0, 0.0), np.zeros(3),
                    goal, 1.5)
     assert ref.yaw_rate is not None and ref.yaw_rate < 0.0

@@ -83,6 +83,12 @@ class GuidanceConfig:
     # The sub-goal: the path point path_lookahead_m along the path (pulled back until no
     # blocked cell lies between it and the camera).
     path_lookahead_m: float = 1.5
+    # The path keeps within leash_m of the segment from where the detour began to the goal,
+    # twice that once nothing is left inside (a search that doubles: one side of a long wall,
+    # then the other, then farther).
+    leash_m: float = 4.5
+    # A new path that turns back on the last sub-goal must be this much cheaper (m).
+    switch_margin_m: float = 2.0
     stall_block_s: float = 15.0  # after a stall, the cells ahead count as blocked this long
 
     def validate(self) -> None:
@@ -90,7 +96,7 @@ class GuidanceConfig:
                     "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "look_at_goal_m", "look_interval_s", "stall_window_s",
                     "stall_progress_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
-                    "plan_radius_m", "plan_rate_hz", "near_band_m", "path_lookahead_m", "stall_block_s")
+                    "plan_radius_m", "plan_rate_hz", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

@@ -35,7 +35,7 @@ from ...geometry.frames import quat_to_euler, quat_to_rot
 from .config import GuidanceConfig
 from .field import CollisionField, camera_yaw, ray_samples
 from .memory import Memory
-from .occupancy import OccupancyMap, plan
+from .occupancy import OccupancyMap, cost_to_go
 from .progress import StallDetector
 from .selector import Survey, survey, wrap
 
@@ -102,6 +102,7 @@ class Guidance:
         self._path: list[np.ndarray] | None = None
         self._next_plan = -math.inf
         self._sub: np.ndarray | None = None
+        self._leash: tuple[np.ndarray, float] | None = None  # (anchor, radius) for this goal
         self.stall.reset(math.inf, 0.0)
 
     # -- the tick --------------------------------------------------------------------------
@@ -264,32 +265,61 @@ class Guidance:
         """The point ``path_lookahead_m`` along the map's path from the waypoint nearest to the
         camera, pulled back along the path until no blocked cell lies between; None without a
         path. (Following the path, not the farthest point in sight: a corner cut short lines
-        the vehicle up badly with an opening.)"""
+        the vehicle up badly with an opening.) A path that turns back on the last sub-goal is
+        taken only if going on via that sub-goal costs switch_margin_m more (what the camera
+        shows as it turns must not flip the vehicle from side to side)."""
         cfg = self.cfg
         if t >= self._next_plan or self._path is None:
             self._next_plan = t + 1.0 / cfg.plan_rate_hz
-            self._path = plan(self.map, cam, goal, t, cfg.plan_radius_m, cfg.unknown_cost,
-                              cfg.near_cost, cfg.near_band_m,
-                              max_cells=int(3 * cfg.path_lookahead_m / cfg.map_cell_m) + 10)
+            self._path = self._replan(t, cam, goal)
         if not self._path:
             self._sub = None
             return None
-        pts = np.vstack([cam[None, :2], np.asarray(self._path)])
+        sub = self._lookahead(t, cam, goal, self._path)
+        self._sub = sub
+        return sub
+
+    def _replan(self, t: float, cam: np.ndarray, goal: np.ndarray) -> list[np.ndarray]:
+        cfg = self.cfg
+        if self._leash is None:  # the first detour toward this goal anchors the leash
+            self._leash = (cam[:2].copy(), cfg.leash_m)
+        cells = int(3 * cfg.path_lookahead_m / cfg.map_cell_m) + 10
+        for _ in range(3):
+            field = cost_to_go(self.map, cam, goal, t, cfg.plan_radius_m, cfg.unknown_cost,
+                               cfg.near_cost, cfg.near_band_m, self._leash)
+            if field is not None:
+                break
+            # nothing within the leash: search twice as wide (the side it went along is known
+            # out to the leash now, so the other side comes first)
+            self._leash = (self._leash[0], 2.0 * self._leash[1])
+        else:
+            return []
+        path = field.path_from(cam, cells)
+        old = self._sub
+        if old is not None and path:
+            new_dir = self._lookahead(t, cam, goal, path)[:2] - cam[:2]
+            old_dir = old[:2] - cam[:2]
+            if float(new_dir @ old_dir) < 0.0:  # the new way turns back on the last one
+                via_old = field.cost_from(old) + float(np.hypot(*old_dir))
+                if via_old <= field.cost_from(cam) + cfg.switch_margin_m:
+                    path = [old[:2].copy()] + field.path_from(old, cells)
+        return path
+
+    def _lookahead(self, t: float, cam: np.ndarray, goal: np.ndarray,
+                   path: list[np.ndarray]) -> np.ndarray:
+        cfg = self.cfg
+        pts = np.vstack([cam[None, :2], np.asarray(path)])
         k0 = int(np.argmin(np.hypot(*(pts[1:] - cam[:2]).T))) + 1  # nearest waypoint
         pts = np.vstack([cam[None, :2], pts[k0:]])
         arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
         labels = self.map.labels(t)
-        k = int(np.searchsorted(arc, cfg.path_lookahead_m))
-        k = min(k, len(pts) - 1)
+        k = min(int(np.searchsorted(arc, cfg.path_lookahead_m)), len(pts) - 1)
         while k > 1 and self.map.blocked_on_segment(cam, pts[k], labels):
             k -= 1
         dist_goal = float(np.hypot(*(goal[:2] - cam[:2])))
         if arc[-1] < cfg.path_lookahead_m and dist_goal <= arc[-1] + 2 * cfg.map_cell_m:
-            sub = np.asarray(goal, float).copy()  # the path ends at the goal itself
-        else:
-            sub = np.array([pts[k][0], pts[k][1], goal[2]])
-        self._sub = sub
-        return sub
+            return np.asarray(goal, float).copy()  # the path ends at the goal itself
+        return np.array([pts[k][0], pts[k][1], goal[2]])
 
     def _turn(self, t: float, target: float, yaw: float, goal: np.ndarray,
               speed: float) -> Reference:

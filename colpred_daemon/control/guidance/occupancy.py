@@ -16,6 +16,7 @@ window's edge with its straight distance.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -72,27 +73,36 @@ class OccupancyMap:
         self._set(pts, BLOCKED, t)
 
     def observe(self, origin: np.ndarray, yaws: np.ndarray, ds: np.ndarray, ok: np.ndarray,
-                t: float, fill_m: float, depth_m: float = 0.3) -> None:
+                t: float, fill_m: float, occlude_m: float = 0.4) -> None:
         """One image's rays from ``origin`` at world ``yaws`` (H,), samples at depths ``ds`` (S,),
-        ``ok`` (H, S) free. Free: each ray's samples before its first blocked one. Blocked: the
-        blocked samples from there to ``depth_m`` deeper (inside what it hit: the cells that
-        hold them lie wholly in blocked space, so another image's ray that passes a cell on the
-        border free cannot open a hole), and the line between two neighbouring rays' hits closer
-        than ``fill_m`` (a wall seen at a grazing angle has no holes; never across a gap wider).
-        Within an image a cell with a blocked sample is blocked; across images the latest wins."""
+        ``ok`` (H, S) free. A ray is followed until it has run through ``occlude_m`` of blocked
+        samples in a row (inside an obstacle: beyond it is hidden); a shorter blocked run is the
+        clearance disc of an edge it grazes (an opening seen at an angle: no ray through it is
+        free with the clearance all along, yet the positions in it are seen free). Every
+        followed sample marks its cell free or blocked; within an image a cell with a blocked
+        sample is blocked (the cells that hold the deepest samples of the occluding run lie
+        wholly in blocked space, so another image's ray that passes a border cell free cannot
+        open a hole); across images the latest wins. Two neighbouring rays' first hits closer
+        than ``fill_m`` are joined (a wall seen at a grazing angle has no holes; never across a
+        gap wider)."""
         origin = np.asarray(origin, float)
         self._anchor(origin)
+        h, n = ok.shape
         u = np.stack([np.cos(yaws), np.sin(yaws)], axis=1)
         pts = origin[None, None, :2] + ds[None, :, None] * u[:, None, :]  # (H, S, 2)
+        step = float(ds[1] - ds[0]) if n > 1 else 1.0
+        run_max = max(1, int(round(occlude_m / step)))
+        followed = np.ones((h, n), bool)
+        run = np.zeros(h, int)
+        for j in range(n):  # blocked runs, all rays at once
+            run = np.where(ok[:, j], 0, run + 1)
+            if j + 1 < n:
+                followed[:, j + 1] = followed[:, j] & (run < run_max)
+        self._set(np.vstack([pts[followed & ok], origin[None, :2]]), FREE, t)
         hit = ~ok.all(axis=1)
-        first = np.where(hit, np.argmin(ok, axis=1), ok.shape[1])
-        idx = np.arange(ok.shape[1])[None, :]
-        seen_free = idx < first[:, None]
-        deep = (idx >= first[:, None]) & (ds[None, :] <= ds[np.minimum(first, len(ds) - 1)][:, None]
-                                          + depth_m + 1e-9) & ~ok
-        self._set(np.vstack([pts[seen_free], origin[None, :2]]), FREE, t)
-        hits = pts[np.arange(len(yaws)), np.minimum(first, ok.shape[1] - 1)]  # (H, 2)
-        blocked = [pts[deep]]
+        first = np.argmin(ok, axis=1)
+        hits = pts[np.arange(h), first]  # (H, 2)
+        blocked = [pts[followed & ~ok]]
         pair = hit[:-1] & hit[1:] & (np.linalg.norm(hits[1:] - hits[:-1], axis=1) <= fill_m)
         for f in (0.25, 0.5, 0.75):
             blocked.append(hits[:-1][pair] * (1 - f) + hits[1:][pair] * f)
@@ -109,11 +119,74 @@ class OccupancyMap:
         return bool((labels[r[inside], c[inside]] == BLOCKED).any())
 
 
+@dataclass
+class Plan:
+    """The cost-to-go field over the planning window (cell lengths x cost)."""
+
+    m: OccupancyMap
+    dist: np.ndarray
+    blocked: np.ndarray
+    centres: np.ndarray
+    r0: int
+    c0: int
+
+    def _cell(self, xy: np.ndarray) -> tuple[int, int] | None:
+        r, c, inside = self.m.index(np.asarray(xy, float)[None, :2])
+        r, c = int(r[0]) - self.r0, int(c[0]) - self.c0
+        h, w = self.dist.shape
+        return (r, c) if inside[0] and 0 <= r < h and 0 <= c < w else None
+
+    def cost_from(self, xy: np.ndarray) -> float:
+        """Cost-to-go (m) from the cell of xy; inf if blocked, cut off or outside the window."""
+        rc = self._cell(xy)
+        return math.inf if rc is None else float(self.dist[rc]) * self.m.cell_m
+
+    def path_from(self, xy: np.ndarray, max_cells: int = 80) -> list[np.ndarray]:
+        """Cell-centre waypoints (W xy) down the cost-to-go from xy's cell, at most max_cells."""
+        rc = self._cell(xy)
+        if rc is None or not math.isfinite(self.dist[rc]):
+            return []
+        dist, blocked = self.dist, self.blocked
+        h, w = dist.shape
+        path, (r, c) = [], rc
+        for _ in range(max_cells):
+            if dist[r, c] == 0.0 or r in (0, h - 1) or c in (0, w - 1):
+                break
+            best = None
+            for dr, dc in _STEPS:
+                rr, cc = r + dr, c + dc
+                if not (0 <= rr < h and 0 <= cc < w):
+                    continue
+                if dr and dc and (blocked[r + dr, c] or blocked[r, c + dc]):
+                    continue
+                if best is None or dist[rr, cc] < best[0]:
+                    best = (dist[rr, cc], rr, cc)
+            if best is None or best[0] >= dist[r, c]:
+                break
+            _, r, c = best
+            path.append(self.centres[r, c].copy())
+        return path
+
+
 def plan(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
          unknown_cost: float, near_cost: float, band_m: float = 0.8,
-         max_cells: int = 80) -> list[np.ndarray] | None:
+         max_cells: int = 80, leash: tuple[np.ndarray, float] | None = None
+         ) -> list[np.ndarray] | None:
     """Cell-centre waypoints (W xy) from the start's cell toward the goal, at most ``max_cells``
     long; None if the goal cannot be reached inside the window (or nothing is mapped yet)."""
+    p = cost_to_go(m, start, goal, t, radius_m, unknown_cost, near_cost, band_m, leash)
+    return None if p is None else p.path_from(start, max_cells)
+
+
+def cost_to_go(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
+               unknown_cost: float, near_cost: float, band_m: float = 0.8,
+               leash: tuple[np.ndarray, float] | None = None) -> Plan | None:
+    """The cost-to-go field toward the goal over the cells within radius_m of the start; None
+    if the start's cell cannot reach the goal inside the window (or nothing is mapped yet).
+    ``leash`` = (anchor W xy, radius): cells farther than radius from the segment anchor -> goal
+    count as blocked (the caller widens it when that leaves no path: along a long wall the
+    optimistic unknown beyond the end in view looks as good on either side, so without it the
+    vehicle follows the wall it started along for ever)."""
     if m.origin is None:
         return None
     labels = m.labels(t)
@@ -126,6 +199,11 @@ def plan(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_
     c0, c1 = max(cs - k, 0), min(cs + k + 1, m.n)
     lab = labels[r0:r1, c0:c1]
     blocked = lab == BLOCKED
+    yy, xx = np.mgrid[r0:r1, c0:c1]
+    centres = m.origin + (np.stack([xx, yy], axis=-1) + 0.5) * m.cell_m  # (h, w, 2) as (x, y)
+    if leash is not None:
+        blocked |= _segment_distance(centres, np.asarray(leash[0], float)[:2],
+                                     np.asarray(goal, float)[:2]) > leash[1]
     blocked[rs - r0, cs - c0] = False  # the vehicle is where it is
     # cost of entering a cell, per cell length: dearer in unknown cells, and within band_m of a
     # blocked one (quadratic in the lack of clearance: the path keeps to the middle of an
@@ -136,8 +214,6 @@ def plan(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_
     cost[blocked] = np.inf
     h, w = blocked.shape
     dist = np.full((h, w), np.inf)
-    yy, xx = np.mgrid[r0:r1, c0:c1]
-    centres = m.origin + (np.stack([xx, yy], axis=-1) + 0.5) * m.cell_m  # (h, w, 2) as (x, y)
     rg, cg, gin = m.index(np.asarray(goal, float)[None, :2])
     if gin[0] and r0 <= rg[0] < r1 and c0 <= cg[0] < c1:
         dist[rg[0] - r0, cg[0] - c0] = 0.0
@@ -164,24 +240,15 @@ def plan(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_
             break
     if not math.isfinite(dist[rs - r0, cs - c0]):
         return None
-    path, r, c = [], rs - r0, cs - c0
-    for _ in range(max_cells):
-        if dist[r, c] == 0.0 or r in (0, h - 1) or c in (0, w - 1):
-            break
-        best = None
-        for dr, dc in _STEPS:
-            rr, cc = r + dr, c + dc
-            if not (0 <= rr < h and 0 <= cc < w):
-                continue
-            if dr and dc and (blocked[r + dr, c] or blocked[r, c + dc]):
-                continue
-            if best is None or dist[rr, cc] < best[0]:
-                best = (dist[rr, cc], rr, cc)
-        if best is None or best[0] >= dist[r, c]:
-            break
-        _, r, c = best
-        path.append(centres[r, c].copy())
-    return path
+    return Plan(m, dist, blocked, centres, r0, c0)
+
+
+def _segment_distance(pts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points (..., 2) to the segment a-b."""
+    ab = b - a
+    den = float(ab @ ab)
+    f = np.clip(((pts - a) @ ab) / den, 0.0, 1.0) if den > 1e-12 else np.zeros(pts.shape[:-1])
+    return np.linalg.norm(pts - (a + f[..., None] * ab), axis=-1)
 
 
 def _shift(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
