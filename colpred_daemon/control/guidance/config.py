@@ -87,6 +87,12 @@ class GuidanceConfig:
     # twice that once nothing is left inside (a search that doubles: one side of a long wall,
     # then the other, then farther).
     leash_m: float = 4.5
+    # A narrow passage on the path (clearance below gap_clear_m within gap_ahead_m): first to
+    # a point lineup_m in front of it on its axis, then through (lineup_m 0: off).
+    gap_clear_m: float = 0.45
+    gap_ahead_m: float = 4.0
+    lineup_m: float = 1.2
+    lineup_tol_m: float = 0.25
     # A new path that turns back on the last sub-goal must be this much cheaper (m).
     switch_margin_m: float = 2.0
     stall_block_s: float = 15.0  # after a stall, the cells ahead count as blocked this long
@@ -96,13 +102,14 @@ class GuidanceConfig:
                     "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "look_at_goal_m", "look_interval_s", "stall_window_s",
                     "stall_progress_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
-                    "plan_radius_m", "plan_rate_hz", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s")
+                    "plan_radius_m", "plan_rate_hz", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s",
+                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
-                     "unknown_cost", "near_cost"):
+                     "unknown_cost", "near_cost", "lineup_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

@@ -103,6 +103,7 @@ class Guidance:
         self._next_plan = -math.inf
         self._sub: np.ndarray | None = None
         self._leash: tuple[np.ndarray, float] | None = None  # (anchor, radius) for this goal
+        self._field = None  # the last cost-to-go field
         self.stall.reset(math.inf, 0.0)
 
     # -- the tick --------------------------------------------------------------------------
@@ -275,9 +276,50 @@ class Guidance:
         if not self._path:
             self._sub = None
             return None
-        sub = self._lookahead(t, cam, goal, self._path)
+        sub = self._lined_up(cam, goal) if cfg.lineup_m > 0 else None
+        if sub is None:
+            sub = self._lookahead(t, cam, goal, self._path)
         self._sub = sub
         return sub
+
+    def _lined_up(self, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """A narrow passage on the path ahead (clearance below gap_clear_m within
+        gap_ahead_m): the NMPC's network sees an opening as free only from in front of it, and
+        it will not turn into it from alongside; so first a point lineup_m in front of it on
+        its axis, and once there (within lineup_tol_m of the axis), through it. None if there
+        is no such passage."""
+        cfg, field, path = self.cfg, self._field, self._path
+        if field is None or not path:
+            return None
+        pts = np.vstack([cam[None, :2], np.asarray(path)])
+        arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
+        clear = np.array([field.clearance(w) for w in pts])
+        ahead = (arc <= cfg.gap_ahead_m) & (arc >= 0.3)
+        narrow = np.flatnonzero(ahead & (clear < cfg.gap_clear_m))
+        if len(narrow) == 0:
+            return None
+        stretch = narrow[arc[narrow] <= arc[narrow[0]] + 1.0]
+        j = int(stretch[np.argmin(clear[stretch])])  # the passage's narrowest point
+        a = pts[max(int(np.searchsorted(arc, arc[j] - 0.6)), 0)]
+        b = pts[min(int(np.searchsorted(arc, arc[j] + 0.6)), len(pts) - 1)]
+        axis = b - a
+        n = float(np.hypot(*axis))
+        if n < 1e-6:
+            return None
+        axis /= n
+        centre = pts[j]
+        rel = cam[:2] - centre
+        along = float(rel @ axis)  # < 0: in front of the passage
+        lateral = abs(float(rel[0] * axis[1] - rel[1] * axis[0]))
+        if along > -0.2:
+            return None  # in it or through: follow the path
+        if lateral <= cfg.lineup_tol_m or along > -cfg.lineup_m + 0.4 and lateral <= 2 * cfg.lineup_tol_m:
+            target = centre + axis * cfg.path_lookahead_m  # lined up: through it
+        else:
+            target = centre - axis * cfg.lineup_m
+            if field.clearance(target) <= 0.0:
+                return None
+        return np.array([target[0], target[1], goal[2]])
 
     def _replan(self, t: float, cam: np.ndarray, goal: np.ndarray) -> list[np.ndarray]:
         cfg = self.cfg
@@ -294,6 +336,7 @@ class Guidance:
             self._leash = (self._leash[0], 2.0 * self._leash[1])
         else:
             return []
+        self._field = field
         path = field.path_from(cam, cells)
         old = self._sub
         if old is not None and path:

@@ -129,6 +129,11 @@ class Plan:
     centres: np.ndarray
     r0: int
     c0: int
+    clear: np.ndarray  # distance (m) of each cell to the nearest blocked one
+
+    def clearance(self, xy: np.ndarray) -> float:
+        rc = self._cell(xy)
+        return 0.0 if rc is None else float(self.clear[rc])
 
     def _cell(self, xy: np.ndarray) -> tuple[int, int] | None:
         r, c, inside = self.m.index(np.asarray(xy, float)[None, :2])
@@ -240,7 +245,7 @@ def cost_to_go(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, r
             break
     if not math.isfinite(dist[rs - r0, cs - c0]):
         return None
-    return Plan(m, dist, blocked, centres, r0, c0)
+    return Plan(m, dist, blocked, centres, r0, c0, clear)
 
 
 def _segment_distance(pts: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
