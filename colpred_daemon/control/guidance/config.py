@@ -42,7 +42,7 @@ class GuidanceConfig:
     carrot_m: float = 2.5
     # Scan in place (zero translation) at this yaw rate when no ray in view is open; the scan
     # ends at a way whose heuristic length is within scan_accept_m of the straight distance.
-    scan_yaw_rate: float = 0.8
+    scan_yaw_rate: float = 1.2
     scan_accept_m: float = 2.0
     # Turn in place toward the reference when it is this far off the heading and the vehicle
     # is this slow: at v = 0 the NMPC's velocity cost does not depend on the yaw (no gradient).

@@ -308,6 +308,11 @@ class Guidance:
             return None
         axis /= n
         centre = pts[j]
+        # a passage has blocked cells on both sides (a path along a wall has them on one)
+        perp = np.array([-axis[1], axis[0]])
+        reach = clear[j] + 2.0 * self.map.cell_m
+        if any(field.clearance(centre + s * reach * perp) > self.map.cell_m for s in (1.0, -1.0)):
+            return None
         rel = cam[:2] - centre
         along = float(rel @ axis)  # < 0: in front of the passage
         lateral = abs(float(rel[0] * axis[1] - rel[1] * axis[0]))
