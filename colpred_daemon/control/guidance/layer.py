@@ -300,14 +300,24 @@ class Guidance:
             return None
         stretch = narrow[arc[narrow] <= arc[narrow[0]] + 1.0]
         j = int(stretch[np.argmin(clear[stretch])])  # the passage's narrowest point
-        a = pts[max(int(np.searchsorted(arc, arc[j] - 0.6)), 0)]
-        b = pts[min(int(np.searchsorted(arc, arc[j] + 0.6)), len(pts) - 1)]
-        axis = b - a
-        n = float(np.hypot(*axis))
-        if n < 1e-6:
-            return None
-        axis /= n
         centre = pts[j]
+        # its axis: the direction through the centre with the longest open extent both ways
+        # (not the path's own direction, which enters an opening seen late at an angle)
+        best_len, axis = -1.0, None
+        for th in np.linspace(0.0, math.pi, 16, endpoint=False):
+            u = np.array([math.cos(th), math.sin(th)])
+            ext = 0.0
+            for sgn in (1.0, -1.0):
+                for d in np.arange(0.1, 1.51, 0.1):
+                    if field.clearance(centre + sgn * d * u) <= 0.0:
+                        break
+                    ext += 0.1
+            if ext > best_len:
+                best_len, axis = ext, u
+        if axis is None or best_len < 1.0:
+            return None
+        if float(axis @ (centre - cam[:2])) < 0.0:
+            axis = -axis  # from the vehicle's side through to the far one
         # a passage has blocked cells on both sides (a path along a wall has them on one)
         perp = np.array([-axis[1], axis[0]])
         reach = clear[j] + 2.0 * self.map.cell_m
