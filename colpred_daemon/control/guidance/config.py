@@ -48,6 +48,9 @@ class GuidanceConfig:
     # is this slow: at v = 0 the NMPC's velocity cost does not depend on the yaw (no gradient).
     align_angle: float = 1.0
     align_speed: float = 0.3
+    # A detour's sub-goal that far off the heading at speed: this reference speed (brake), then
+    # the turn in place.
+    brake_speed: float = 0.1
     # Closer than this to the goal with the goal out of view: stop and turn to look at it (at
     # most once per look_interval_s).
     look_at_goal_m: float = 3.0
@@ -103,7 +106,7 @@ class GuidanceConfig:
                     "stall_progress_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
                     "plan_radius_m", "plan_rate_hz", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s",
-                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m")
+                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

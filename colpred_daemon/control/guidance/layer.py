@@ -399,5 +399,10 @@ class Guidance:
         if abs(bearing) > limit and v_h < self.cfg.align_speed:
             rate = math.copysign(min(self.cfg.scan_yaw_rate, 2.0 * abs(bearing)), bearing)
             return Reference(ref.goal, speed, ALIGN, rate)
+        if abs(bearing) > limit and ref.mode in (DETOUR, EXPLORE):
+            # a sharp turn of the path (into an opening beside it) at speed: brake first, then
+            # turn in place; in a wide turn the network sees the opening only at an angle,
+            # blocked, and the NMPC flies past it
+            return Reference(ref.goal, self.cfg.brake_speed, ref.mode)
         return ref
 
