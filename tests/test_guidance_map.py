@@ -94,3 +94,31 @@ def test_with_the_path_far_off_the_heading_it_turns_in_place_toward_it():
     ref = g.update(0.0, np.array([0.0, 0.0, Z]), quat_from_euler(0.0, 0.0, 0.0), np.zeros(3),
                    goal, 1.5)
     assert ref.yaw_rate is not None and ref.yaw_rate < 0.0
+
+
+def test_it_lines_up_with_an_opening_before_going_through():
+    # a wall across x = 2.0-2.8 with an opening y in [0.9, 1.9] (C-space-like thickness); the
+    # vehicle 1.5 m in front of it, 1.4 m beside the opening's axis: the sub-goal is a point in
+    # front of the opening on its axis, not a cut through its edge
+    field = BoxField([(2.0, 2.8, -9.0, 0.9), (2.0, 2.8, 1.9, 9.0)])
+    g = Guidance(GuidanceConfig(), field, MOUNT)
+    p = np.array([0.4, 0.0, Z])
+    goal = np.array([5.0, 1.4, Z])
+    ref = None
+    for k, yaw in enumerate(np.linspace(-0.8, 0.8, 9)):  # look around first
+        field.set_view(yaw, p + np.array([0.1, 0.0, 0.0]))
+        ref = g.update(0.1 * k, p, quat_from_euler(0.0, 0.0, yaw), np.zeros(3), goal, 1.5)
+    field.set_view(0.6, p + np.array([0.1, 0.0, 0.0]))
+    ref = g.update(1.0, p, quat_from_euler(0.0, 0.0, 0.6), np.zeros(3), goal, 1.5)
+    assert ref.mode == DETOUR
+    assert ref.goal[0] < 2.0 - 0.5 and abs(ref.goal[1] - 1.4) < 0.35
+
+
+def test_a_sharp_turn_of_the_path_at_speed_brakes_first():
+    g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
+    from colpred_daemon.control.guidance import Reference
+    ref = Reference(np.array([0.0, -3.0, Z]), 1.5, DETOUR)  # 90 deg right of the heading
+    fast = g._align(ref, np.zeros(3), 0.0, 1.4, 1.5)
+    assert fast.yaw_rate is None and fast.speed == GuidanceConfig().brake_speed
+    slow = g._align(ref, np.zeros(3), 0.0, 0.1, 1.5)
+    assert slow.yaw_rate is not None and slow.yaw_rate < 0.0

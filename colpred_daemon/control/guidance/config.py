@@ -96,6 +96,9 @@ class GuidanceConfig:
     gap_ahead_m: float = 4.0
     lineup_m: float = 1.2
     lineup_tol_m: float = 0.25
+    # Detouring with the goal out of view: stop and turn to look toward it every this many m
+    # (0: never).
+    look_every_m: float = 2.0
     # A new path that turns back on the last sub-goal must be this much cheaper (m).
     switch_margin_m: float = 2.0
     stall_block_s: float = 15.0  # after a stall, the cells ahead count as blocked this long
@@ -112,7 +115,7 @@ class GuidanceConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
-                     "unknown_cost", "near_cost", "lineup_m"):
+                     "unknown_cost", "near_cost", "lineup_m", "look_every_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

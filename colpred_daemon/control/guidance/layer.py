@@ -104,6 +104,7 @@ class Guidance:
         self._sub: np.ndarray | None = None
         self._leash: tuple[np.ndarray, float] | None = None  # (anchor, radius) for this goal
         self._field = None  # the last cost-to-go field
+        self._look_p = np.full(3, np.inf)  # where the vehicle last looked toward the goal
         self.stall.reset(math.inf, 0.0)
 
     # -- the tick --------------------------------------------------------------------------
@@ -199,6 +200,15 @@ class Guidance:
             # and turn to look, unless the goal was seen blocked from this cell already or was
             # looked at just now.
             self._last_look = t
+            return self._turn(t, goal_yaw, yaw, goal, speed)
+        if (cfg.planner and cfg.look_every_m > 0 and not s.goal_in_view
+                and self.mode in (DETOUR, EXPLORE)
+                and float(np.hypot(*(cam[:2] - self._look_p[:2]))) >= cfg.look_every_m):
+            # Along a wall the camera looks along the way, the wall (and an opening in it) only
+            # at a grazing angle, where the network calls an opening blocked: every
+            # look_every_m of detour with the goal out of view, stop and look toward the goal
+            # (a turn in place; the map keeps what it shows)
+            self._look_p = cam.copy()
             return self._turn(t, goal_yaw, yaw, goal, speed)
         if cfg.planner:
             sub = self._plan_subgoal(t, cam, goal)
