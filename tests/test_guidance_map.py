@@ -111,7 +111,7 @@ def test_it_lines_up_with_an_opening_before_going_through():
     field.set_view(0.6, p + np.array([0.1, 0.0, 0.0]))
     ref = g.update(1.0, p, quat_from_euler(0.0, 0.0, 0.6), np.zeros(3), goal, 1.5)
     assert ref.mode == DETOUR
-    assert ref.goal[0] < 2.0 - 0.5 and abs(ref.goal[1] - 1.4) < 0.35
+    assert ref.goal[0] < 2.0 - 0.5 and abs(ref.goal[1] - 1.4) < 0.15  # on its centre line
 
 
 def test_a_sharp_turn_of_the_path_at_speed_brakes_first():

@@ -246,6 +246,25 @@ class Guidance:
         self.mode = SCAN
         return Reference(goal, speed, SCAN, self._scan_dir * cfg.scan_yaw_rate)
 
+    @staticmethod
+    def _open_extent(field, p: np.ndarray, u: np.ndarray, reach: float = 1.5) -> float:
+        """How far (m, in 0.1 m steps, up to reach) from p along u before a blocked cell."""
+        ext = 0.0
+        for d in np.arange(0.1, reach + 0.01, 0.1):
+            if field.clearance(p + d * u) <= 0.0:
+                break
+            ext = float(d)
+        return ext
+
+    def _longest_extent(self, field, centre: np.ndarray):
+        best_len, axis = -1.0, None
+        for th in np.linspace(0.0, math.pi, 16, endpoint=False):
+            u = np.array([math.cos(th), math.sin(th)])
+            ext = self._open_extent(field, centre, u) + self._open_extent(field, centre, -u)
+            if ext > best_len + 1e-9:
+                best_len, axis = ext, u
+        return best_len, axis
+
     # -- the map and its path ----------------------------------------------------------------
     def _observe(self, t: float, cam: np.ndarray, view) -> None:
         cfg = self.cfg
@@ -310,27 +329,25 @@ class Guidance:
             return None
         stretch = narrow[arc[narrow] <= arc[narrow[0]] + 1.0]
         j = int(stretch[np.argmin(clear[stretch])])  # the passage's narrowest point
-        centre = pts[j]
+        centre = pts[j].copy()
         # its axis: the direction through the centre with the longest open extent both ways
-        # (not the path's own direction, which enters an opening seen late at an angle)
-        best_len, axis = -1.0, None
-        for th in np.linspace(0.0, math.pi, 16, endpoint=False):
-            u = np.array([math.cos(th), math.sin(th)])
-            ext = 0.0
-            for sgn in (1.0, -1.0):
-                for d in np.arange(0.1, 1.51, 0.1):
-                    if field.clearance(centre + sgn * d * u) <= 0.0:
-                        break
-                    ext += 0.1
-            if ext > best_len:
-                best_len, axis = ext, u
+        # (not the path's own direction, which enters an opening seen late at an angle); then
+        # the centre moved to the middle across it (the path's narrowest point may hug an edge),
+        # and the axis found again from there
+        for _ in range(2):
+            best_len, axis = self._longest_extent(field, centre)
+            if axis is None:
+                return None
+            perp = np.array([-axis[1], axis[0]])
+            side = [self._open_extent(field, centre, sgn * perp) for sgn in (1.0, -1.0)]
+            centre = centre + perp * 0.5 * (side[0] - side[1])
         if axis is None or best_len < 1.0:
             return None
         if float(axis @ (centre - cam[:2])) < 0.0:
             axis = -axis  # from the vehicle's side through to the far one
         # a passage has blocked cells on both sides (a path along a wall has them on one)
         perp = np.array([-axis[1], axis[0]])
-        reach = clear[j] + 2.0 * self.map.cell_m
+        reach = field.clearance(centre) + 2.0 * self.map.cell_m
         if any(field.clearance(centre + s * reach * perp) > self.map.cell_m for s in (1.0, -1.0)):
             return None
         rel = cam[:2] - centre
