@@ -8,8 +8,11 @@ yaw rate instead (a turn in place: translation-free, so safe without the NMPC).
 Modes:
 * ``direct``  the straight line to the goal is in view and free: the mission goal itself;
 * ``detour``  it is not, and the vehicle slowed below ``intervene_speed`` x speed (while it
-              keeps its pace the NMPC copes, e.g. with a pillar): a sub-goal along the best
-              open heading (:mod:`.selector`), re-chosen at ``rate_hz`` with every new image;
+              keeps its pace the NMPC copes, e.g. with a pillar): a sub-goal along the path
+              over the local map (:mod:`.occupancy`; lined up with a narrow passage first,
+              braking before a sharp turn, stopping every ``look_every_m`` to look toward a
+              hidden goal), or without a path the best open heading (:mod:`.selector`),
+              re-chosen at ``rate_hz`` with every new image;
 * ``scan``    no ray in view is open up to the sensing range: turn in place (the camera sees
               +-45 deg), toward the goal first, the other way where memory says it is blocked,
               until a way no longer than the distance + ``scan_accept_m`` shows; after a whole
