@@ -446,8 +446,9 @@ class WalledInSeeker(GoalSeeker):
 
 def test_guidance_scans_in_place_when_nothing_is_free_and_reports_it(autopilot):
     """Nothing free in view: the guidance layer turns in place (zero translation, a yaw rate),
-    `ctl status` shows the mode and the recording's events the scan."""
-    h = make(autopilot, {"guidance": {"enabled": True}}, ctrl=WalledInSeeker())
+    `ctl status` shows the mode and the recording's events the scan. The ray-only layer (planner
+    off): with the map planner on, a walled-in view is first an `align` toward the path."""
+    h = make(autopilot, {"guidance": {"enabled": True, "planner": False}}, ctrl=WalledInSeeker())
 
     async def body(h):
         await h.until(4.0)
