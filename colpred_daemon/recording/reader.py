@@ -11,6 +11,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from ..runtime.pose_history import PoseSample
+from . import cdr_image
 from . import schemas as S
 
 
@@ -28,6 +29,12 @@ class Message:
 
 class RecordingReader:
     """Opens and checks an MCAP flight recording: readable, has depth.
+
+    Depth frames read back as the same dict whichever format wrote them: JSON
+    ``foxglove.RawImage`` (base64 image and intrinsics inline, every recording before the CDR
+    format, e.g. ``samples/flight_sample.mcap``) or CDR ``sensor_msgs/msg/Image`` (raw bytes,
+    ``data_encoding: "raw"``; ``seq`` from the MCAP sequence, ``intrinsics`` from the latest
+    ``/camera/info``, which is read along for that even when not asked for).
 
     A closed recording is read through its summary. An unfinished one (the daemon was killed,
     the power cut) has none: it is read up to its last complete chunk, ``truncated_at`` is the
@@ -103,6 +110,7 @@ class RecordingReader:
 
         self.metadata = {}
         channels: dict[int, str] = {}
+        encodings: dict[int, str] = {}
         self.counts = {}
         first = last = None
         for rec in self._scan():
@@ -110,6 +118,7 @@ class RecordingReader:
                 self.metadata[rec.name] = dict(rec.metadata)
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec.topic
+                encodings[rec.id] = rec.message_encoding
             elif isinstance(rec, McapMessage):
                 topic = channels.get(rec.channel_id)
                 if topic is None:
@@ -118,6 +127,7 @@ class RecordingReader:
                 first = rec.log_time if first is None else min(first, rec.log_time)
                 last = rec.log_time if last is None else max(last, rec.log_time)
         self._channels = channels
+        self._encodings = encodings
         self.epoch_offset_ns = _epoch_offset(self.metadata, self.path)
         if first is None or last is None:
             raise RecordingError(f"{self.path}: unfinished recording with no complete data "
@@ -134,27 +144,44 @@ class RecordingReader:
                 f"({self.truncated_at - self.start:.3f} s after its start)")
 
     def messages(self, topics: list[str] | None = None) -> Iterator[Message]:
-        off = self.epoch_offset_ns
+        wanted = None if topics is None else set(topics)
+        # CDR depth frames carry no intrinsics: the /camera/info before them does.
+        read = wanted if wanted is None or S.TOPIC_DEPTH not in wanted else \
+            wanted | {S.TOPIC_CAMERA_INFO}
+        joiner = _Intrinsics()
         try:
-            if self.truncated_at is not None:
-                from mcap.records import Message as McapMessage
-
-                wanted = None if topics is None else set(topics)
-                for rec in self._scan():
-                    if isinstance(rec, McapMessage):
-                        topic = self._channels.get(rec.channel_id)
-                        if topic is not None and (wanted is None or topic in wanted):
-                            yield Message(topic, (rec.log_time - off) * 1e-9, loads(rec.data),
-                                          rec.log_time)
-                return
-            for _schema, channel, msg in self._reader.iter_messages(topics=topics):
-                yield Message(channel.topic, (msg.log_time - off) * 1e-9, loads(msg.data),
-                              msg.log_time)
+            for topic, encoding, log_time, sequence, data in self._raw(read):
+                if topic == S.TOPIC_DEPTH and encoding == cdr_image.MESSAGE_ENCODING:
+                    d = cdr_depth(data, sequence, joiner.current)
+                else:
+                    d = loads(data)
+                    if topic == S.TOPIC_CAMERA_INFO:
+                        joiner.update(d)
+                        if wanted is not None and topic not in wanted:
+                            continue
+                yield Message(topic, (log_time - self.epoch_offset_ns) * 1e-9, d, log_time)
         except (ValueError, KeyError, OSError) as e:
             raise RecordingError(f"{self.path}: corrupt recording ({e})") from None
         except Exception as e:  # decompression / record errors from mcap
             raise RecordingError(f"{self.path}: corrupt recording ({type(e).__name__}: {e})") \
                 from None
+
+    def _raw(self, topics: set[str] | None) -> Iterator[tuple[str, str, int, int, bytes]]:
+        """(topic, message encoding, log time, sequence, data) in log-time order (ties in file
+        order: a /camera/info precedes the frame written after it at the same time)."""
+        if self.truncated_at is not None:
+            from mcap.records import Message as McapMessage
+
+            for rec in self._scan():
+                if isinstance(rec, McapMessage):
+                    topic = self._channels.get(rec.channel_id)
+                    if topic is not None and (topics is None or topic in topics):
+                        yield (topic, self._encodings.get(rec.channel_id, "json"), rec.log_time,
+                               rec.sequence, rec.data)
+            return
+        for _schema, channel, msg in self._reader.iter_messages(
+                topics=None if topics is None else sorted(topics)):
+            yield channel.topic, channel.message_encoding, msg.log_time, msg.sequence, msg.data
 
     def close(self) -> None:
         self._f.close()
@@ -191,6 +218,38 @@ def loads(data: bytes) -> dict[str, Any]:
     return json.loads(data)
 
 
+class _Intrinsics:
+    """The latest ``/camera/info`` (foxglove.CameraCalibration) as an intrinsics dict."""
+
+    def __init__(self) -> None:
+        self.current: dict[str, float] | None = None
+
+    def update(self, info: dict[str, Any]) -> None:
+        try:
+            k = [float(x) for x in info["K"]]
+            self.current = {"width": int(info["width"]), "height": int(info["height"]),
+                            "fx": k[0], "fy": k[4], "cx": k[2], "cy": k[5]}
+        except (KeyError, TypeError, ValueError, IndexError):
+            raise RecordingError("camera info without a valid K, width and height") from None
+
+
+def cdr_depth(data: bytes, sequence: int, intrinsics: dict[str, float] | None) -> dict[str, Any]:
+    """A CDR depth message -> the dict a JSON depth message reads as (``data`` the raw pixels,
+    ``data_encoding: "raw"``); no ``intrinsics`` key if no camera info came before it."""
+    try:
+        im = cdr_image.decode(data)
+    except cdr_image.CdrError as e:
+        raise RecordingError(str(e)) from None
+    d: dict[str, Any] = {
+        "timestamp": {"sec": im.sec, "nsec": im.nanosec}, "frame_id": im.frame_id,
+        "width": im.width, "height": im.height, "encoding": im.encoding, "step": im.step,
+        "is_bigendian": im.is_bigendian, "seq": int(sequence), "data": im.data,
+        "data_encoding": "raw"}
+    if intrinsics is not None:
+        d["intrinsics"] = dict(intrinsics)
+    return d
+
+
 def chunked_b64decode(b64: bytes | str, chunk: int = 4 * 8192) -> bytes:
     if isinstance(b64, str):
         b64 = b64.encode("ascii")
@@ -198,13 +257,18 @@ def chunked_b64decode(b64: bytes | str, chunk: int = 4 * 8192) -> bytes:
 
 
 def decode_depth(data: dict[str, Any]) -> np.ndarray:
-    """RawImage 16UC1 (mm) -> float32 metres (0 = no data)."""
+    """A depth message (JSON RawImage or CDR Image, 16UC1 mm) -> float32 metres (0 = no data)."""
     if data.get("encoding") != "16UC1":
         raise RecordingError(f"depth encoding {data.get('encoding')!r} is not 16UC1")
-    try:
-        raw = chunked_b64decode(data["data"])
-    except (ValueError, TypeError, KeyError) as e:
-        raise RecordingError(f"depth image data is not base64 ({e})") from None
+    if data.get("data_encoding") == "raw":  # CDR: the pixels as they are
+        if data.get("is_bigendian", 0):
+            raise RecordingError("depth image is big-endian (not supported)")
+        raw = data["data"]
+    else:
+        try:
+            raw = chunked_b64decode(data["data"])
+        except (ValueError, TypeError, KeyError) as e:
+            raise RecordingError(f"depth image data is not base64 ({e})") from None
     h, w = int(data["height"]), int(data["width"])
     if len(raw) != 2 * h * w:
         raise RecordingError(f"depth image has {len(raw)} bytes, expected {2 * h * w}")
