@@ -70,9 +70,12 @@ def test_unfinished_recording_is_read_up_to_its_last_flushed_chunk(tmp_path):
 
 
 @pytest.mark.slow
-def test_kill_9_daemon_recording_is_recovered(tmp_path, tiny_model):
-    """A real daemon process flying the fake PX4, killed with SIGKILL: its recording reads back
-    up to about the last second before the kill."""
+@pytest.mark.parametrize("killed", ["daemon", "group"])
+def test_kill_9_daemon_recording_is_recovered(tmp_path, tiny_model, killed):
+    """A real daemon process flying the fake PX4, killed with SIGKILL. The daemon alone: its
+    recorder process reads the end of the pipe and finishes the file (a summary, everything
+    up to the kill). The whole process group, the recorder process too (as a power cut): the
+    recording reads back up to about the last second before the kill."""
     port = free_udp_port()
     rec_path = tmp_path / "flight.mcap"
     cfg = tmp_path / "m.yaml"
@@ -86,7 +89,7 @@ def test_kill_9_daemon_recording_is_recovered(tmp_path, tiny_model):
     with FakePX4(port) as fake:
         proc = subprocess.Popen([sys.executable, "-m", "colpred_daemon.cli", "--config",
                                  str(cfg)], cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True)
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
         try:
             t_end = time.monotonic() + 90
             while fake.mode != "OFFBOARD" and time.monotonic() < t_end and proc.poll() is None:
@@ -94,14 +97,28 @@ def test_kill_9_daemon_recording_is_recovered(tmp_path, tiny_model):
             assert fake.mode == "OFFBOARD", proc.stderr.read() if proc.poll() is not None else ""
             time.sleep(3.0)
             t_kill = time.monotonic()  # the daemon's stamps are this machine's monotonic clock
-            proc.send_signal(signal.SIGKILL)
+            if killed == "group":
+                os.killpg(proc.pid, signal.SIGKILL)
+            else:
+                proc.send_signal(signal.SIGKILL)
             assert proc.wait(timeout=5) == -signal.SIGKILL
         finally:
             if proc.poll() is None:
                 proc.kill()
+        if killed == "daemon":  # the recorder process finishes the file, then exits
+            t_end = time.monotonic() + 30
+            while time.monotonic() < t_end:
+                with RecordingReader(rec_path) as rec:
+                    if rec.truncated_at is None:
+                        break
+                time.sleep(0.2)
     with RecordingReader(rec_path) as rec:
-        assert rec.truncated_at is not None  # no summary: it was killed
-        assert t_kill - 1.6 <= rec.truncated_at <= t_kill
+        if killed == "group":
+            assert rec.truncated_at is not None  # no summary: it was killed
+            assert t_kill - 1.6 <= rec.truncated_at <= t_kill
+        else:
+            assert rec.truncated_at is None  # finished by the recorder process
+            assert t_kill - 1.6 <= rec.end <= t_kill
         assert rec.counts[S.TOPIC_DEPTH] >= 20 and rec.counts[S.TOPIC_SETPOINT] >= 20
         depth = list(rec.messages([S.TOPIC_DEPTH]))
         from colpred_daemon.recording import decode_depth

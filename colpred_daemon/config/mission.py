@@ -180,6 +180,11 @@ class RecordingConfig:
     # strftime pattern; a dry-run writes next to its input unless --out is given.
     path: str = "data/flights/flight-%Y%m%d-%H%M%S.mcap"
     record_depth: bool = True
+    # Where the file is written on wall time: "process", a child process (nothing of it holds
+    # the daemon's GIL; recording/process.py), or "thread", a thread of the daemon (measured:
+    # it disturbed the hole filling and the loop, docs/benchmarks.md). Simulated time (lockstep,
+    # --fast) always writes on a thread, losslessly.
+    writer: Literal["process", "thread"] = "process"
 
 
 @dataclass(frozen=True)

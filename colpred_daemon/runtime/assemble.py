@@ -17,6 +17,7 @@ from ..config.mission import MissionConfig
 from ..perception.filling import DepthPreprocessor
 from ..recording.outputs import check_outputs
 from ..recording.schemas import TOPIC_POSE
+from ..recording.process import RecorderProcess
 from ..recording.writer import Recorder
 from ..sources.base import SourceError
 from ..vehicle.base import LinkError, NullLink
@@ -153,8 +154,11 @@ def assemble(cfg: MissionConfig, dry_run: str | Path | None = None, fast: bool =
                 "run": {"mode": "dry-run" if dry_run is not None else "flight",
                         "input": str(dry_run or ""), "fast": fast}}
         try:
-            # On simulated time nothing is real-time, so the recording loses nothing.
-            recorder = Recorder(rec_path, metadata=meta, lossless=dry_run is not None and fast)
+            if cfg.recording.writer == "process" and not fast:
+                recorder = RecorderProcess(rec_path, metadata=meta)
+            else:
+                # On simulated time nothing is real-time, so the recording loses nothing.
+                recorder = Recorder(rec_path, metadata=meta, lossless=dry_run is not None and fast)
         except OSError as e:
             raise StartupError(f"{rec_path}: cannot write recording ({e.strerror or e})") from None
     parts = DaemonParts(clock=clock, depth_source=depth_source, link=link, encoder=encoder,
