@@ -181,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "pipeline", "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": {"cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
                     "sched_policy": _policy(), "spin_s": cfg.runtime.spin_s,
+                    "recording_writer": cfg.recording.writer,
                     "busy_core": a.busy_core,
                     "platform": platform.platform(), "python": platform.python_version(),
                     "loadavg_before": load0, "loadavg_after": load1},
