@@ -73,6 +73,12 @@ def test_direct_engine_agrees_on_the_outcome(oracle_and_blind):
     a = run_episode(replace(SPEC, controller="oracle"), scene=short_corridor())
     b = run_episode(replace(SPEC, controller="no-avoidance"), scene=short_corridor())
     assert (a.outcome, b.outcome) == (oracle.outcome, blind.outcome)
+    # The direct engine flies its first command at once; the daemon streams setpoints for its
+    # lead-in (failsafe.stream_before_offboard_s, 1 s) before the autopilot takes them.
+    assert a.t_engaged == 0.0 and a.flight_speed == a.mean_speed
+    assert 1.0 <= oracle.t_engaged <= 1.2
+    assert oracle.flight_speed == pytest.approx(oracle.path_length / (oracle.t_end - oracle.t_engaged))
+    assert oracle.summary()["flight_speed"] > oracle.summary()["mean_speed"]
 
 
 def test_noisy_sensors_are_seeded():

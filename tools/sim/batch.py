@@ -188,6 +188,8 @@ def aggregate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                                "median": float(np.median([r["time_to_goal"] for r in ok])) if ok else None}
         g["path_length_m"] = _mean([r["path_length"] for r in ok])
         g["mean_speed_mps"] = _mean([r["mean_speed"] for r in ok])
+        # Result files written before flight_speed existed give None (their lead-in is unknown).
+        g["flight_speed_mps"] = _mean([r.get("flight_speed") for r in ok])
         gaps = [r["min_clearance"] for r in valid]
         g["min_clearance_m"] = {"mean": _mean(gaps), "min": float(min(gaps)) if gaps else None}
         st = np.concatenate([np.asarray(r.get("solve_times_ms", []), float) for r in valid]) if valid else np.zeros(0)
@@ -215,7 +217,7 @@ def _fmt(x: Any, spec: str = ".2f") -> str:
 def table(groups: list[dict[str, Any]]) -> str:
     head = (f"{'scenario':<9} {'controller':<13} {'v':>4} {'n':>4} {'success [95% CI]':>22} "
             f"{'collision':>10} {'timeout':>8} {'other':>6} {'t_goal':>7} {'path':>6} {'gap_min':>8} "
-            f"{'speed':>6} {'step p50/p99 ms':>16} {'viol%':>6}")
+            f"{'speed':>6} {'flight':>6} {'step p50/p99 ms':>16} {'viol%':>6}")
     lines = [head, "-" * len(head)]
     for g in groups:
         s = g[SUCCESS]
@@ -227,13 +229,13 @@ def table(groups: list[dict[str, Any]]) -> str:
             f"{100 * g[COLLISION]['rate']:>9.1f}% {100 * g[TIMEOUT]['rate']:>7.1f}% {other:>6d} "
             f"{_fmt(g['time_to_goal_s']['mean'], '7.1f')} {_fmt(g['path_length_m'], '6.1f')} "
             f"{_fmt(g['min_clearance_m']['min'], '8.3f')} {_fmt(g['mean_speed_mps'], '6.2f')} "
-            f"{_fmt(st['p50'], '.2f'):>7}/{_fmt(st['p99'], '.2f'):<8} "
+            f"{_fmt(g.get('flight_speed_mps'), '6.2f')} {_fmt(st['p50'], '.2f'):>7}/{_fmt(st['p99'], '.2f'):<8} "
             f"{_fmt(100 * g['horizon_violations']['fraction'], '6.1f')}")
     return "\n".join(lines)
 
 
 CSV_FIELDS = ("scenario", "seed", "controller", "speed", "outcome", "detail", "t_end", "time_to_goal",
-              "path_length", "min_clearance", "mean_speed", "n_steps", "nmpc_p50_ms", "nmpc_p99_ms",
+              "path_length", "min_clearance", "mean_speed", "t_engaged", "flight_speed", "n_steps", "nmpc_p50_ms", "nmpc_p99_ms",
               "violation_steps", "violation_frac", "max_score", "frames", "wall_s")
 
 
@@ -249,8 +251,8 @@ def markdown_table(groups: list[dict[str, Any]]) -> str:
     """The aggregates as a Markdown table (docs/benchmarks.md)."""
     lines = ["| scenario | controller | speed m/s | episodes | success [95 % CI] | collision | timeout | "
              "other | time to goal s | path m | min gap m (min / mean) | mean speed m/s | "
-             "NMPC step p50 / p99 ms | horizon above bound |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "flight speed m/s | NMPC step p50 / p99 ms | horizon above bound |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for g in groups:
         s, st = g[SUCCESS], g["nmpc_step_ms"]
         other = g[SOLVER_FAILURE]["count"] + g[FAILSAFE_STOP]["count"] + g["error"]["count"]
@@ -261,6 +263,7 @@ def markdown_table(groups: list[dict[str, Any]]) -> str:
             f"{100 * g[COLLISION]['rate']:.0f} % | {100 * g[TIMEOUT]['rate']:.0f} % | {other} | "
             f"{_fmt(g['time_to_goal_s']['mean'], '.1f')} | {_fmt(g['path_length_m'], '.1f')} | "
             f"{_fmt(gap['min'], '.3f')} / {_fmt(gap['mean'], '.3f')} | {_fmt(g['mean_speed_mps'], '.2f')} | "
+            f"{_fmt(g.get('flight_speed_mps'), '.2f')} | "
             f"{_fmt(st['p50'], '.2f')} / {_fmt(st['p99'], '.2f')} | "
             f"{_fmt(100 * g['horizon_violations']['fraction'], '.1f')} % of steps |")
     return "\n".join(lines)

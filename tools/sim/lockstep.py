@@ -242,6 +242,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
     log_v: list[np.ndarray] = []
     log_state: list[tuple] = []
     verdict: Verdict | None = None
+    t_engaged: float | None = None
     k = 0
     try:
         while verdict is None:
@@ -253,6 +254,8 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
                 verdict = Verdict(FAILSAFE_STOP, t, len(log_t), "daemon exited")
                 break
             st = core.step(t)
+            if t_engaged is None and core.mode == core.OFFBOARD_MODE:
+                t_engaged = t
             log_t.append(t)
             log_p.append(np.array(st.p, float))
             log_v.append(np.array(st.v, float))
@@ -318,6 +321,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
         frames=source.delivered, wall_s=time.perf_counter() - wall0, start=start.p.tolist(),
         goal=goal.tolist(), log=log if spec.log else None, obstacles=scene,
         score_bound=probe.score_bound, events=guidance_events(daemon.stats.events, log_t, log_p, t_end),
+        t_engaged=t_engaged if t_engaged is not None else 0.0,
     )
 
 

@@ -105,6 +105,7 @@ async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
         task = asyncio.get_running_loop().create_task(daemon.run())
         log = EpisodeLog()
         verdict: Verdict | None = None
+        t_engaged: float | None = None
         t_start = clock.now()
         while verdict is None:
             await asyncio.sleep(MONITOR_PERIOD)
@@ -114,6 +115,8 @@ async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
                 verdict = Verdict(FAILSAFE_STOP, t, len(log.t), "daemon exited")
                 break
             st = fake.state
+            if t_engaged is None and fake.core.mode == fake.core.OFFBOARD_MODE:
+                t_engaged = t
             log.t.append(t)
             log.p.append(np.array(st.p, float))
             log.v.append(np.array(st.v, float))
@@ -153,5 +156,6 @@ async def _run(spec: EpisodeSpec, scene: Any, autopilot: str) -> EpisodeResult:
         solve_times_s=probe.solve_times, n_steps=len(steps), violation_steps=sum(s[4] for s in steps),
         max_score=probe.max_score if math.isfinite(probe.max_score) else math.nan,
         frames=source.delivered, wall_s=time.perf_counter() - wall0, start=start.p.tolist(),
+        t_engaged=t_engaged if t_engaged is not None else 0.0,
         goal=goal.tolist(), log=log, obstacles=scene, score_bound=probe.score_bound,
     )

@@ -160,6 +160,16 @@ class EpisodeResult:
     score_bound: float = 0.5  # the sigmoid-score bound of the run's NMPC (see score_bound())
     # guidance events: {"t", "kind" (stall | escape | scan | align | explore), "detail", "p"}
     events: list = field(default_factory=list)
+    # When the vehicle began flying the controller's setpoints: the autopilot entered its offboard
+    # mode (daemon engine: after the daemon's setpoint lead-in, failsafe.stream_before_offboard_s);
+    # 0 for the direct engine, whose first command is flown at once.
+    t_engaged: float = 0.0
+
+    @property
+    def flight_speed(self) -> float:
+        """Path length over the time flown under the controller (the offboard lead-in excluded)."""
+        flown = self.t_end - self.t_engaged
+        return self.path_length / flown if flown > 0 else 0.0
 
     def summary(self) -> dict[str, Any]:
         st = np.asarray(self.solve_times_s) * 1e3
@@ -172,7 +182,8 @@ class EpisodeResult:
             "time_to_goal": None if self.time_to_goal is None else round(self.time_to_goal, 3),
             "path_length": round(self.path_length, 3),
             "min_clearance": round(self.min_clearance, 4),
-            "mean_speed": round(self.mean_speed, 3), "n_steps": self.n_steps,
+            "mean_speed": round(self.mean_speed, 3), "t_engaged": round(self.t_engaged, 3),
+            "flight_speed": round(self.flight_speed, 3), "n_steps": self.n_steps,
             "nmpc_p50_ms": float(np.percentile(st, 50)) if st.size else None,
             "nmpc_p99_ms": float(np.percentile(st, 99)) if st.size else None,
             "violation_steps": self.violation_steps,
