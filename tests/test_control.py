@@ -25,6 +25,7 @@ from colpred_daemon.control import (
     obstacle_params,
 )
 from colpred_daemon.control.backend import SolveResult
+from colpred_daemon.control.controller import stopping_distance, stopping_tail_weights
 from colpred_daemon.control.dynamics import ca_rk4, rk4, rollout
 from colpred_daemon.control.heads import obstacle_distance_np
 from colpred_daemon.geometry import CameraModel, CameraMount, Pose, quat_from_euler, quat_to_euler
@@ -451,3 +452,43 @@ def test_speed_aware_horizon_and_terminal_braking():
     assert cmd.ok
     assert cmd.x_horizon[-1][7] <= 0.5 + 1e-4  # the plan ends braked
     assert cmd.x_horizon[2][7] > 2.0            # but it does not brake at once
+
+
+def test_stopping_tail_weights_follow_the_stopping_distance():
+    cfg = NMPCConfig(horizon_m=3.5, nodes=12, qp_cond_nodes=12, speed=3.0, v_max=3.6,
+                     stopping_tail_weight=0.1, stopping_margin_m=0.5).resolved()
+    d = stopping_distance(cfg, 3.0)
+    assert d == pytest.approx(3.0 * 0.35 + 9.0 / 7.0 + 0.5)
+    assert stopping_distance(cfg, -1.0) == pytest.approx(0.5)  # backwards counts as at rest
+    w = stopping_tail_weights(cfg, 3.0, None)  # no plan yet: the current speed times each node's time
+    s = 3.0 * cfg.dt * np.arange(1, 13)
+    assert w.shape == (12,)
+    np.testing.assert_array_equal(w, np.where(s > d, 0.1, 1.0))
+    assert w[0] == 1.0 and w[-1] == 0.1 and np.all(np.diff(w) <= 0)  # one boundary, nearest nodes full
+    # Along a plan: a plan that brakes keeps every node inside the stopping distance.
+    braking = np.zeros((13, 3))
+    braking[:, 0] = np.linspace(0.0, 1.0, 13)
+    assert np.all(stopping_tail_weights(cfg, 3.0, braking) == 1.0)
+    fast = np.zeros((13, 3))
+    fast[:, 0] = np.linspace(0.0, 6.0, 13)  # 0.5 m per node
+    np.testing.assert_array_equal(stopping_tail_weights(cfg, 3.0, fast),
+                                  np.where(0.5 * np.arange(1, 13) > d, 0.1, 1.0))
+    with pytest.raises(ValueError, match="stopping_tail_weight"):
+        NMPCConfig(stopping_tail_weight=1.5).validate()
+    with pytest.raises(ValueError, match="stopping_margin_m"):
+        NMPCConfig(stopping_margin_m=-0.1).validate()
+
+
+def test_stopping_tail_reaches_the_solver_parameters():
+    ctrl = NeuralNMPC.from_config(
+        NMPCConfig(backend="casadi", horizon_m=3.5, nodes=12, qp_cond_nodes=12, speed=3.0, v_max=3.6,
+                   stopping_tail_weight=0.2), SphereHead(), CameraMount())
+    ctrl.set_image(SPHERE, Pose.identity())
+    ctrl.set_state(level_state(p=(0, 0, 1), v=3.0))
+    ctrl.set_goal(GOAL)
+    assert ctrl.step().ok
+    avoid = ctrl._params[:, ctrl.ocp.layout.avoid]
+    assert avoid[0] == 0.0 and avoid[1] == 1.0 and avoid[-1] == pytest.approx(0.2)
+    ctrl.set_avoidance(False)
+    ctrl.step()
+    assert np.all(ctrl._params[:, ctrl.ocp.layout.avoid] == 0.0)

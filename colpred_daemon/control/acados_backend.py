@@ -46,7 +46,8 @@ CODE_VERSION = "colpred-acados-1"
 # Config fields that do not reach the generated code (changing them must not rebuild).
 _RUNTIME_FIELDS = {"rate_hz", "speed", "arrival_radius", "altitude_reference", "avoidance",
                    "setpoint_lookahead_s", "setpoint_lateral_lead", "cache_dir", "backend", "casadi_solver",
-                   "casadi_max_iter", "casadi_hessian", "rti_iterations", "drone_radius"}
+                   "casadi_max_iter", "casadi_hessian", "rti_iterations", "drone_radius",
+                   "stopping_tail_weight", "stopping_margin_m"}
 
 _c_void_p, _c_int, _c_char_p = ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p
 _dbl_p = ctypes.POINTER(ctypes.c_double)

@@ -52,6 +52,14 @@ class NMPCConfig:
     # stopped and the stop itself is inside the checked, collision-free part of the horizon.
     terminal_braking: bool = False
     terminal_speed_max: float = 0.0
+    # Stopping-point tail: the collision term of the nodes beyond the plan's stopping point
+    # (distance flown during the velocity loop's lag + braking at accel_min, + the margin) is
+    # weighted by `stopping_tail_weight` (the `avoid` parameter: h and the cost scale with it).
+    # Those nodes lie where the image knows least (behind obstacles, near the frustum's edge);
+    # the vehicle can still stop inside the fully constrained part and replans with every image.
+    # 1.0 = every node alike (the paper).
+    stopping_tail_weight: float = 1.0
+    stopping_margin_m: float = 0.5
     # Bounds: 0 <= v_x <= v_max; a_x in [accel_min, accel_max]; |omega_y|, |omega_z| bounded.
     v_max: float = 2.0
     accel_min: float = -3.5
@@ -161,6 +169,10 @@ class NMPCConfig:
                    self.slack_l1, self.slack_l2, self.setpoint_lookahead_s)
         if any(not math.isfinite(w) or w < 0 for w in weights):
             raise ValueError("weights, slack penalties and setpoint_lookahead_s must be finite and >= 0")
+        if not (math.isfinite(self.stopping_tail_weight) and 0.0 <= self.stopping_tail_weight <= 1.0):
+            raise ValueError(f"stopping_tail_weight must be in [0, 1] (1 = off), got {self.stopping_tail_weight}")
+        if not (math.isfinite(self.stopping_margin_m) and self.stopping_margin_m >= 0):
+            raise ValueError(f"stopping_margin_m must be >= 0, got {self.stopping_margin_m}")
         if not (math.isfinite(self.horizon_m) and self.horizon_m >= 0):
             raise ValueError(f"horizon_m must be >= 0 (0 = off), got {self.horizon_m}")
         if not (math.isfinite(self.terminal_speed_max) and 0 <= self.terminal_speed_max <= self.v_max):

@@ -107,6 +107,27 @@ def make_backend(ocp: OcpDescription, cache_root: str | None = None) -> SolverBa
     raise ValueError(f"unknown NMPC backend {ocp.cfg.backend!r} (expected acados or casadi)")
 
 
+def stopping_distance(cfg: NMPCConfig, v: float) -> float:
+    """Distance flown from speed ``v`` before the vehicle is at rest: the velocity loop's lag
+    (``setpoint_lookahead_s``), braking at ``accel_min``, and ``stopping_margin_m``."""
+    v = max(v, 0.0)
+    return v * cfg.setpoint_lookahead_s + v * v / (2.0 * -cfg.accel_min) + cfg.stopping_margin_m
+
+
+def stopping_tail_weights(cfg: NMPCConfig, v0: float, plan_p: np.ndarray | None) -> np.ndarray:
+    """The ``avoid`` weight of nodes 1..N: 1 up to the stopping point, ``stopping_tail_weight`` after.
+
+    A node's distance is the path length along the last good plan's positions ``plan_p``
+    ((N + 1) x 3, where the current plan starts from); without one, the current speed times the
+    node's time.
+    """
+    if plan_p is not None and len(plan_p) == cfg.nodes + 1:
+        s = np.cumsum(np.linalg.norm(np.diff(np.asarray(plan_p, dtype=float), axis=0), axis=1))
+    else:
+        s = max(v0, 0.0) * cfg.dt * np.arange(1, cfg.nodes + 1)
+    return np.where(s > stopping_distance(cfg, v0), cfg.stopping_tail_weight, 1.0)
+
+
 class NeuralNMPC:
     def __init__(self, cfg: NMPCConfig, head: CollisionHead, mount: CameraMount,
                  cache_root: str | None = None) -> None:
@@ -292,12 +313,18 @@ class NeuralNMPC:
         lay, cfg = self.ocp.layout, self.cfg
         v_ref = velocity_reference(x0[P], self._goal, self._speed, cfg.arrival_radius)
         z_ref = self._goal[2] if cfg.altitude_reference == "goal" else self._z_start
-        avoid = 1.0 if self._avoid else 0.0
         self._params[:, lay.v_ref] = v_ref
         self._params[:, lay.z_ref] = z_ref
-        self._params[1:, lay.avoid] = avoid
+        self._params[1:, lay.avoid] = self._node_avoid(x0) if self._avoid else 0.0
         self._params[0, lay.avoid] = 0.0  # node 0 is fixed by x0 (see ocp.py)
         return self._params
+
+    def _node_avoid(self, x0: np.ndarray) -> np.ndarray | float:
+        """Avoidance weight of nodes 1..N (see :func:`stopping_tail_weights`)."""
+        if self.cfg.stopping_tail_weight >= 1.0:
+            return 1.0
+        plan = self._last_good[0][:, P] if self._last_good is not None else None
+        return stopping_tail_weights(self.cfg, float(x0[V]), plan)
 
     def _step(self) -> ControlCommand:
         if self._errors:
