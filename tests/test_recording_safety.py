@@ -69,6 +69,10 @@ def test_unfinished_recording_is_read_up_to_its_last_flushed_chunk(tmp_path):
         assert rec.truncated_at is None and rec.counts[S.TOPIC_DEPTH] == 20
 
 
+# What a kill -9 may lose at most: the 1 s flush interval plus the writer's lag under load.
+LOSS_BOUND_S = 2.5
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("killed", ["daemon", "group"])
 def test_kill_9_daemon_recording_is_recovered(tmp_path, tiny_model, killed):
@@ -115,10 +119,12 @@ def test_kill_9_daemon_recording_is_recovered(tmp_path, tiny_model, killed):
     with RecordingReader(rec_path) as rec:
         if killed == "group":
             assert rec.truncated_at is not None  # no summary: it was killed
-            assert t_kill - 1.6 <= rec.truncated_at <= t_kill
+            # The writer flushes every second; niced (5) on a saturated CPU it can lag more
+            # (seen once: past 1.6 s at load 7), so the bound allows the lag on top.
+            assert t_kill - LOSS_BOUND_S <= rec.truncated_at <= t_kill
         else:
             assert rec.truncated_at is None  # finished by the recorder process
-            assert t_kill - 1.6 <= rec.end <= t_kill
+            assert t_kill - LOSS_BOUND_S <= rec.end <= t_kill
         assert rec.counts[S.TOPIC_DEPTH] >= 20 and rec.counts[S.TOPIC_SETPOINT] >= 20
         depth = list(rec.messages([S.TOPIC_DEPTH]))
         from colpred_daemon.recording import decode_depth
