@@ -31,6 +31,8 @@ class Clock(Protocol):
         """Run CPU-bound ``fn(*args)`` without stalling the time base's other tasks.
 
         ``lane`` = "control" (solver work: the loop's priority), "background" (decoding,
-        preprocessing, encoding: lower CPU priority so it never delays the control loop) or
-        "loop" (short latency-critical work, the NMPC step: run on the caller's thread, where a
-        thread hop would cost more than the work blocks the loop)."""
+        preprocessing, encoding: lower CPU priority so it never delays the control loop),
+        "planner" (the guidance layer's path planning: its own thread at background priority,
+        so a plan never occupies a worker that perception needs) or "loop" (short
+        latency-critical work, the NMPC step: run on the caller's thread, where a thread hop
+        would cost more than the work blocks the loop)."""

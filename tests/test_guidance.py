@@ -51,16 +51,30 @@ def test_free_line_goes_direct():
     assert ref.mode == DIRECT and ref.yaw_rate is None and np.allclose(ref.goal, GOAL)
 
 
+def _hover(g, f, t_end, dt=0.1, **kw):
+    """Updates with a new image each ``dt`` up to ``t_end`` (the planner's first plan lands
+    ``plan_latency_s`` after it is asked for); the last reference."""
+    ref = None
+    for k in range(int(round(t_end / dt)) + 1):
+        f.set_view(kw.get("yaw", 0.0))
+        ref = _update(g, k * dt, **kw)
+    return ref
+
+
 def test_blocked_centre_picks_the_free_side():
     # a wall 2 m ahead from y = -3 to y = 0.6: the centre and the right are blocked, the left free
-    g = Guidance(GuidanceConfig(), BoxField([(2.0, 2.3, -3.0, 0.6)]), MOUNT)
-    ref = _update(g, 0.0)
+    f = BoxField([(2.0, 2.3, -3.0, 0.6)])
+    g = Guidance(GuidanceConfig(), f, MOUNT)
+    first = _update(g, 0.0)  # the plan is on its way: the goal meanwhile, the NMPC underneath
+    assert first.mode == DETOUR and np.allclose(first.goal, GOAL)
+    ref = _hover(g, f, 0.3)
     assert ref.mode == DETOUR and ref.yaw_rate is None
     assert ref.goal[1] > 0.5  # the sub-goal lies to the left, beyond the wall's end
     assert ref.goal[2] == GOAL[2]
     # mirrored wall: the right side
-    g = Guidance(GuidanceConfig(), BoxField([(2.0, 2.3, -0.6, 3.0)]), MOUNT)
-    assert _update(g, 0.0).goal[1] < -0.5
+    f = BoxField([(2.0, 2.3, -0.6, 3.0)])
+    g = Guidance(GuidanceConfig(), f, MOUNT)
+    assert _hover(g, f, 0.3).goal[1] < -0.5
 
 
 def test_selector_prefers_the_shorter_way_around():

@@ -79,6 +79,7 @@ def test_layer_leads_along_the_path_around_a_wall():
     p = np.array([0.0, 0.0, Z])
     ref = None
     for k in range(5):
+        field.set_view(0.0)  # a new image each tick (the first plan lands 0.1 s after asked)
         ref = g.update(0.1 * k, p, quat_from_euler(0.0, 0.0, 0.0), np.zeros(3),
                        np.array([5.0, 0.0, Z]), 1.5)
     assert ref.mode == DETOUR and ref.yaw_rate is None

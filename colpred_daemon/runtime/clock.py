@@ -106,6 +106,9 @@ class WallClock:
         # +1: a camera driver may park one background worker in a blocking frame wait
         self._bg = ThreadPoolExecutor(max_workers=workers + 1, thread_name_prefix="colpred-bg",
                                       initializer=_lower_priority, initargs=(background_nice,))
+        # the guidance planner's own thread (one plan at a time), created on its first use
+        self._background_nice = background_nice
+        self._planner: ThreadPoolExecutor | None = None
         # Wake-ups: a timerfd per event loop (runtime/timerfd.py) wakes every sleeper at its
         # deadline without blocking the loop. Without one (not Linux) asyncio's timer is used,
         # 0-1 ms late (whole-ms selector timeouts), and the control tick (tick_until) wakes
@@ -189,12 +192,20 @@ class WallClock:
         if lane == "loop":  # short, latency-critical work: the hop would cost more than it blocks
             return fn(*args)
         loop = asyncio.get_running_loop()
+        if lane == "planner":
+            if self._planner is None:
+                self._planner = ThreadPoolExecutor(
+                    max_workers=1, thread_name_prefix="colpred-plan",
+                    initializer=_lower_priority, initargs=(self._background_nice,))
+            return await loop.run_in_executor(self._planner, fn, *args)
         return await loop.run_in_executor(self._bg if lane == "background" else self._pool,
                                           fn, *args)
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
         self._bg.shutdown(wait=False, cancel_futures=True)
+        if self._planner is not None:
+            self._planner.shutdown(wait=False, cancel_futures=True)
         if self._timers is not None:
             self._timers.close()
             self._timers = None

@@ -247,7 +247,8 @@ class Daemon:
         s = self.stats
         out = {}
         for name, buf in (("jitter_ms", s.jitter_ms), ("late_ms", s.late_ms),
-                          ("solve_ms", s.solve_ms), ("frame_to_setpoint_ms", s.frame_latency_ms)):
+                          ("solve_ms", s.solve_ms), ("frame_to_setpoint_ms", s.frame_latency_ms),
+                          ("plan_ms", s.plan_ms)):
             d = pct(buf.tail(n))
             out[name] = {k: (round(v, 3) if isinstance(v, float) else v)
                          for k, v in d.items() if k in ("n", "p50", "p99")}
@@ -300,6 +301,8 @@ class Daemon:
                 tg.create_task(self.link.run(self.clock, self._on_pose), name="link")
                 tg.create_task(self._perception_task(), name="perception")
                 tg.create_task(self._control_task(), name="control")
+                if self.guidance is not None and self.cfg.guidance.planner:
+                    tg.create_task(self._planner_task(self.guidance), name="planner")
                 tg.create_task(self._offboard_task(), name="offboard")
                 tg.create_task(self._supervisor_task(), name="supervisor")
                 if self.cfg.control.enabled and self.cfg.control.socket_path:
@@ -617,7 +620,28 @@ class Daemon:
         else:
             self.event("guidance_unavailable", "the controller has no collision field query")
             return None
-        return Guidance(cfg, fld, self.mount)
+        # run_planner=False: the control tick only reads the newest plan; _planner_task plans
+        return Guidance(cfg, fld, self.mount, run_planner=False)
+
+    async def _planner_task(self, guidance: Guidance) -> None:
+        """The guidance layer's planner, off the control tick: the newest plan request (a
+        frozen map snapshot the tick put in ``guidance.requests``) on the ``planner`` lane (its
+        own thread on wall time, inline on simulated time), the plan into ``guidance.plans``
+        no sooner than ``plan_latency_s`` after the request's instant (on simulated time
+        exactly then: the same seed, the same flight), then the newest request again. The tick
+        never waits for it (control/guidance/planner.py)."""
+        from ..control.guidance.planner import make_plan
+
+        cfg = guidance.cfg
+        seq = 0
+        while True:
+            item = await guidance.requests.wait_newer(seq)
+            seq = item.seq
+            res = await self.clock.run_blocking(make_plan, cfg, item.value, lane="planner")
+            await self.clock.sleep_until(item.value.t + cfg.plan_latency_s)
+            guidance.plans.put(res, res.t)
+            self.stats.plan_ms.append(res.compute_ms)
+            self.stats.plan_wait_ms.append((self.clock.now() - res.t) * 1e3)
 
     def _guided_step(self, t: float, pose: PoseSample) -> tuple[Any, Reference | None, float]:
         """Off the loop: the guidance reference, then the NMPC toward it (or a turn in place);

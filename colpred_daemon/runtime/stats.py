@@ -87,6 +87,8 @@ class RunStats:
     latent_to_setpoint_ms: SampleRing = field(default_factory=_buf)  # latent in slot -> setpoint
     fill_ms: SampleRing = field(default_factory=_buf)
     encode_ms: SampleRing = field(default_factory=_buf)
+    plan_ms: SampleRing = field(default_factory=_buf)  # guidance plan (its own thread), wall
+    plan_wait_ms: SampleRing = field(default_factory=_buf)  # request -> plan published
     ticks: int = 0
     overruns: int = 0
     frames: int = 0
@@ -140,6 +142,8 @@ class RunStats:
             "latent_to_setpoint_ms": pct(self.latent_to_setpoint_ms),
             "fill_ms": pct(self.fill_ms),
             "encode_ms": pct(self.encode_ms),
+            "plan_ms": pct(self.plan_ms),
+            "plan_wait_ms": pct(self.plan_wait_ms),
             "frames": self.frames, "frames_rejected": self.frames_rejected,
             "latents": self.latents, "latents_without_pose": self.latents_without_pose,
             "latent_solves": self.latent_solves,

@@ -80,6 +80,12 @@ class GuidanceConfig:
     map_fill_m: float = 0.25  # join two neighbouring rays' hits closer than this
     plan_radius_m: float = 8.0
     plan_rate_hz: float = 5.0
+    # Planning runs off the control tick (planner.py): a plan is published this long after the
+    # instant its map snapshot describes, or later if it takes longer (on simulated time exactly
+    # this: the model of its cost; measured p99 16 ms quiet, 54 ms at load 6.8 on the 2-core
+    # machine). A plan older than plan_max_age_s is not used (the ray selector instead).
+    plan_latency_s: float = 0.1
+    plan_max_age_s: float = 1.0
     unknown_cost: float = 0.3  # extra cost per m of unknown cells over seen-free ones
     near_cost: float = 4.0  # extra cost per m at a blocked cell, fading to 0 at near_band_m
     near_band_m: float = 0.8
@@ -108,7 +114,7 @@ class GuidanceConfig:
                     "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "look_at_goal_m", "look_interval_s", "stall_window_s",
                     "stall_progress_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
-                    "plan_radius_m", "plan_rate_hz", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s",
+                    "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s",
                     "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed")
         for name in positive:
             v = getattr(self, name)
@@ -129,5 +135,9 @@ class GuidanceConfig:
             raise ValueError("need ray_start_m + ray_step_m <= min_free_m <= look_ahead_m, got "
                              f"{self.ray_start_m} + {self.ray_step_m}, {self.min_free_m}, "
                              f"{self.look_ahead_m}")
+        if self.plan_max_age_s <= self.plan_latency_s + 1.0 / self.plan_rate_hz:
+            raise ValueError("plan_max_age_s must exceed plan_latency_s + 1 / plan_rate_hz (a plan "
+                             f"must be usable before the next one), got {self.plan_max_age_s} <= "
+                             f"{self.plan_latency_s} + 1 / {self.plan_rate_hz}")
         if self.align_angle > math.pi:
             raise ValueError(f"align_angle must be <= pi, got {self.align_angle}")

@@ -34,11 +34,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...geometry import CameraMount
+from ...runtime.slots import Slot
 from ...geometry.frames import quat_to_euler, quat_to_rot
 from .config import GuidanceConfig
 from .field import CollisionField, camera_yaw, ray_samples
 from .memory import Memory
-from .occupancy import OccupancyMap, cost_to_go
+from .occupancy import OccupancyMap
+from .planner import LockstepPlanner, PlanRequest, PlanResult, lookahead_point, plan_age
 from .progress import StallDetector
 from .selector import Survey, survey, wrap
 
@@ -67,10 +69,14 @@ class GuidanceStatus:
     escapes: int = 0
     scans: int = 0
     subgoal: list[float] | None = None
+    plans: int = 0  # plans the tick has taken up (planner.py)
+    stale_plans: int = 0  # times the newest plan was found too old to use (a fallback)
+    plan_age_s: float | None = None  # age of the newest plan the tick has read
 
     def as_dict(self) -> dict:
         return {"mode": self.mode, "stalls": self.stalls, "escapes": self.escapes,
-                "scans": self.scans, "subgoal": self.subgoal}
+                "scans": self.scans, "subgoal": self.subgoal, "plans": self.plans,
+                "stale_plans": self.stale_plans, "plan_age_s": self.plan_age_s}
 
 
 @dataclass
@@ -78,6 +84,10 @@ class Guidance:
     cfg: GuidanceConfig
     field: CollisionField
     mount: CameraMount = field(default_factory=CameraMount)
+    # True: update() advances the planner step itself at each tick (LockstepPlanner; the
+    # simulator's direct engine, tests). False: someone else serves ``requests`` into ``plans``
+    # (the daemon's planner task, on its own thread); the tick only reads the newest plan.
+    run_planner: bool = True
 
     def __post_init__(self) -> None:
         self.cfg.validate()
@@ -85,10 +95,20 @@ class Guidance:
         self.stall = StallDetector(self.cfg.stall_window_s, self.cfg.stall_progress_m)
         self.status = GuidanceStatus()
         self.map = OccupancyMap(self.cfg.map_cell_m, self.cfg.map_size_m, self.cfg.map_forget_s)
+        # the only coupling with the planner: latest-value slots, a request out, a plan back
+        self.requests: Slot[PlanRequest] = Slot("plan_request")
+        self.plans: Slot[PlanResult] = Slot("plan")
+        self.planner = LockstepPlanner(self.cfg, self.requests, self.plans)
+        self._epoch = 0
         self.reset()
 
     def reset(self) -> None:
-        """A new mission goal: forget the sub-goal and the progress record (memory stays)."""
+        """A new mission goal: forget the sub-goal and the progress record (memory stays); plans
+        asked for before are dropped when they land (another epoch)."""
+        self._epoch += 1
+        self._plan: PlanResult | None = None  # the newest plan taken up for this goal
+        self._plan_fresh = False
+        self._first_request_t: float | None = None
         self.mode = DIRECT
         self._ref: Reference | None = None
         self._last_t: float | None = None
@@ -102,8 +122,8 @@ class Guidance:
         self._scan_turned = 0.0
         self._scan_best: tuple[float, float] | None = None  # (cost, yaw) seen during a scan
         self._chosen_yaw: float | None = None
-        self._path: list[np.ndarray] | None = None
-        self._next_plan = -math.inf
+        self._path: tuple[np.ndarray, ...] | None = None
+        self._next_plan = -math.inf  # when the tick next asks for a plan
         self._sub: np.ndarray | None = None
         self._leash: tuple[np.ndarray, float] | None = None  # (anchor, radius) for this goal
         self._field = None  # the last cost-to-go field
@@ -118,6 +138,9 @@ class Guidance:
         events: list[GuidanceEvent] = []
         dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
+        if cfg.planner and self.run_planner:
+            self.planner.advance(t)  # publishes a plan that is due (never computes one here
+            # unless it was asked for at an earlier tick: see LockstepPlanner)
         self.memory.visit(p, t, dt)
         if cfg.planner:
             self.map.mark_free(p[None, :], t)  # where the vehicle is, it may be
@@ -153,6 +176,9 @@ class Guidance:
             if cfg.planner and view is not None:
                 self._observe(t, cam, view)
             self._ref = self._select(t, cam, goal, speed, yaw, float(np.hypot(*v[:2])))
+            if cfg.planner and self.run_planner:
+                self.planner.advance(t)  # a request of this tick is taken at this instant,
+                # as the daemon's planner task takes it right after the tick
         ref = self._align(self._ref, p, yaw, float(np.hypot(*v[:2])), speed)
         if ref.mode != self.status.mode:
             if ref.mode in (SCAN, ALIGN, EXPLORE):  # direct <-> detour flips are status only
@@ -218,6 +244,12 @@ class Guidance:
             if sub is not None:
                 self._turn_to = None
                 return Reference(sub, speed, EXPLORE if exploring else DETOUR)
+            if (self._plan is None and self._first_request_t is not None
+                    and t - self._first_request_t <= cfg.plan_max_age_s):
+                # the first plan for this goal is on its way (plan_latency_s): meanwhile the
+                # goal itself, the NMPC's constraint keeping the slowed vehicle off the obstacle
+                # (the ray selector could start a scan for the few ticks until it lands)
+                return Reference(goal, speed, EXPLORE if exploring else DETOUR)
         scanning = self.mode == SCAN
         if s.best is not None and scanning and s.best.cost > dist + cfg.scan_accept_m:
             # Looking around: a way much longer than the straight distance is only taken once
@@ -295,16 +327,17 @@ class Guidance:
         self._next_plan = -math.inf
 
     def _plan_subgoal(self, t: float, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        """The point ``path_lookahead_m`` along the map's path from the waypoint nearest to the
-        camera, pulled back along the path until no blocked cell lies between; None without a
-        path. (Following the path, not the farthest point in sight: a corner cut short lines
-        the vehicle up badly with an opening.) A path that turns back on the last sub-goal is
-        taken only if going on via that sub-goal costs switch_margin_m more (what the camera
-        shows as it turns must not flip the vehicle from side to side)."""
+        """The point ``path_lookahead_m`` along the newest plan's path from the waypoint nearest
+        to the camera, pulled back along the path until no blocked cell lies between; None
+        without a usable plan (none yet, none within the widest leash, or older than
+        ``plan_max_age_s``: the caller falls back to the ray selector). (Following the path,
+        not the farthest point in sight: a corner cut short lines the vehicle up badly with an
+        opening.) Asks for a new plan at ``plan_rate_hz``; never waits for one."""
         cfg = self.cfg
-        if t >= self._next_plan or self._path is None:
+        if t >= self._next_plan:
             self._next_plan = t + 1.0 / cfg.plan_rate_hz
-            self._path = self._replan(t, cam, goal)
+            self._request(t, cam, goal)
+        self._take_plan(t)
         if not self._path:
             self._sub = None
             return None
@@ -313,6 +346,40 @@ class Guidance:
             sub = self._lookahead(t, cam, goal, self._path)
         self._sub = sub
         return sub
+
+    def _request(self, t: float, cam: np.ndarray, goal: np.ndarray) -> None:
+        """Put a plan request (the map frozen now) in the request slot."""
+        snap = self.map.snapshot(t)
+        if snap is None:
+            return
+        if self._leash is None:  # the first detour toward this goal anchors the leash
+            self._leash = (cam[:2].copy(), self.cfg.leash_m)
+        if self._first_request_t is None:
+            self._first_request_t = t
+        prev = None if self._sub is None else self._sub.copy()
+        self.requests.put(PlanRequest(self._epoch, t, cam.copy(), np.asarray(goal, float).copy(),
+                                      self._leash, prev, snap), t)
+
+    def _take_plan(self, t: float) -> None:
+        """Take up the newest plan for this goal, if it is fresh enough; else drop the path."""
+        item = self.plans.latest()
+        res = item.value if item is not None and item.value.epoch == self._epoch else None
+        if res is not None and res is not self._plan:
+            self._plan = res
+            self.status.plans += 1
+            if self._leash is None or res.leash[1] > self._leash[1]:
+                self._leash = res.leash  # widened by the planner: it only grows per goal
+        age = plan_age(self._plan, t)
+        self.status.plan_age_s = None if self._plan is None else round(age, 3)
+        fresh = self._plan is not None and age <= self.cfg.plan_max_age_s
+        if self._plan is not None and self._plan_fresh and not fresh:
+            self.status.stale_plans += 1
+        self._plan_fresh = fresh
+        if fresh:
+            assert self._plan is not None
+            self._field, self._path = self._plan.plan, self._plan.path
+        else:
+            self._field, self._path = None, None
 
     def _lined_up(self, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
         """A narrow passage on the path ahead (clearance below gap_clear_m within
@@ -366,48 +433,11 @@ class Guidance:
                 return None
         return np.array([target[0], target[1], goal[2]])
 
-    def _replan(self, t: float, cam: np.ndarray, goal: np.ndarray) -> list[np.ndarray]:
-        cfg = self.cfg
-        if self._leash is None:  # the first detour toward this goal anchors the leash
-            self._leash = (cam[:2].copy(), cfg.leash_m)
-        cells = int(3 * cfg.path_lookahead_m / cfg.map_cell_m) + 10
-        for _ in range(3):
-            field = cost_to_go(self.map, cam, goal, t, cfg.plan_radius_m, cfg.unknown_cost,
-                               cfg.near_cost, cfg.near_band_m, self._leash)
-            if field is not None:
-                break
-            # nothing within the leash: search twice as wide (the side it went along is known
-            # out to the leash now, so the other side comes first)
-            self._leash = (self._leash[0], 2.0 * self._leash[1])
-        else:
-            return []
-        self._field = field
-        path = field.path_from(cam, cells)
-        old = self._sub
-        if old is not None and path:
-            new_dir = self._lookahead(t, cam, goal, path)[:2] - cam[:2]
-            old_dir = old[:2] - cam[:2]
-            if float(new_dir @ old_dir) < 0.0:  # the new way turns back on the last one
-                via_old = field.cost_from(old) + float(np.hypot(*old_dir))
-                if via_old <= field.cost_from(cam) + cfg.switch_margin_m:
-                    path = [old[:2].copy()] + field.path_from(old, cells)
-        return path
-
     def _lookahead(self, t: float, cam: np.ndarray, goal: np.ndarray,
-                   path: list[np.ndarray]) -> np.ndarray:
-        cfg = self.cfg
-        pts = np.vstack([cam[None, :2], np.asarray(path)])
-        k0 = int(np.argmin(np.hypot(*(pts[1:] - cam[:2]).T))) + 1  # nearest waypoint
-        pts = np.vstack([cam[None, :2], pts[k0:]])
-        arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
-        labels = self.map.labels(t)
-        k = min(int(np.searchsorted(arc, cfg.path_lookahead_m)), len(pts) - 1)
-        while k > 1 and self.map.blocked_on_segment(cam, pts[k], labels):
-            k -= 1
-        dist_goal = float(np.hypot(*(goal[:2] - cam[:2])))
-        if arc[-1] < cfg.path_lookahead_m and dist_goal <= arc[-1] + 2 * cfg.map_cell_m:
-            return np.asarray(goal, float).copy()  # the path ends at the goal itself
-        return np.array([pts[k][0], pts[k][1], goal[2]])
+                   path: tuple[np.ndarray, ...]) -> np.ndarray:
+        snap = self.map.snapshot(t)
+        assert snap is not None  # a plan exists, so the map does
+        return lookahead_point(self.cfg, snap, cam, goal, path)
 
     def _turn(self, t: float, target: float, yaw: float, goal: np.ndarray,
               speed: float) -> Reference:

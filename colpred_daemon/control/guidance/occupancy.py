@@ -47,11 +47,15 @@ class OccupancyMap:
 
     def index(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(row = y, col = x) cells of W points (K, >=2) and a mask of those inside the grid."""
-        pts = np.asarray(pts, float).reshape(-1, np.shape(pts)[-1])
         assert self.origin is not None
-        ij = np.floor((pts[:, :2] - self.origin) / self.cell_m).astype(int)
-        inside = (ij >= 0).all(axis=1) & (ij < self.n).all(axis=1)
-        return ij[:, 1], ij[:, 0], inside
+        return _cells(self.origin, self.cell_m, self.n, pts)
+
+    def snapshot(self, t: float) -> "MapSnapshot | None":
+        """The labels now, frozen (a copy), for a planner on another thread; None before
+        anything is mapped."""
+        if self.origin is None:
+            return None
+        return MapSnapshot(self.origin.copy(), self.cell_m, self.n, self.labels(t))
 
     def _set(self, pts: np.ndarray, label: int, t: float, keep: np.ndarray | None = None) -> None:
         if len(pts) == 0:
@@ -113,17 +117,54 @@ class OccupancyMap:
         return np.where(t - self.stamp <= self.forget_s, self.state, UNKNOWN).astype(np.int8)
 
     def blocked_on_segment(self, a: np.ndarray, b: np.ndarray, labels: np.ndarray) -> bool:
-        n = max(2, int(math.ceil(float(np.hypot(*(b[:2] - a[:2]))) / (0.5 * self.cell_m))) + 1)
-        f = np.linspace(0.0, 1.0, n)[:, None]
-        r, c, inside = self.index(a[None, :2] * (1 - f) + b[None, :2] * f)
-        return bool((labels[r[inside], c[inside]] == BLOCKED).any())
+        return _blocked_on_segment(self.index, self.cell_m, a, b, labels)
+
+
+def _cells(origin: np.ndarray, cell_m: float, n: int,
+           pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    pts = np.asarray(pts, float).reshape(-1, np.shape(pts)[-1])
+    ij = np.floor((pts[:, :2] - origin) / cell_m).astype(int)
+    inside = (ij >= 0).all(axis=1) & (ij < n).all(axis=1)
+    return ij[:, 1], ij[:, 0], inside
+
+
+def _blocked_on_segment(index, cell_m: float, a: np.ndarray, b: np.ndarray,
+                        labels: np.ndarray) -> bool:
+    n = max(2, int(math.ceil(float(np.hypot(*(b[:2] - a[:2]))) / (0.5 * cell_m))) + 1)
+    f = np.linspace(0.0, 1.0, n)[:, None]
+    r, c, inside = index(a[None, :2] * (1 - f) + b[None, :2] * f)
+    return bool((labels[r[inside], c[inside]] == BLOCKED).any())
+
+
+@dataclass(frozen=True)
+class MapSnapshot:
+    """The map's labels at one instant (a copy): what a plan is computed from, off the tick.
+    Quacks like the map for :func:`cost_to_go` (``origin``, ``cell_m``, ``n``, ``index``,
+    ``labels``)."""
+
+    origin: np.ndarray
+    cell_m: float
+    n: int
+    frozen: np.ndarray  # (n, n) int8 labels
+
+    def index(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return _cells(self.origin, self.cell_m, self.n, pts)
+
+    def labels(self, t: float | None = None) -> np.ndarray:
+        """The frozen labels (``t`` is ignored: a snapshot does not age)."""
+        return self.frozen
+
+    def blocked_on_segment(self, a: np.ndarray, b: np.ndarray,
+                           labels: np.ndarray | None = None) -> bool:
+        return _blocked_on_segment(self.index, self.cell_m, a, b,
+                                   self.frozen if labels is None else labels)
 
 
 @dataclass
 class Plan:
     """The cost-to-go field over the planning window (cell lengths x cost)."""
 
-    m: OccupancyMap
+    m: "OccupancyMap | MapSnapshot"
     dist: np.ndarray
     blocked: np.ndarray
     centres: np.ndarray
@@ -173,7 +214,7 @@ class Plan:
         return path
 
 
-def plan(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
+def plan(m: "OccupancyMap | MapSnapshot", start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
          unknown_cost: float, near_cost: float, band_m: float = 0.8,
          max_cells: int = 80, leash: tuple[np.ndarray, float] | None = None
          ) -> list[np.ndarray] | None:
@@ -183,7 +224,7 @@ def plan(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_
     return None if p is None else p.path_from(start, max_cells)
 
 
-def cost_to_go(m: OccupancyMap, start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
+def cost_to_go(m: "OccupancyMap | MapSnapshot", start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
                unknown_cost: float, near_cost: float, band_m: float = 0.8,
                leash: tuple[np.ndarray, float] | None = None) -> Plan | None:
     """The cost-to-go field toward the goal over the cells within radius_m of the start; None

@@ -1,0 +1,155 @@
+"""Planning off the control tick: the layer's path over its map, at the planner's own instants.
+
+The control tick (:meth:`Guidance.update`) never plans. When it wants a path it puts a
+:class:`PlanRequest` in its request slot: a frozen snapshot of the map's labels, the camera, the
+goal, the leash and the last sub-goal. A planner step takes the newest request, computes a
+:class:`PlanResult` from it alone (:func:`make_plan`, pure) and puts it in the plan slot, stamped
+with the request's instant, no sooner than ``plan_latency_s`` after that instant. The tick reads
+the newest plan and its age; a plan older than ``plan_max_age_s``, or one for an earlier goal,
+is not used (the layer falls back to its ray selector or a scan, the NMPC's constraint
+underneath, as when no path exists).
+
+Who runs the planner step:
+* the daemon: its own task (``Daemon._planner_task``), the computation on the clock's
+  ``planner`` lane (its own thread on wall time; inline, zero simulated time, on a SimClock);
+* everyone else (the simulator's direct engine, tests): :class:`LockstepPlanner`, advanced by
+  :meth:`Guidance.update` itself at each tick.
+Both publish a plan at ``max(request instant + plan_latency_s, when it is done)`` and then take
+the newest request, so on simulated time the planner runs at defined instants and a seed gives
+the same flight; on wall time the modelled latency is the floor of the real one (the layer sees
+the plan ages the simulator showed it, later only when a plan takes longer).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
+
+import numpy as np
+
+from .config import GuidanceConfig
+from .occupancy import MapSnapshot, Plan, cost_to_go
+
+T = TypeVar("T")
+
+
+class StampedLike(Protocol[T]):  # runtime.slots.Stamped
+    value: T
+    stamp: float
+    seq: int
+
+
+class LatestSlot(Protocol[T]):
+    """What the layer needs of a latest-value slot (:class:`colpred_daemon.runtime.slots.Slot`)."""
+
+    def put(self, value: T, stamp: float) -> "StampedLike[T]": ...
+
+    def latest(self) -> "StampedLike[T] | None": ...
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    epoch: int  # the layer's goal count: a plan for an earlier goal is dropped
+    t: float  # the instant the snapshot describes (s, the layer's clock)
+    cam: np.ndarray  # camera position (W)
+    goal: np.ndarray  # mission goal (W)
+    leash: tuple[np.ndarray, float]  # (anchor W xy, radius m)
+    previous_subgoal: np.ndarray | None  # the last sub-goal (turn-back hysteresis)
+    snapshot: MapSnapshot
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    epoch: int
+    t: float  # the request's instant: the plan's age is measured from it
+    plan: Plan | None  # the cost-to-go field (None: no path within the widest leash)
+    path: tuple[np.ndarray, ...]  # cell-centre waypoints (W xy) from the camera's cell
+    leash: tuple[np.ndarray, float]  # the leash after widening (it only grows per goal)
+    compute_ms: float  # wall time of make_plan
+
+
+def lookahead_point(cfg: GuidanceConfig, snapshot: MapSnapshot, cam: np.ndarray, goal: np.ndarray,
+                    path: list[np.ndarray] | tuple[np.ndarray, ...]) -> np.ndarray:
+    """The point ``path_lookahead_m`` along the path from the waypoint nearest to the camera,
+    pulled back along it until no blocked cell lies between it and the camera; the goal itself
+    where the path ends at it."""
+    pts = np.vstack([cam[None, :2], np.asarray(path)])
+    k0 = int(np.argmin(np.hypot(*(pts[1:] - cam[:2]).T))) + 1  # nearest waypoint
+    pts = np.vstack([cam[None, :2], pts[k0:]])
+    arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
+    k = min(int(np.searchsorted(arc, cfg.path_lookahead_m)), len(pts) - 1)
+    while k > 1 and snapshot.blocked_on_segment(cam, pts[k]):
+        k -= 1
+    dist_goal = float(np.hypot(*(goal[:2] - cam[:2])))
+    if arc[-1] < cfg.path_lookahead_m and dist_goal <= arc[-1] + 2 * snapshot.cell_m:
+        return np.asarray(goal, float).copy()  # the path ends at the goal itself
+    return np.array([pts[k][0], pts[k][1], goal[2]])
+
+
+def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
+    """The path for one request, from the request alone (safe on another thread).
+
+    With nothing reachable inside the leash it searches twice as wide, up to twice (the side it
+    went along is known out to the leash by then, so the other side comes first). A path that
+    turns back on the last sub-goal is replaced by the way via that sub-goal unless it is
+    ``switch_margin_m`` cheaper (what the camera shows as it turns must not flip the vehicle
+    from side to side)."""
+    t0 = time.perf_counter()
+    cam, goal, leash = req.cam, req.goal, req.leash
+    cells = int(3 * cfg.path_lookahead_m / cfg.map_cell_m) + 10
+    field: Plan | None = None
+    for _ in range(3):
+        field = cost_to_go(req.snapshot, cam, goal, req.t, cfg.plan_radius_m, cfg.unknown_cost,
+                           cfg.near_cost, cfg.near_band_m, leash)
+        if field is not None:
+            break
+        leash = (leash[0], 2.0 * leash[1])
+    path: list[np.ndarray] = [] if field is None else field.path_from(cam, cells)
+    old = req.previous_subgoal
+    if field is not None and old is not None and path:
+        new_dir = lookahead_point(cfg, req.snapshot, cam, goal, path)[:2] - cam[:2]
+        old_dir = old[:2] - cam[:2]
+        if float(new_dir @ old_dir) < 0.0:  # the new way turns back on the last one
+            via_old = field.cost_from(old) + float(np.hypot(*old_dir))
+            if via_old <= field.cost_from(cam) + cfg.switch_margin_m:
+                path = [old[:2].copy()] + field.path_from(old, cells)
+    return PlanResult(req.epoch, req.t, field, tuple(path), leash,
+                      (time.perf_counter() - t0) * 1e3)
+
+
+class LockstepPlanner(Generic[T]):
+    """The planner step on the caller's clock: :meth:`advance` at every tick. One plan at a
+    time: the newest request is computed at the first ``advance`` that sees it, and published
+    at the first ``advance`` at or after ``max(its instant + latency_s, when it was taken)``;
+    requests put meanwhile are superseded by the newest (latest-value slots, no queue)."""
+
+    def __init__(self, cfg: GuidanceConfig, requests: LatestSlot[PlanRequest],
+                 plans: LatestSlot[PlanResult]) -> None:
+        self.cfg = cfg
+        self.requests = requests
+        self.plans = plans
+        self._served = 0  # seq of the last request taken
+        self._pending: tuple[float, PlanResult] | None = None  # (publish at, result)
+
+    def advance(self, t: float) -> None:
+        if self._pending is not None and t >= self._pending[0] - 1e-9:
+            self.plans.put(self._pending[1], self._pending[1].t)
+            self._pending = None
+        if self._pending is not None:
+            return
+        item = self.requests.latest()
+        if item is None or item.seq <= self._served:
+            return
+        self._served = item.seq
+        res = make_plan(self.cfg, item.value)
+        ready = max(item.value.t + self.cfg.plan_latency_s, t)
+        if t >= ready - 1e-9:
+            self.plans.put(res, res.t)
+        else:
+            self._pending = (ready, res)
+
+
+def plan_age(plan: PlanResult | None, t: float) -> float:
+    """Seconds since the plan's request instant (inf without one)."""
+    return math.inf if plan is None else t - plan.t

@@ -1,0 +1,197 @@
+"""The guidance layer's planner off the control tick (issue 12): requests and plans through
+latest-value slots, a modelled latency on simulated time, a stale plan falls back, the tick
+never waits for a plan, and lockstep runs stay deterministic."""
+from __future__ import annotations
+
+import asyncio
+import os
+import threading
+import time
+from dataclasses import replace
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from colpred_daemon.control.guidance import DETOUR, Guidance, GuidanceConfig  # noqa: E402
+from colpred_daemon.control.guidance import planner as planner_mod  # noqa: E402
+from colpred_daemon.control.guidance.planner import LockstepPlanner, make_plan  # noqa: E402
+from colpred_daemon.geometry import quat_from_euler  # noqa: E402
+from colpred_daemon.runtime.clock import SimClock, WallClock  # noqa: E402
+from colpred_daemon.runtime.daemon import Daemon  # noqa: E402
+from colpred_daemon.runtime.slots import Slot  # noqa: E402
+from colpred_daemon.runtime.stats import RunStats  # noqa: E402
+
+from test_guidance import MOUNT, BoxField  # noqa: E402
+
+Z = 1.5
+GOAL = np.array([8.0, 0.0, Z])
+P0 = np.array([0.0, 0.0, Z])
+WALL = [(2.0, 2.3, -3.0, 0.6)]  # 2 m ahead, its near end 0.6 m left of the line
+
+
+def _tick(g, f, t, yaw=0.0):
+    f.set_view(yaw)  # a new image every tick
+    return g.update(t, P0, quat_from_euler(0.0, 0.0, yaw), np.zeros(3), GOAL, 1.5)
+
+
+def test_a_plan_lands_after_the_modelled_latency_and_the_newest_request_wins():
+    cfg = GuidanceConfig(plan_latency_s=0.1)
+    f = BoxField(WALL)
+    g = Guidance(cfg, f, MOUNT, run_planner=False)  # nobody serves: we drive the planner
+    _tick(g, f, 0.0)
+    assert g.requests.latest() is not None and g.requests.latest().value.t == 0.0
+    reqs, plans = g.requests, Slot("plan")
+    lp = LockstepPlanner(cfg, reqs, plans)
+    lp.advance(0.0)  # taken (computed) now, published at 0.1
+    assert plans.latest() is None
+    lp.advance(0.05)
+    assert plans.latest() is None
+    g._next_plan = -1.0
+    _tick(g, f, 0.1)  # a newer request: taken once the one in hand is out (no queue)
+    assert g.requests.seq == 2
+    lp.advance(0.1)
+    item = plans.latest()
+    assert item is not None and item.stamp == 0.0 and item.value.t == 0.0 and item.value.path
+    lp.advance(0.15)
+    assert plans.latest().stamp == 0.0
+    lp.advance(0.2)
+    assert plans.latest().stamp == 0.1 and plans.seq == 2
+
+
+def test_the_tick_never_plans_when_the_planner_runs_elsewhere(monkeypatch):
+    def boom(*a, **k):
+        raise AssertionError("planned inside the control tick")
+
+    monkeypatch.setattr(planner_mod, "cost_to_go", boom)
+    f = BoxField(WALL)
+    g = Guidance(GuidanceConfig(), f, MOUNT, run_planner=False)
+    refs = [_tick(g, f, 0.01 * k) for k in range(50)]  # 0.5 s, no plan ever served
+    assert g.requests.seq >= 2  # it asked, at plan_rate_hz
+    assert all(r.mode == DETOUR for r in refs)
+    assert all(np.allclose(r.goal, GOAL) for r in refs)  # no plan yet: the goal, NMPC beneath
+
+
+def test_a_stale_plan_falls_back_to_the_ray_selector():
+    cfg = GuidanceConfig()
+    f = BoxField(WALL)
+    g = Guidance(cfg, f, MOUNT, run_planner=False)
+    lp = LockstepPlanner(cfg, g.requests, g.plans)
+    t, ref = 0.0, None
+    while t < 0.5:  # served: the path's sub-goal
+        lp.advance(t)
+        ref = _tick(g, f, t)
+        lp.advance(t)
+        t = round(t + 0.1, 6)
+    assert g.status.plans >= 1 and g._path and g.status.stale_plans == 0
+    planned = ref.goal.copy()
+    # the planner stops (a crash, a stuck thread): the tick goes on without waiting
+    while t < 0.5 + cfg.plan_max_age_s + 0.3:
+        ref = _tick(g, f, t)
+        t = round(t + 0.1, 6)
+    assert g.status.stale_plans == 1 and g._path is None
+    assert g.status.plan_age_s > cfg.plan_max_age_s
+    # the selector's choice: a ray's carrot toward the wall's free end, not the path point
+    assert ref.mode == DETOUR and ref.yaw_rate is None and ref.goal[1] > 0.5
+    assert not np.allclose(ref.goal, planned)
+    assert g.status.as_dict()["stale_plans"] == 1
+
+
+def test_a_plan_for_an_earlier_goal_is_dropped():
+    cfg = GuidanceConfig()
+    f = BoxField(WALL)
+    g = Guidance(cfg, f, MOUNT, run_planner=False)
+    _tick(g, f, 0.0)
+    res = make_plan(cfg, g.requests.latest().value)
+    g.reset()  # a new goal
+    g.plans.put(res, res.t)
+    _tick(g, f, 0.05)
+    assert g.status.plans == 0 and g._path is None
+
+
+def test_planner_task_on_simulated_time_publishes_at_the_modelled_instant():
+    cfg = GuidanceConfig(plan_latency_s=0.1)
+    f = BoxField(WALL)
+    g = Guidance(cfg, f, MOUNT, run_planner=False)
+
+    async def main():
+        clock = SimClock()
+        host = SimpleNamespace(clock=clock, stats=RunStats(nominal_period=0.01))
+        task = asyncio.get_running_loop().create_task(Daemon._planner_task(host, g))
+        landed = []
+        for k in range(40):
+            t = 0.01 * k
+            await clock.advance_to(t)
+            _tick(g, f, t)
+            item = g.plans.latest()
+            if item is not None and (not landed or landed[-1][1] != item.stamp):
+                landed.append((t, item.stamp))
+        task.cancel()
+        return landed, host.stats
+
+    landed, stats = asyncio.run(main())
+    assert landed and landed[0] == (pytest.approx(0.1), 0.0)
+    # each plan: request instant + 0.1 s, on the grid of the tick that reads it
+    assert all(abs(t - (s + 0.1)) < 0.011 for t, s in landed)
+    assert len(stats.plan_ms) >= 1 and max(stats.plan_wait_ms.tail(100)) == pytest.approx(100.0)
+
+
+def test_on_wall_time_the_tick_goes_on_while_a_slow_plan_runs(monkeypatch):
+    """The planner on its own thread (WallClock lane "planner"): a plan that takes 0.3 s does not
+    hold the 100 Hz tick (each update stays short), and it lands when done."""
+    slow = threading.Event()
+    real = planner_mod.cost_to_go
+
+    def slow_cost_to_go(*a, **k):
+        slow.set()
+        time.sleep(0.3)  # GIL released, as in the wavefront's numpy calls
+        return real(*a, **k)
+
+    monkeypatch.setattr(planner_mod, "cost_to_go", slow_cost_to_go)
+    cfg = GuidanceConfig()
+    f = BoxField(WALL)
+    g = Guidance(cfg, f, MOUNT, run_planner=False)
+
+    async def main():
+        clock = WallClock()
+        host = SimpleNamespace(clock=clock, stats=RunStats(nominal_period=0.01))
+        task = asyncio.get_running_loop().create_task(Daemon._planner_task(host, g))
+        t0 = clock.now()
+        worst, first_plan = 0.0, None
+        try:
+            while clock.now() - t0 < 0.8:
+                c0 = time.perf_counter()
+                _tick(g, f, clock.now())  # the daemon's tick passes the clock's time
+                worst = max(worst, time.perf_counter() - c0)
+                if first_plan is None and g.status.plans:
+                    first_plan = clock.now() - t0
+                await clock.sleep(0.01)
+        finally:
+            task.cancel()
+            clock.close()
+        return worst, first_plan
+
+    worst, first_plan = asyncio.run(main())
+    assert slow.is_set()
+    assert worst < 0.1  # never the 0.3 s of the plan
+    assert first_plan is not None and first_plan >= 0.3
+
+
+def _positions(res):
+    return np.asarray(res.log.p).tobytes(), [(e["t"], e["kind"]) for e in res.events]
+
+
+@pytest.mark.parametrize("engine", ["daemon", "direct"])
+def test_two_lockstep_runs_with_the_planner_are_identical(engine):
+    from test_guidance_closed_loop import SPEC, small_behind_wall
+
+    from tools.sim.episode import simulate
+
+    spec = replace(SPEC, engine=engine, max_time=14.0)
+    a, b = simulate(spec, small_behind_wall()), simulate(spec, small_behind_wall())
+    assert a.outcome == b.outcome and a.t_end == b.t_end
+    assert _positions(a) == _positions(b)
+    assert any(e["kind"] in ("stall", "align", "scan", "explore") for e in a.events) or \
+        np.abs(np.asarray(a.log.p)[:, 1]).max() > 1.0  # the layer did step in
