@@ -209,3 +209,21 @@ def test_config_validation_and_mission_section(tmp_path):
     bad.write_text("guidance:\n  stall_window_s: -1\n")
     with pytest.raises(ConfigError, match="guidance"):
         load_mission(bad)
+
+
+def test_no_stall_while_the_vehicle_travels_along_a_wall():
+    # along a wall to the opening in it the distance to the goal hardly changes: no stall while
+    # it keeps moving; once it stops, a stall a window later
+    d = StallDetector(window_s=5.0, progress_m=0.5, travel_m=2.0)
+    goal = np.array([3.0, 0.0])
+    fired = []
+    for k in range(121):  # 12 s at 1 m/s along y, the distance to the goal ~constant
+        t = 0.1 * k
+        p = np.array([0.0, 0.1 * k if t <= 8.0 else 8.0])
+        dist = 3.0 + 0.01 * math.sin(t)  # the goal keeps its distance (a circle around it)
+        if d.update(dist, t, p):
+            fired.append(t)
+    # only after it stopped at 8 s: a window after it last moved 2 m (at about 6 s)
+    assert fired and 8.0 < fired[0] <= 8.0 + 5.0
+    still = StallDetector(window_s=5.0, progress_m=0.5, travel_m=2.0)
+    assert any(still.update(3.0, 0.1 * k, np.zeros(2)) for k in range(60))

@@ -123,3 +123,41 @@ def test_a_sharp_turn_of_the_path_at_speed_brakes_first():
     assert fast.yaw_rate is None and fast.speed == GuidanceConfig().brake_speed
     slow = g._align(ref, np.zeros(3), 0.0, 0.1, 1.5)
     assert slow.yaw_rate is not None and slow.yaw_rate < 0.0
+
+
+def test_passage_is_found_across_a_ragged_band_with_its_axis_through_it():
+    # the network's blocked band in front of a wall is 0.5-1 m thick and ragged; an opening
+    # y in [1.1, 1.9] seen from the lower left: the path hugs its lower edge, the passage's
+    # centre and axis do not
+    from colpred_daemon.control.guidance.occupancy import cost_to_go
+    from colpred_daemon.control.guidance.planner import find_passage
+
+    rng = np.random.default_rng(0)
+    m = OccupancyMap(0.2, 40.0, 60.0)
+    m.mark_free(np.array([[0.0, -1.0]]), 0.0)
+    for y in np.arange(-6.0, 8.0, 0.1):
+        if 1.1 <= y <= 1.9:
+            continue
+        x0 = 2.0 - rng.uniform(0.0, 0.5)  # ragged near face
+        m.mark_blocked(np.array([[x, y] for x in np.arange(x0, 2.8, 0.1)]), 0.0)
+    cam, goal = np.array([0.5, -1.0, Z]), np.array([5.0, 0.5, Z])
+    cfg = GuidanceConfig()
+    field = cost_to_go(m, cam, goal, 0.0, 8.0, 0.3, 4.0, 0.8)
+    path = field.path_from(cam, 100)
+    ps = find_passage(cfg, field, path, cam)
+    assert ps is not None
+    assert abs(ps.centre[1] - 1.5) < 0.2 and 1.3 < ps.centre[0] < 2.9  # on the line through it
+    assert ps.axis[0] > math.cos(math.radians(15))  # through the wall, toward +x
+    assert 0.5 < ps.width_m < 1.2
+
+
+def test_no_passage_along_a_wall():
+    from colpred_daemon.control.guidance.occupancy import cost_to_go
+    from colpred_daemon.control.guidance.planner import find_passage
+
+    m = OccupancyMap(0.2, 40.0, 60.0)
+    m.mark_free(np.array([[0.0, 0.0]]), 0.0)
+    m.mark_blocked(np.array([[x, 0.5] for x in np.arange(-1.0, 6.0, 0.1)]), 0.0)  # wall on the left
+    cam, goal = np.array([0.0, 0.0, Z]), np.array([5.0, 0.0, Z])
+    field = cost_to_go(m, cam, goal, 0.0, 8.0, 0.3, 4.0, 0.8)
+    assert find_passage(GuidanceConfig(), field, field.path_from(cam, 100), cam) is None

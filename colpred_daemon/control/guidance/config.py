@@ -58,6 +58,9 @@ class GuidanceConfig:
     # Stall: the distance to the goal has not improved by stall_progress_m for stall_window_s.
     stall_window_s: float = 6.0
     stall_progress_m: float = 0.5
+    # ... unless the vehicle has moved this far from where the window began (along a wall to
+    # the opening in it the distance to the goal hardly changes: no stall)
+    stall_travel_m: float = 2.0
     # After a stall: explore (the goal's distance weighs explore_goal_weight in the choice)
     # until explore_s have passed or the vehicle is explore_distance_m from where it stalled.
     explore_s: float = 8.0
@@ -112,7 +115,7 @@ class GuidanceConfig:
     def validate(self) -> None:
         positive = ("rate_hz", "fov_fraction", "ray_step_m", "look_ahead_m", "min_free_m",
                     "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "look_at_goal_m", "look_interval_s", "stall_window_s",
-                    "stall_progress_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
+                    "stall_progress_m", "stall_travel_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
                     "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s",
                     "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed")

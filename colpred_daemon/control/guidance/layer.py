@@ -92,7 +92,8 @@ class Guidance:
     def __post_init__(self) -> None:
         self.cfg.validate()
         self.memory = Memory(self.cfg.cell_m, self.cfg.half_life_s)
-        self.stall = StallDetector(self.cfg.stall_window_s, self.cfg.stall_progress_m)
+        self.stall = StallDetector(self.cfg.stall_window_s, self.cfg.stall_progress_m,
+                                   self.cfg.stall_travel_m)
         self.status = GuidanceStatus()
         self.map = OccupancyMap(self.cfg.map_cell_m, self.cfg.map_size_m, self.cfg.map_forget_s)
         # the only coupling with the planner: latest-value slots, a request out, a plan back
@@ -147,7 +148,7 @@ class Guidance:
         _, _, yaw = quat_to_euler(q)
         dist = float(np.hypot(*(goal[:2] - p[:2])))
         exploring = t < self._explore_until
-        if not exploring and self.stall.update(dist, t):
+        if not exploring and self.stall.update(dist, t, p):
             self.status.stalls += 1
             self._explore_until = t + cfg.explore_s
             self._stall_p = p.copy()
@@ -161,7 +162,7 @@ class Guidance:
                                         f"{cfg.stall_window_s:g} s at {dist:.2f} m from the goal "
                                         f"(mode {self.mode})"))
         if exploring and t >= self._explore_until:  # explored for explore_s: look for progress
-            self.stall.restart(dist, t)
+            self.stall.restart(dist, t, p)
         if self.stall.escaped(dist):
             self.status.escapes += 1
             events.append(GuidanceEvent("escape", f"progress again: {dist:.2f} m from the goal"))
@@ -199,7 +200,7 @@ class Guidance:
         exploring = t < self._explore_until
         if exploring and float(np.hypot(*(cam[:2] - self._stall_p[:2]))) > cfg.explore_distance_m:
             self._explore_until = -math.inf  # far enough from where it stalled: back to the goal
-            self.stall.restart(float(np.hypot(*(goal[:2] - cam[:2]))), t)
+            self.stall.restart(float(np.hypot(*(goal[:2] - cam[:2]))), t, cam)
             exploring = False
         if self._turn_to is not None:  # a turn in place toward a chosen heading goes on
             target, deadline = self._turn_to
@@ -280,25 +281,6 @@ class Guidance:
             self._scan_dir = -d if sum(side) > sum(other) + 0.5 else d
         self.mode = SCAN
         return Reference(goal, speed, SCAN, self._scan_dir * cfg.scan_yaw_rate)
-
-    @staticmethod
-    def _open_extent(field, p: np.ndarray, u: np.ndarray, reach: float = 1.5) -> float:
-        """How far (m, in 0.1 m steps, up to reach) from p along u before a blocked cell."""
-        ext = 0.0
-        for d in np.arange(0.1, reach + 0.01, 0.1):
-            if field.clearance(p + d * u) <= 0.0:
-                break
-            ext = float(d)
-        return ext
-
-    def _longest_extent(self, field, centre: np.ndarray):
-        best_len, axis = -1.0, None
-        for th in np.linspace(0.0, math.pi, 16, endpoint=False):
-            u = np.array([math.cos(th), math.sin(th)])
-            ext = self._open_extent(field, centre, u) + self._open_extent(field, centre, -u)
-            if ext > best_len + 1e-9:
-                best_len, axis = ext, u
-        return best_len, axis
 
     # -- the map and its path ----------------------------------------------------------------
     def _observe(self, t: float, cam: np.ndarray, view) -> None:
@@ -382,44 +364,15 @@ class Guidance:
             self._field, self._path = None, None
 
     def _lined_up(self, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        """A narrow passage on the path ahead (clearance below gap_clear_m within
-        gap_ahead_m): the NMPC's network sees an opening as free only from in front of it, and
-        it will not turn into it from alongside; so first a point lineup_m in front of it on
-        its axis, and once there (within lineup_tol_m of the axis), through it. None if there
-        is no such passage."""
-        cfg, field, path = self.cfg, self._field, self._path
-        if field is None or not path:
+        """A narrow passage on the path ahead (found by the planner, off the tick): the NMPC's
+        network sees an opening as free only from in front of it, and it will not turn into it
+        from alongside; so first a point lineup_m in front of its centre on its axis, and once
+        there (within lineup_tol_m of the axis), through it. None if there is no passage, or
+        the vehicle is in it or through (then the path)."""
+        cfg, plan = self.cfg, self._plan
+        if plan is None or plan.passage is None or plan.plan is None:
             return None
-        pts = np.vstack([cam[None, :2], np.asarray(path)])
-        arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
-        clear = np.array([field.clearance(w) for w in pts])
-        ahead = (arc <= cfg.gap_ahead_m) & (arc >= 0.3)
-        narrow = np.flatnonzero(ahead & (clear < cfg.gap_clear_m))
-        if len(narrow) == 0:
-            return None
-        stretch = narrow[arc[narrow] <= arc[narrow[0]] + 1.0]
-        j = int(stretch[np.argmin(clear[stretch])])  # the passage's narrowest point
-        centre = pts[j].copy()
-        # its axis: the direction through the centre with the longest open extent both ways
-        # (not the path's own direction, which enters an opening seen late at an angle); then
-        # the centre moved to the middle across it (the path's narrowest point may hug an edge),
-        # and the axis found again from there
-        for _ in range(2):
-            best_len, axis = self._longest_extent(field, centre)
-            if axis is None:
-                return None
-            perp = np.array([-axis[1], axis[0]])
-            side = [self._open_extent(field, centre, sgn * perp) for sgn in (1.0, -1.0)]
-            centre = centre + perp * 0.5 * (side[0] - side[1])
-        if axis is None or best_len < 1.0:
-            return None
-        if float(axis @ (centre - cam[:2])) < 0.0:
-            axis = -axis  # from the vehicle's side through to the far one
-        # a passage has blocked cells on both sides (a path along a wall has them on one)
-        perp = np.array([-axis[1], axis[0]])
-        reach = field.clearance(centre) + 2.0 * self.map.cell_m
-        if any(field.clearance(centre + s * reach * perp) > self.map.cell_m for s in (1.0, -1.0)):
-            return None
+        centre, axis = plan.passage.centre, plan.passage.axis
         rel = cam[:2] - centre
         along = float(rel @ axis)  # < 0: in front of the passage
         lateral = abs(float(rel[0] * axis[1] - rel[1] * axis[0]))
@@ -429,7 +382,7 @@ class Guidance:
             target = centre + axis * cfg.path_lookahead_m  # lined up: through it
         else:
             target = centre - axis * cfg.lineup_m
-            if field.clearance(target) <= 0.0:
+            if plan.plan.clearance(target) <= 0.0:
                 return None
         return np.array([target[0], target[1], goal[2]])
 

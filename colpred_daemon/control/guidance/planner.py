@@ -60,6 +60,15 @@ class PlanRequest:
 
 
 @dataclass(frozen=True)
+class Passage:
+    """A narrow opening on the path: between two blocked cells on either side of it."""
+
+    centre: np.ndarray  # W xy, the middle between the two sides
+    axis: np.ndarray  # unit W xy through it, from the vehicle's side to the far one
+    width_m: float  # between the two sides' cell centres
+
+
+@dataclass(frozen=True)
 class PlanResult:
     epoch: int
     t: float  # the request's instant: the plan's age is measured from it
@@ -67,6 +76,7 @@ class PlanResult:
     path: tuple[np.ndarray, ...]  # cell-centre waypoints (W xy) from the camera's cell
     leash: tuple[np.ndarray, float]  # the leash after widening (it only grows per goal)
     compute_ms: float  # wall time of make_plan
+    passage: Passage | None = None  # the first narrow passage on the path ahead, if any
 
 
 def lookahead_point(cfg: GuidanceConfig, snapshot: MapSnapshot, cam: np.ndarray, goal: np.ndarray,
@@ -114,8 +124,53 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
             via_old = field.cost_from(old) + float(np.hypot(*old_dir))
             if via_old <= field.cost_from(cam) + cfg.switch_margin_m:
                 path = [old[:2].copy()] + field.path_from(old, cells)
+    passage = find_passage(cfg, field, path, cam) if field is not None and path else None
     return PlanResult(req.epoch, req.t, field, tuple(path), leash,
-                      (time.perf_counter() - t0) * 1e3)
+                      (time.perf_counter() - t0) * 1e3, passage)
+
+
+def find_passage(cfg: GuidanceConfig, field: Plan, path: list[np.ndarray],
+                 cam: np.ndarray, reach_m: float = 1.5, band_m: float = 0.6) -> Passage | None:
+    """The first narrow passage on the path within ``gap_ahead_m``: around the path point of
+    least clearance (below ``gap_clear_m``) in the first narrow stretch, the blocked cells
+    within ``reach_m``. Their principal direction is the line of what the passage cuts through
+    (a wall, or the two posts of a gap); the axis is perpendicular to it. Across, the nearest
+    blocked cell on either side along that line (within ``band_m`` of it) bound the opening,
+    and the centre is their middle. (The path enters an opening seen late at an angle hugging
+    its near edge; aimed along the path, the sub-goal sat on that edge, and the NMPC, whose
+    network sees the opening free only from in front, stopped there. The two nearest blocked
+    cells alone gave a skewed axis: the network's blocked band is 0.5-1 m thick and ragged.)
+    None without one, or with blocked cells on one side only (a path along a wall)."""
+    pts = np.vstack([cam[None, :2], np.asarray(path)])
+    arc = np.r_[0.0, np.cumsum(np.hypot(*np.diff(pts, axis=0).T))]
+    clear = np.array([field.clearance(w) for w in pts])
+    ahead = (arc <= cfg.gap_ahead_m) & (arc >= 0.3)
+    narrow = np.flatnonzero(ahead & (clear < cfg.gap_clear_m) & (clear > 0.0))
+    if len(narrow) == 0:
+        return None
+    stretch = narrow[arc[narrow] <= arc[narrow[0]] + 1.0]
+    c = pts[int(stretch[np.argmin(clear[stretch])])]
+    near = field.centres[field.blocked]
+    near = near[np.hypot(*(near - c).T) <= reach_m]
+    if len(near) < 3:
+        return None
+    rel = near - near.mean(axis=0)
+    _, vecs = np.linalg.eigh(rel.T @ rel)
+    line = vecs[:, -1]  # the principal direction of the blocked cells
+    axis = np.array([-line[1], line[0]])
+    off = near - c
+    band = np.abs(off @ axis) <= band_m
+    s_along = off[band] @ line
+    below, above = s_along[s_along < 0.0], s_along[s_along > 0.0]
+    if len(below) == 0 or len(above) == 0:
+        return None
+    lo, hi = float(below.max()), float(above.min())
+    centre = c + line * 0.5 * (lo + hi)
+    if field.clearance(centre) <= 0.0:
+        return None
+    if float(axis @ (centre - cam[:2])) < 0.0:
+        axis = -axis  # from the vehicle's side through to the far one
+    return Passage(centre, axis, hi - lo)
 
 
 class LockstepPlanner(Generic[T]):
