@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from . import schemas as S
-from .writer import DEPTH_FORMATS, McapSink, default_epoch_offset_ns, latent_msg, pose_msg
+from .writer import DEPTH_FORMATS, McapSink, RecorderTopics, default_epoch_offset_ns
 
 _PACKAGE_ROOT = Path(__file__).resolve().parents[2]  # the directory holding colpred_daemon/
 CHILD_NICE = 5  # below ordinary processes' default: a recorder may lag, the flight may not
@@ -71,7 +71,7 @@ class _Ring:
         return np.frombuffer(self._mm, np.float32, n, k * self.slot_bytes).reshape(shape)
 
 
-class RecorderProcess:
+class RecorderProcess(RecorderTopics):
     """The :class:`~colpred_daemon.recording.writer.Recorder` interface, written by a child
     process (see the module docstring). ``written`` counts the messages handed to the child
     while it runs, the child's own count (camera infos included) after ``close``."""
@@ -152,31 +152,6 @@ class RecorderProcess:
             self._q.put_nowait((topic, stamp, payload))
         except queue.Full:
             self.dropped += 1
-
-    def depth(self, depth_m: np.ndarray, stamp: float, seq: int, intrinsics: Any) -> None:
-        # The array is handed over as is (frames are never mutated); sent by the thread.
-        self._put(S.TOPIC_DEPTH, stamp, ("depth", depth_m, seq, intrinsics))
-
-    def pose(self, stamp: float, p: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
-        self._put(S.TOPIC_POSE, stamp, pose_msg(self._time_msg(stamp), p, q, v))
-
-    def latent(self, stamp: float, frame_seq: int, z: np.ndarray, fill_ms: float,
-               encode_ms: float) -> None:
-        self._put(S.TOPIC_LATENT, stamp, latent_msg(self._time_msg(stamp), frame_seq, z, fill_ms,
-                                                    encode_ms))
-
-    def setpoint(self, stamp: float, forward: float, right: float, down: float, yaw_rate: float,
-                 motion: bool, reason: str) -> None:
-        self._put(S.TOPIC_SETPOINT, stamp, {
-            "timestamp": self._time_msg(stamp), "forward": forward, "right": right, "down": down,
-            "yaw_rate": yaw_rate, "motion": motion, "reason": reason})
-
-    def status(self, stamp: float, **fields: Any) -> None:
-        self._put(S.TOPIC_STATUS, stamp, {"timestamp": self._time_msg(stamp), **fields})
-
-    def event(self, stamp: float, kind: str, detail: str = "") -> None:
-        self._put(S.TOPIC_EVENT, stamp, {"timestamp": self._time_msg(stamp), "kind": kind,
-                                         "detail": detail})
 
     # -- sender thread ---------------------------------------------------------------------------
     def _send_loop(self) -> None:

@@ -174,7 +174,44 @@ class McapSink:
             pass
 
 
-class Recorder:
+class RecorderTopics:
+    """What the daemon calls on a recorder, one method per topic: each builds its message and
+    queues it with the recorder's own non-blocking ``_put``; shared by :class:`Recorder` (a
+    writer thread) and ``process.RecorderProcess`` (a writer process)."""
+
+    def _put(self, topic: str, stamp: float, payload: Any) -> None:
+        raise NotImplementedError
+
+    def _time_msg(self, stamp: float) -> dict[str, int]:
+        raise NotImplementedError
+
+    def depth(self, depth_m: np.ndarray, stamp: float, seq: int, intrinsics: Any) -> None:
+        # The array is handed over as is (frames are never mutated); converted by the writer.
+        self._put(S.TOPIC_DEPTH, stamp, ("depth", depth_m, seq, intrinsics))
+
+    def pose(self, stamp: float, p: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
+        self._put(S.TOPIC_POSE, stamp, pose_msg(self._time_msg(stamp), p, q, v))
+
+    def latent(self, stamp: float, frame_seq: int, z: np.ndarray, fill_ms: float,
+               encode_ms: float) -> None:
+        self._put(S.TOPIC_LATENT, stamp, latent_msg(self._time_msg(stamp), frame_seq, z, fill_ms,
+                                                    encode_ms))
+
+    def setpoint(self, stamp: float, forward: float, right: float, down: float, yaw_rate: float,
+                 motion: bool, reason: str) -> None:
+        self._put(S.TOPIC_SETPOINT, stamp, {
+            "timestamp": self._time_msg(stamp), "forward": forward, "right": right, "down": down,
+            "yaw_rate": yaw_rate, "motion": motion, "reason": reason})
+
+    def status(self, stamp: float, **fields: Any) -> None:
+        self._put(S.TOPIC_STATUS, stamp, {"timestamp": self._time_msg(stamp), **fields})
+
+    def event(self, stamp: float, kind: str, detail: str = "") -> None:
+        self._put(S.TOPIC_EVENT, stamp, {"timestamp": self._time_msg(stamp), "kind": kind,
+                                         "detail": detail})
+
+
+class Recorder(RecorderTopics):
     """A recording written by a thread of this process (see the module docstring)."""
 
     def __init__(self, path: str | Path, metadata: dict[str, dict[str, Any]] | None = None,
@@ -227,31 +264,6 @@ class Recorder:
                 self._q.put_nowait((topic, stamp, payload))
         except queue.Full:
             self.dropped += 1
-
-    def depth(self, depth_m: np.ndarray, stamp: float, seq: int, intrinsics: Any) -> None:
-        # The array is handed over as is (frames are never mutated); mm conversion on the thread.
-        self._put(S.TOPIC_DEPTH, stamp, ("depth", depth_m, seq, intrinsics))
-
-    def pose(self, stamp: float, p: np.ndarray, q: np.ndarray, v: np.ndarray) -> None:
-        self._put(S.TOPIC_POSE, stamp, pose_msg(self._time_msg(stamp), p, q, v))
-
-    def latent(self, stamp: float, frame_seq: int, z: np.ndarray, fill_ms: float,
-               encode_ms: float) -> None:
-        self._put(S.TOPIC_LATENT, stamp, latent_msg(self._time_msg(stamp), frame_seq, z, fill_ms,
-                                                    encode_ms))
-
-    def setpoint(self, stamp: float, forward: float, right: float, down: float, yaw_rate: float,
-                 motion: bool, reason: str) -> None:
-        self._put(S.TOPIC_SETPOINT, stamp, {
-            "timestamp": self._time_msg(stamp), "forward": forward, "right": right, "down": down,
-            "yaw_rate": yaw_rate, "motion": motion, "reason": reason})
-
-    def status(self, stamp: float, **fields: Any) -> None:
-        self._put(S.TOPIC_STATUS, stamp, {"timestamp": self._time_msg(stamp), **fields})
-
-    def event(self, stamp: float, kind: str, detail: str = "") -> None:
-        self._put(S.TOPIC_EVENT, stamp, {"timestamp": self._time_msg(stamp), "kind": kind,
-                                         "detail": detail})
 
     # -- writer thread --------------------------------------------------------------------------
     def _run(self) -> None:
