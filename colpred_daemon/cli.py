@@ -286,6 +286,9 @@ def cmd_run(argv: Sequence[str]) -> int:
     from .runtime.threads import limit_compute_threads
 
     limit_compute_threads(cfg.runtime.compute_threads)  # process-wide: the daemon's own process
+    from .runtime.pm_qos import hold_cpu_latency
+
+    latency_qos = hold_cpu_latency(cfg.runtime.cpu_latency_qos and not a.fast, cfg.runtime.cpu_latency_us)
     code = EXIT_OK
     try:
         code = asyncio.run(_run_daemon(asm))
@@ -296,6 +299,7 @@ def cmd_run(argv: Sequence[str]) -> int:
     except* Exception as eg:
         logging.getLogger("colpred.daemon").exception("event=crash")
         code = _fail(f"runtime failure: {eg.exceptions[0]!r}", EXIT_FAILURE)
+    latency_qos.close()
     if instance is not None:
         instance.release()
     from .control import c_stdout

@@ -87,6 +87,8 @@ runtime:
   background_nice: 5               # decoding/filling/encoding threads yield to the control loop
   workers: 2
   lock_dir: ""                     # instance lock for the MAVLink port ("" = control socket's dir)
+  cpu_latency_qos: true            # hold /dev/cpu_dma_latency while running: idle cores do not sleep deeply
+  cpu_latency_us: 0                # (needs root or systemd/99-colpred-cpu-latency.rules; costs power)
 
 guidance:                          # sub-goals above the NMPC when the straight line is blocked
   enabled: false                   # true: on (off by default, see docs/benchmarks.md detour worlds)

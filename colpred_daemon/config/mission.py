@@ -213,8 +213,16 @@ class RuntimeConfig:
     # multi-threaded BLAS/OpenCV call waits for a thread on the other core, so with that core
     # busy a 1 ms call takes 100+ ms (issue 15: stale depth under load).
     compute_threads: int = 1
+    # Hold a Linux PM QoS request (/dev/cpu_dma_latency) of cpu_latency_us while flying or
+    # replaying, so idle cores do not sleep deeply between ticks (runtime/pm_qos.py: on the test
+    # VM it halved the control period's jitter p99 and cut depth -> setpoint p99 by 3-15 ms).
+    # Costs power; needs root or the udev rule in systemd/; without it: a warning, no request.
+    cpu_latency_qos: bool = True
+    cpu_latency_us: int = 0
 
     def validate(self) -> None:
+        if not 0 <= self.cpu_latency_us <= 100_000:
+            raise ValueError(f"cpu_latency_us must be in 0..100000 us, got {self.cpu_latency_us}")
         if not 0.0 <= self.spin_s <= 0.005:
             raise ValueError(f"spin_s must be in [0, 0.005] s, got {self.spin_s}")
         if not 0 <= self.background_nice <= 19:

@@ -83,10 +83,14 @@ async def _dry_run(asm: Any) -> int:
 def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
     from colpred_daemon.runtime.assemble import assemble
 
+    from colpred_daemon.runtime.pm_qos import hold_cpu_latency
+
     asm = assemble(cfg, dry_run=recording, fast=False, out=out)
-    t0 = time.perf_counter()
-    code = asyncio.run(_dry_run(asm))
-    wall = time.perf_counter() - t0
+    with hold_cpu_latency(cfg.runtime.cpu_latency_qos, cfg.runtime.cpu_latency_us) as qos:
+        t0 = time.perf_counter()
+        code = asyncio.run(_dry_run(asm))
+        wall = time.perf_counter() - t0
+        qos_us = qos.latency_us if qos.held else None
     st = asm.daemon.stats
     s = st.summary()
     # Exclude the warm-up second: first ticks carry solver warm-up and engagement.
@@ -114,6 +118,7 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
         "zero_setpoint_reasons": s["zero_setpoint_reasons"],
         "encoder_backend": asm.daemon.parts.encoder.backend,
         "nmpc_backend": getattr(cfg.nmpc, "backend", "?"),
+        "cpu_latency_request_us": qos_us,
     }
 
 
@@ -181,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "pipeline", "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": {"cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
                     "sched_policy": _policy(), "spin_s": cfg.runtime.spin_s,
+                    "cpu_latency_request_us": runs[0]["cpu_latency_request_us"],
                     "recording_writer": cfg.recording.writer,
                     "busy_core": a.busy_core,
                     "platform": platform.platform(), "python": platform.python_version(),
@@ -196,7 +202,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"pipeline benchmark: {a.recording.name}, {d['ticks']} ticks at "
           f"{d['loop_rate_hz'] or 0:.2f} Hz, encoder {d['encoder_backend']}, NMPC "
           f"{d['nmpc_backend']}, {res['machine']['affinity']} CPUs, {_policy()}, spin "
-          f"{cfg.runtime.spin_s * 1e3:g} ms, busy core {a.busy_core}, load "
+          f"{cfg.runtime.spin_s * 1e3:g} ms, cpu latency request "
+          f"{'none' if res['machine']['cpu_latency_request_us'] is None else str(res['machine']['cpu_latency_request_us']) + ' us'}, "
+          f"busy core {a.busy_core}, load "
           f"{load0[0]:.1f} -> {load1[0]:.1f}")
     print("| metric (ms) | p50 | p99 | max | n | target |")
     print("|---|---|---|---|---|---|")
