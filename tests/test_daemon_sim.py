@@ -562,3 +562,23 @@ def test_split_rti_prepares_after_each_command_and_runs_deterministically(autopi
         assert not late
         logs.append([(round(t, 9), sp) for t, sp in h.link.log])
     assert logs[0] == logs[1]
+
+
+def test_the_gil_switch_interval_comes_from_the_config(autopilot):
+    import sys
+
+    before = sys.getswitchinterval()
+    h = make(autopilot, overrides={"runtime": {"gil_switch_interval_s": 0.0002}})
+    seen = {}
+
+    async def body(h):
+        await h.until(0.5)
+        seen["interval"] = sys.getswitchinterval()
+
+    try:
+        run(h, body)
+    finally:
+        sys.setswitchinterval(before)
+    assert seen["interval"] == pytest.approx(0.0002)
+    with pytest.raises(ValueError, match="gil_switch_interval_s"):
+        mission_from_mapping(_merge(BASE, {"runtime": {"gil_switch_interval_s": 0.05}}))

@@ -219,8 +219,15 @@ class RuntimeConfig:
     # Costs power; needs root or the udev rule in systemd/; without it: a warning, no request.
     cpu_latency_qos: bool = True
     cpu_latency_us: int = 0
+    # Python's GIL switch interval: how long a worker's Python code may keep the GIL while the
+    # event loop waits for it (CPython's default is 5 ms). A late tick was the loop waiting for
+    # the GIL, not for a core, once per return from the selector (docs/benchmarks.md, "GIL").
+    gil_switch_interval_s: float = 0.0001
 
     def validate(self) -> None:
+        if not 1e-5 <= self.gil_switch_interval_s <= 0.005:
+            raise ValueError(f"gil_switch_interval_s must be in [1e-05, 0.005] s, got "
+                             f"{self.gil_switch_interval_s}")
         if not 0 <= self.cpu_latency_us <= 100_000:
             raise ValueError(f"cpu_latency_us must be in 0..100000 us, got {self.cpu_latency_us}")
         if not 0.0 <= self.spin_s <= 0.005:

@@ -259,7 +259,8 @@ class Daemon:
         """Build the controller (READY), connect, run all tasks until shutdown. Returns 0 on a
         requested shutdown; raises on a task failure (after the safe shutdown)."""
         try:
-            sys.setswitchinterval(0.0005)  # the control loop must get the GIL back quickly
+            # the control loop must get the GIL back quickly
+            sys.setswitchinterval(self.cfg.runtime.gil_switch_interval_s)
         except (AttributeError, ValueError):
             pass
         t0 = time.perf_counter()
