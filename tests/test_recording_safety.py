@@ -16,7 +16,7 @@ import pytest
 import yaml
 
 from colpred_daemon.geometry import CameraModel, quat_from_euler
-from colpred_daemon.recording import Recorder, RecordingError, RecordingReader
+from colpred_daemon.recording import Recorder, RecordingError, RecordingReader, decode_depth
 from colpred_daemon.recording import schemas as S
 from colpred_daemon.sources.base import Intrinsics
 from tools.sim.fake_px4 import FakePX4, free_udp_port
@@ -237,12 +237,18 @@ def test_log_times_are_epoch_ns_and_stamps_read_back_monotonic(tmp_path):
 
 
 def test_old_recordings_without_clock_metadata_read_as_before():
-    sample = ROOT / "samples" / "flight_sample.mcap"
-    with RecordingReader(sample) as rec:
+    # The first 0.25 s of the sample recorded before clock metadata and CDR depth (2026-12-16
+    # 04:12): JSON foxglove.RawImage depth (base64), stamps = simulated seconds.
+    legacy = ROOT / "tests" / "fixtures" / "legacy_json_depth.mcap"
+    with RecordingReader(legacy) as rec:
         assert "clock" not in rec.metadata and rec.epoch_offset_ns == 0
-        assert 0.0 <= rec.start < 1.0 and 5.0 < rec.end < 60.0  # simulated seconds, as recorded
+        assert 0.0 <= rec.start < 0.1 and 0.2 < rec.end < 0.3  # simulated seconds, as recorded
         first = next(iter(rec.messages([S.TOPIC_POSE])))
         assert first.stamp == pytest.approx(first.log_time_ns * 1e-9)
+        depth = list(rec.messages([S.TOPIC_DEPTH]))
+        assert len(depth) == 8 and depth[0].data.get("data_encoding") != "raw"  # base64 JSON
+        d = decode_depth(depth[0].data)
+        assert d.shape == (270, 480) and 0.01 < float(np.mean(d == 0)) < 0.05  # 2 % holes
 
 
 def test_flight_metadata_is_json(tmp_path, tiny_model):
