@@ -20,6 +20,11 @@ Per stage (the daemon's RunStats): capture -> depth slot -> filling starts -> fi
 latent in its slot -> setpoint (a solve on arrival, or the next tick), the NMPC step seen from
 the loop and its CPU time in its thread (their difference: waiting for the GIL or a core), the
 split-RTI preparation, and the solves on latent arrival.
+
+The NMPC step against the same steps alone (``tools/bench/step_replay.py``): the dry-run's
+controller logs its inputs, and after the run a fresh controller solves the same problems in
+this process with nothing else running; the p50 ratio, per kind of step (split-RTI feedback,
+full iteration), is what the loop's surroundings cost the step (issue 17: <= 1.3).
 """
 from __future__ import annotations
 
@@ -85,12 +90,24 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
 
     from colpred_daemon.runtime.pm_qos import hold_cpu_latency
 
+    from .step_replay import StepLog, compare, replay_alone
+
     asm = assemble(cfg, dry_run=recording, fast=False, out=out)
+    factory = asm.daemon.parts.controller_factory
+    logs: list[StepLog] = []
+
+    def logged_factory() -> StepLog:
+        logs.append(StepLog(factory()))
+        return logs[-1]
+
+    asm.daemon.parts.controller_factory = logged_factory
     with hold_cpu_latency(cfg.runtime.cpu_latency_qos, cfg.runtime.cpu_latency_us) as qos:
         t0 = time.perf_counter()
         code = asyncio.run(_dry_run(asm))
         wall = time.perf_counter() - t0
         qos_us = qos.latency_us if qos.held else None
+    # The same steps again, alone in this process: what the loop's surroundings cost the step.
+    step_vs_alone = compare(logs[0].steps, replay_alone(factory, logs[0])) if logs else {}
     st = asm.daemon.stats
     s = st.summary()
     # Exclude the warm-up second: first ticks carry solver warm-up and engagement.
@@ -119,6 +136,7 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
         "encoder_backend": asm.daemon.parts.encoder.backend,
         "nmpc_backend": getattr(cfg.nmpc, "backend", "?"),
         "cpu_latency_request_us": qos_us,
+        "step_vs_alone": step_vs_alone,
     }
 
 
@@ -223,6 +241,11 @@ def main(argv: list[str] | None = None) -> int:
     print(_row("NMPC step on latent arrival", d["latent_solve_ms"]))
     print(_row("split-RTI preparation (from the loop)", d["prepare_ms"]))
     print(_row("split-RTI preparation CPU", d["prepare_cpu_ms"]))
+    for kind, sv in d["step_vs_alone"].items():
+        if sv.get("n"):
+            print(f"| NMPC {kind} step: in the loop / the same steps alone | {sv['loop_p50_ms']:.3f} / "
+                  f"{sv['alone_p50_ms']:.3f} | {sv['loop_p99_ms']:.3f} / {sv['alone_p99_ms']:.3f} | "
+                  f"p50 ratio {sv['ratio_p50']:.2f} | {sv['n']} | ratio <= 1.3 |")
     print(f"overruns {d['overruns']}, solves on latent arrival {d['latent_solves']}, "
           f"frames {d['frames']} (rejected {d['frames_rejected']}), "
           f"motion setpoints {d['motion_setpoints']}/{d['setpoints']}")
