@@ -46,3 +46,50 @@ def test_sweep_bad_input_one_line_exit_2(capsys):
         assert main(["sweep", *argv]) == 2
         err = capsys.readouterr().err.strip()
         assert msg in err and len(err.splitlines()) == 1
+
+
+def test_sweep_resumes_from_its_cells_and_reuses_other_batches(tmp_path, capsys):
+    from tools.sim.__main__ import main
+
+    common = ["--scenario", "corridor", "--controller", "oracle", "--seed", "1000", "--max-time", "1.0",
+              "--engine", "direct", "--no-progress"]
+    # an earlier batch of 2 episodes at 1.5 m/s (like a benchmark cell with more episodes)
+    earlier = tmp_path / "earlier.json"
+    assert main(["--episodes", "2", "--speed", "1.5", "--json", str(earlier), *common]) == 0
+    cells_dir, out = tmp_path / "cells", tmp_path / "sweep.json"
+    argv = ["sweep", "--speeds", "1,1.5", "--sensing", "ideal", "--episodes", "1", "--cells-dir",
+            str(cells_dir), "--reuse", str(earlier), "--json", str(out), *common]
+    capsys.readouterr()
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "1 cells reused or already flown, 1 episodes to fly" in err
+    files = sorted(p.name for p in cells_dir.glob("*.json"))
+    assert files == ["corridor_1_ideal_oracle_s1000-1000.json"]  # only the flown cell is written
+    first = json.loads(out.read_text())
+    by = {g["speed"]: g for g in first["aggregates"]}
+    assert by[1.0]["episodes"] == 1 and by[1.5]["episodes"] == 2  # the reused cell keeps its rows
+    assert first["cells"]["corridor/ideal/1.5/oracle"]["source"] == str(earlier)
+    assert first["cells"]["corridor/ideal/1.0/oracle"]["source"] == "flown"
+    # again: everything is there, nothing is flown, the same cells come out
+    assert main(argv) == 0
+    assert "2 cells reused or already flown, 0 episodes to fly" in capsys.readouterr().err
+    again = json.loads(out.read_text())
+    key = lambda d: sorted((g["speed"], g["episodes"], g["success"]["count"]) for g in d["aggregates"])
+    assert key(again) == key(first)
+    # seed 1001: the earlier batch has it, the cell flown at seed 1000 does not
+    assert main([a if a != "1000" else "1001" for a in argv]) == 0
+    assert "1 cells reused or already flown, 1 episodes to fly" in capsys.readouterr().err
+    # seed 1002: neither covers it
+    assert main([a if a != "1000" else "1002" for a in argv]) == 0
+    assert "0 cells reused or already flown, 2 episodes to fly" in capsys.readouterr().err
+    assert len(list(cells_dir.glob("*.json"))) == 4  # one file per cell and seed range
+
+
+def test_sweep_reuse_of_a_bad_file_is_one_line_exit_2(tmp_path, capsys):
+    from tools.sim.__main__ import main
+
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    assert main(["sweep", "--speeds", "1", "--reuse", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "not a tools.sim batch JSON" in err and len(err.splitlines()) == 1

@@ -8,11 +8,25 @@ sensing preset, with 95 % Wilson intervals; one table per sensing, a JSON and a 
 Every cell flies the same seeds (episode i: seed + i, world and sensor noise), so cells differ only
 by speed, controller and sensing. The per-part sensing flags of ``python -m tools.sim`` apply to
 every preset of the sweep. Bad input: one line on stderr, exit code 2.
+
+A full sweep is hours of CPU, so it can be flown in pieces:
+
+* ``--cells-dir DIR``: each cell, once flown, is written there as a batch JSON of its own
+  (``<world>_<speed>_<sensing>_<controller>_s<seeds>.json``, the format of ``python -m tools.sim
+  --json``);
+  a cell whose file is already there is not flown again (resume after Ctrl-C or across days).
+* ``--reuse FILE...``: batch JSONs of earlier runs (e.g. the 100-episode benchmark cells) whose
+  episodes stand in for the cells they cover. A file covers a cell when it has every seed the
+  sweep asks for; all its episodes are then used (so a cell may have more than ``--episodes``).
+
+A reused or resumed cell keeps the code version it was flown with; the JSON lists each cell's
+source and code, and the table says which cells were reused.
 """
 from __future__ import annotations
 
 import argparse
 import copy
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -56,7 +70,45 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     add_sensing_arguments(ap, presets_list=True)
     ap.add_argument("--json", default=None, help="write cells (aggregates) and episode rows here")
     ap.add_argument("--plot", default=None, help="write the success-vs-speed plot (PNG) here")
+    ap.add_argument("--cells-dir", default=None,
+                    help="write each flown cell here as its own batch JSON; cells already there are not flown again")
+    ap.add_argument("--reuse", nargs="+", default=[], metavar="JSON",
+                    help="batch JSONs whose episodes stand in for the cells they cover")
     return ap.parse_args(argv)
+
+
+CellKey = tuple[str, str, float, str]  # (scenario, sensing, speed, controller)
+
+
+def cell_key(row: dict[str, Any]) -> CellKey:
+    return (row["scenario"], row.get("sensing", "ideal"), float(row["speed"]), row["controller"])
+
+
+def cell_file(key: CellKey, seeds: range) -> str:
+    """A cell's file name in ``--cells-dir``: another seed range is another file."""
+    scen, sensing, speed, ctrl = key
+    return f"{scen}_{speed:g}_{sensing}_{ctrl}_s{seeds.start}-{seeds.stop - 1}.json"
+
+
+def reusable_cells(paths: list[str], seeds: range) -> dict[CellKey, dict[str, Any]]:
+    """Cells covered by batch JSON files: {key: {"rows", "source", "code"}}. A file's cell counts
+    only with every seed of ``seeds`` in it (error rows do not count); the first file wins.
+    ValueError (one line) for a file that is not a batch JSON."""
+    out: dict[CellKey, dict[str, Any]] = {}
+    for p in paths:
+        try:
+            data = json.loads(Path(p).read_text())
+            rows = [r for r in data["episodes"] if "sensing" in r and r.get("outcome") != "error"]
+            code = str(data.get("code", "unknown"))
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{p}: not a tools.sim batch JSON ({type(e).__name__}: {e})") from None
+        by: dict[CellKey, list[dict[str, Any]]] = {}
+        for r in rows:
+            by.setdefault(cell_key(r), []).append(r)
+        for key, rs in by.items():
+            if key not in out and set(seeds) <= {int(r["seed"]) for r in rs}:
+                out[key] = {"rows": rs, "source": str(p), "code": code}
+    return out
 
 
 def sweep_specs(a: argparse.Namespace) -> tuple[list[EpisodeSpec], dict[str, list]]:
@@ -145,22 +197,60 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
-    from .__main__ import dispatch_batch, print_errors, write_batch_json
-    from .batch import table
+    from .__main__ import _code_version, dispatch_batch, print_errors, write_batch_json
+    from .batch import aggregate, table
 
-    n_cells = len(specs) // a.episodes
-    where = a.cluster or f"{a.workers or 1} worker(s)"
-    print(f"sweep: {n_cells} cells x {a.episodes} episodes ({len(specs)} episodes, {where})",
-          file=sys.stderr)
-    done = dispatch_batch(a, specs)
-    if done is None:
+    seeds = range(a.seed, a.seed + a.episodes)
+    try:
+        done_files = sorted(str(p) for p in Path(a.cells_dir).glob("*.json")) if a.cells_dir else []
+        have = reusable_cells(done_files + list(a.reuse), seeds)
+    except ValueError as e:
+        print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
-    rows, interrupted = done
-    if not interrupted:  # rows come back in spec order; error rows lack the label
-        for r, s in zip(rows, specs):
-            r.setdefault("sensing", s.sensing)
-    rows = [r for r in rows if "sensing" in r]
+    todo: dict[tuple, list[EpisodeSpec]] = {}  # one batch per (world, sensing, speed): its controllers
+    for sp in specs:
+        if (sp.scenario, sp.sensing, float(sp.speed), sp.controller) not in have:
+            todo.setdefault((sp.scenario, sp.sensing, float(sp.speed)), []).append(sp)
+    n_cells = len(specs) // a.episodes
+    n_fly = sum(len(v) for v in todo.values())
+    where = a.cluster or f"{a.workers or 1} worker(s)"
+    print(f"sweep: {n_cells} cells x {a.episodes} episodes; {n_cells - n_fly // a.episodes} cells "
+          f"reused or already flown, {n_fly} episodes to fly ({len(todo)} batches, {where})",
+          file=sys.stderr)
+    code = _code_version()
+    sources = {key: {"source": c["source"], "code": c["code"], "episodes": len(c["rows"])}
+               for key, c in have.items()}
+    rows: list[dict[str, Any]] = [r for c in have.values() for r in c["rows"]]
+    interrupted = False
+    for k, (group, group_specs) in enumerate(todo.items()):
+        print(f"sweep: batch {k + 1}/{len(todo)}: {group[0]}, {group[1]}, {group[2]:g} m/s", file=sys.stderr)
+        done = dispatch_batch(a, group_specs)
+        if done is None:
+            return 2
+        flown, interrupted = done
+        if not interrupted:  # rows come back in spec order; error rows lack the label
+            for r, s in zip(flown, group_specs):
+                r.setdefault("sensing", s.sensing)
+        flown = [r for r in flown if "sensing" in r]
+        rows += flown
+        if interrupted:
+            break
+        by: dict[CellKey, list[dict[str, Any]]] = {}
+        for r in flown:
+            by.setdefault(cell_key(r), []).append(r)
+        for key, rs in by.items():
+            sources[key] = {"source": "flown", "code": code, "episodes": len(rs)}
+            if a.cells_dir:
+                path = Path(a.cells_dir) / cell_file(key, seeds)
+                write_batch_json(str(path), f"python -m tools.sim sweep (cell {path.name})",
+                                 aggregate(rs), rs, sensing=key[1])
+                sources[key]["file"] = str(path)
     groups = cells(rows)
+    reused = [k for k, v in sources.items() if v["source"] != "flown"]
+    if reused:
+        print(f"\nreused cells ({len(reused)}): " + ", ".join(
+            f"{'/'.join(map(str, k))} <- {v['source']} ({v['code']}, {v['episodes']} episodes)"
+            for k, v in sources.items() if v["source"] != "flown"))
     for sen in axes["sensing"]:
         sens_groups = [g for g in groups if g["sensing"].split("+")[0] == sen]
         if sens_groups:
@@ -171,6 +261,7 @@ def main(argv: list[str] | None = None) -> int:
         cmd = "python -m tools.sim sweep " + " ".join(sys.argv[2:] if argv is None else argv)
         write_batch_json(a.json, cmd, groups, rows, axes=axes,
                          sensing_flags={f: getattr(a, f) for f in FLAGS},
+                         cells={"/".join(map(str, k)): v for k, v in sources.items()},
                          **({"interrupted": True} if interrupted else {}))
     if a.plot:
         print(f"plot: {plot(groups, a.plot)}")
