@@ -6,6 +6,7 @@ Sections (all optional, defaults below and in ``config/mission.yaml``)::
     source:     camera (realsense | replay | mock), pose (mavlink | t265 | replay), sizes, paths
     camera:     the model camera and the body->camera mount (CameraConfig, config/camera.yaml)
     model:      path of the model directory, encoder device
+    perception: depth preprocessing: hole rule, stereo-shadow fill (PerceptionConfig, perception.py)
     nmpc:       NMPCConfig (colpred_daemon.control.config)
     goal:       position relative to the pose at start (x forward / y left / z up at the start
                 heading, as in the paper's experiment), or in world coordinates; speed
@@ -27,6 +28,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from .camera import CameraConfig
+from .perception import PerceptionConfig
 from .loader import ConfigError, load_section, read_yaml
 from .url import parse_url
 
@@ -246,6 +248,7 @@ class MissionConfig:
     source: SourceConfig = field(default_factory=SourceConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     goal: GoalConfig = field(default_factory=GoalConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)

@@ -47,6 +47,7 @@ import numpy as np
 
 from ..geometry import CameraModel
 from ..sources.base import DepthFrame, Intrinsics
+from .stereo_holes import STEREO_SIDES, fill_stereo_shadows, open_space_holes
 
 _DIAMOND_5 = np.array(
     [[0, 0, 1, 0, 0], [0, 1, 1, 1, 0], [1, 1, 1, 1, 1], [0, 1, 1, 1, 0], [0, 0, 1, 0, 0]],
@@ -55,7 +56,7 @@ _FULL_5 = np.ones((5, 5), np.uint8)
 _FULL_7 = np.ones((7, 7), np.uint8)
 _FULL_31 = np.ones((31, 31), np.uint8)
 _FULL_3 = np.ones((3, 3), np.uint8)
-HOLE_RULES = ("fill", "free", "near")
+HOLE_RULES = ("fill", "free", "near", "open")
 
 
 def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
@@ -99,11 +100,13 @@ def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1
 
 
 def treat_large_holes(depth_m: np.ndarray, rule: str, min_px: int, max_depth_m: float,
-                      min_depth_m: float = 0.1) -> np.ndarray:
+                      min_depth_m: float = 0.1, spread_px: float = 3.0) -> np.ndarray:
     """Apply a large-hole ``rule`` (see the module docstring) to a metric depth image (0 = hole):
     regions of holes with at least ``min_px`` pixels get the rule's depth; others stay 0."""
     if rule == "fill":
         return depth_m
+    if rule == "open":
+        return open_space_holes(depth_m, max_depth_m, min_px, spread_px, min_depth_m)
     holes = (depth_m <= min_depth_m).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=8)
     big = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_px]
@@ -144,12 +147,23 @@ class DepthPreprocessor:
     fill: bool = True
     large_hole: str = "fill"  # rule for no-return regions, see the module docstring
     large_hole_px: int = 2000  # a region of holes this large (pixels, ~1.5 % of 480x270) is "large"
+    open_spread_px: float = 3.0  # rule "open": how far a surface still grows into open space (px)
+    # The depth camera's stereo pair (stereo_holes.py): shadows and the border band are filled from
+    # this geometry first; 0 = no stereo step. Side: where the second imager sits (D455: right).
+    stereo_baseline_m: float = 0.0
+    stereo_side: str = "right"
 
     def __post_init__(self) -> None:
         if self.large_hole not in HOLE_RULES:
             raise ValueError(f"large_hole must be one of {', '.join(HOLE_RULES)}, got {self.large_hole!r}")
         if self.large_hole_px < 1:
             raise ValueError(f"large_hole_px must be >= 1, got {self.large_hole_px}")
+        if not 0.0 <= self.open_spread_px <= 31.0:
+            raise ValueError(f"open_spread_px must be in [0, 31], got {self.open_spread_px}")
+        if not 0.0 <= self.stereo_baseline_m <= 1.0:
+            raise ValueError(f"stereo_baseline_m must be in [0, 1] m, got {self.stereo_baseline_m}")
+        if self.stereo_side not in STEREO_SIDES:
+            raise ValueError(f"stereo_side must be one of {', '.join(STEREO_SIDES)}, got {self.stereo_side!r}")
         self._model_intr = Intrinsics.from_camera(self.camera)
         self._maps: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -165,7 +179,11 @@ class DepthPreprocessor:
     def process_array(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
         intr = intr or self._model_intr
         d = self.resample(check_depth(depth_m, intr), intr)
-        d = treat_large_holes(d, self.large_hole, self.large_hole_px, self.camera.d_max, self.min_depth_m)
+        if self.stereo_baseline_m > 0:
+            d = fill_stereo_shadows(d, self.camera.fx, self.stereo_baseline_m, self.stereo_side,
+                                    self.min_depth_m)
+        d = treat_large_holes(d, self.large_hole, self.large_hole_px, self.camera.d_max, self.min_depth_m,
+                              self.open_spread_px)
         if self.fill:
             d = fill_holes(d, self.camera.d_max, self.min_depth_m)
         else:

@@ -70,7 +70,7 @@ def build_core(cfg: MissionConfig) -> Core:
     def controller_factory() -> Any:
         return NeuralNMPC.from_config(nmpc_cfg, model, mount)
 
-    return Core(model, encoder, controller_factory, DepthPreprocessor(model.camera))
+    return Core(model, encoder, controller_factory, cfg.perception.preprocessor(model.camera))
 
 
 def _wall_clock(cfg: MissionConfig) -> WallClock:

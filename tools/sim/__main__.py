@@ -20,6 +20,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from colpred_daemon.config.perception import PerceptionConfig
 from colpred_daemon.perception.filling import HOLE_RULES
 from tools.cluster.cli import add_cluster_argument, checked_address, workers_help
 
@@ -36,10 +37,15 @@ def add_episode_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--model", default="models/default", help="model directory for nmpc")
     ap.add_argument("--max-time", type=float, default=None, help="episode time limit (s)")
     ap.add_argument("--goal-radius", type=float, default=0.5)
-    ap.add_argument("--hole-rule", default="fill", choices=HOLE_RULES,
-                    help="the filler's rule for large no-return regions (fill = IP-Basic, free, near)")
-    ap.add_argument("--hole-rule-px", type=int, default=2000,
+    ap.add_argument("--hole-rule", default=PerceptionConfig().large_hole, choices=HOLE_RULES,
+                    help="the filler's rule for large no-return regions (fill = IP-Basic, free, near, "
+                         "open; default: the daemon's perception.large_hole)")
+    ap.add_argument("--hole-rule-px", type=int, default=PerceptionConfig().large_hole_px,
                     help="a region of holes this large (pixels) is treated by --hole-rule")
+    ap.add_argument("--open-spread", type=float, default=None, metavar="PX",
+                    help="--hole-rule open: how far a surface grows into open space (pixels)")
+    ap.add_argument("--stereo-baseline", type=float, default=None, metavar="M",
+                    help="the daemon's stereo-shadow fill for this baseline (m); 0 = off")
     ap.add_argument("--engine", default="daemon", choices=("daemon", "direct"),
                     help="lockstep engine: the real daemon on simulated time (default) or the same "
                          "chain without the daemon's task graph")
@@ -103,6 +109,8 @@ def build_base_spec(a: argparse.Namespace, sensing: str | None = None) -> Episod
         model_dir=a.model, max_time=a.max_time, goal_radius=a.goal_radius,
         engine=a.engine, hole_filling=not a.no_hole_filling, nmpc_file=a.nmpc,
         hole_rule=a.hole_rule, hole_rule_px=a.hole_rule_px, guidance=a.guidance,
+        **({} if a.open_spread is None else {"open_spread_px": a.open_spread}),
+        **({} if a.stereo_baseline is None else {"stereo_baseline_m": a.stereo_baseline}),
     ).with_sensing(sensing_from_args(a, sensing))
     base.validate()
     return base

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from colpred_daemon.config.perception import PerceptionConfig
 from colpred_daemon.geometry import CameraModel, CameraMount
 
 from .camera import SimCameraParams
@@ -30,6 +31,9 @@ def score_bound(cfg: Any) -> float:
     (0.5 for the paper's bound 0.5, eq. 7): the horizon "violates" above it."""
     e = 2.0 * float(cfg.collision_bound)
     return e / (1.0 + e)
+
+
+_PERCEPTION = PerceptionConfig()  # the daemon's preprocessing defaults (read only)
 
 
 @dataclass(frozen=True)
@@ -61,8 +65,12 @@ class EpisodeSpec:
     hole_filling: bool = True
     # The filler's rule for large no-return regions (colpred_daemon.perception.filling: fill, free,
     # near) and the size from which a region of holes counts as large (pixels).
-    hole_rule: str = "fill"
-    hole_rule_px: int = 2000
+    hole_rule: str = _PERCEPTION.large_hole
+    hole_rule_px: int = _PERCEPTION.large_hole_px
+    # Rule open's reach into open space (px) and the stereo-shadow fill's baseline (m, 0 = off):
+    # the daemon's defaults (colpred_daemon.config.perception).
+    open_spread_px: float = _PERCEPTION.open_spread_px
+    stereo_baseline_m: float = _PERCEPTION.stereo_baseline_m
     # The sensing preset's name (with its overrides) the camera and odometry parts came from; a label
     # for result rows, see with_sensing().
     sensing: str = "ideal"
@@ -105,7 +113,8 @@ class EpisodeSpec:
         from colpred_daemon.perception.filling import DepthPreprocessor
 
         return DepthPreprocessor(self.camera_model, fill=self.hole_filling, large_hole=self.hole_rule,
-                                 large_hole_px=self.hole_rule_px)
+                                 large_hole_px=self.hole_rule_px, open_spread_px=self.open_spread_px,
+                                 stereo_baseline_m=self.stereo_baseline_m)
 
 
 @dataclass

@@ -1,0 +1,34 @@
+"""The perception section of a mission: how a device depth frame is prepared for the encoder.
+
+Keys (all optional; the defaults are the daemon's, docs/architecture.md "Hole rule")::
+
+    perception:
+      large_hole: fill          # rule for large no-return regions: fill | free | near | open
+      large_hole_px: 2000       # a region of holes this large (pixels) is "large"
+      open_spread_px: 3         # rule open: how far a surface still grows into open space (px)
+      stereo_baseline_m: 0.0    # the depth camera's stereo baseline; > 0 fills its occlusion shadows
+      stereo_side: right        # where its second imager sits (D455: right of the depth imager)
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+from ..geometry import CameraModel
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    large_hole: Literal["fill", "free", "near", "open"] = "fill"
+    large_hole_px: int = 2000
+    open_spread_px: float = 3.0
+    stereo_baseline_m: float = 0.0
+    stereo_side: Literal["right", "left"] = "right"
+
+    def validate(self) -> None:
+        self.preprocessor(CameraModel())  # DepthPreprocessor names the field in its ValueError
+
+    def preprocessor(self, camera: CameraModel):  # -> DepthPreprocessor
+        from ..perception.filling import DepthPreprocessor
+
+        return DepthPreprocessor(camera, **asdict(self))
