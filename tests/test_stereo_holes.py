@@ -98,7 +98,7 @@ def test_open_space_keeps_gaps_open_and_the_pillar_its_width():
 def test_open_space_leaves_regions_without_a_far_border():
     d = np.full(CAM.shape, 1.5, np.float32)  # a near wall with a big patch it cannot match
     d[80:200, 100:300] = 0.0
-    assert open_space_holes(d, CAM.d_max, 2000, 3.0) is d
+    assert open_space_holes(d, CAM.d_max, 3.0) is d
     out = DepthPreprocessor(CAM, large_hole="open").process_array(d) * CAM.d_max
     filled = DepthPreprocessor(CAM).process_array(d) * CAM.d_max
     assert np.array_equal(out, filled)  # IP-Basic as before: the patch is not read as open

@@ -8,7 +8,9 @@ Steps, all OpenCV on float32 (about 1-2 ms per 480x270 frame on one core):
    centre and axes, so the z-depth of a ray is the same in both; only pixel coordinates move. A
    precomputed nearest-neighbour ``cv2.remap`` (no blending across depth edges); model pixels
    outside the device image become holes.
-3. **Fill holes** the IP-Basic way (Ku et al., "In Defense of Classical Image Processing", 2018),
+3. **Stereo holes** (``stereo_baseline_m`` > 0, :mod:`.stereo_holes`): occlusion shadows beside
+   near objects read the background they hide, the image border's band the surface it continues.
+4. **Fill holes** the IP-Basic way (Ku et al., "In Defense of Classical Image Processing", 2018),
    which the paper uses: invert depth (near = large) so that dilation spreads the *nearer* surface
    into holes (conservative for collision avoidance), diamond dilation, closing, fill of small
    holes with a 7x7 dilation, fill of large holes with a 31x31 dilation, 5x5 median to remove
@@ -18,7 +20,7 @@ Steps, all OpenCV on float32 (about 1-2 ms per 480x270 frame on one core):
    large-hole fill never grows a silhouette into open space behind it (the training images show
    open space as 1 and never saw such halos). A device that reports 0 for the sky or for ranges it
    cannot measure gets those pixels filled conservatively, as IP-Basic does.
-4. **Clip and normalize**: depth / d_max clipped to [0, 1]; beyond d_max and still-empty holes
+5. **Clip and normalize**: depth / d_max clipped to [0, 1]; beyond d_max and still-empty holes
    are 1. Depths under ``min_depth_m`` (the stereo minimum range) count as holes.
 
 **Large no-return regions** (``large_hole`` rule; a D455 writes 0 both for a small stereo failure
@@ -33,6 +35,11 @@ the rule:
 * ``near``: the region reads the nearest depth measured on its border (unknown = as close as
   what surrounds it); a region with no measured border (a blind frame) reads ``min_depth_m``.
   Conservative: a wide unknown region is an obstacle.
+* ``open``: a region that touches a measured far return (a depth beyond d_max: the range's end)
+  is open space seen past it; its pixels farther than ``open_spread_px`` from any measurement
+  read "beyond range" (no pixel count: reaching that far from every measurement is what makes
+  it large), the ring nearer to a surface is filled by IP-Basic. Regions that touch no far
+  return are filled as by ``fill``. See :func:`.stereo_holes.open_space_holes`.
 
 Small holes (fewer pixels) are always filled as above. ``fill`` stays the default by the
 closed-loop comparison (docs/benchmarks.md, "Hole rule: closed-loop comparison"): with the same
@@ -106,7 +113,7 @@ def treat_large_holes(depth_m: np.ndarray, rule: str, min_px: int, max_depth_m: 
     if rule == "fill":
         return depth_m
     if rule == "open":
-        return open_space_holes(depth_m, max_depth_m, min_px, spread_px, min_depth_m)
+        return open_space_holes(depth_m, max_depth_m, spread_px, min_depth_m)
     holes = (depth_m <= min_depth_m).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=8)
     big = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_px]

@@ -37,12 +37,12 @@ STEREO_SIDES = ("right", "left")
 def hole_runs(holes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Horizontal runs of True in a (H, W) mask: row, first column, end column (exclusive)."""
     h, w = holes.shape
-    padded = np.zeros((h, w + 2), np.int8)
+    padded = np.zeros((h, w + 2), bool)
     padded[:, 1:-1] = holes
-    step = np.diff(padded, axis=1)  # +1 where a run starts, -1 just after it ends
-    rows, first = np.nonzero(step == 1)
-    _, end = np.nonzero(step == -1)  # row-major order: the k-th end closes the k-th start
-    return rows, first, end
+    # Each row starts and ends outside a run, so its changes alternate: start, end, start, ...
+    change = np.flatnonzero(padded[:, 1:] != padded[:, :-1])
+    rows, cols = np.divmod(change, w + 1)
+    return rows[0::2], cols[0::2], cols[1::2]
 
 
 def fill_stereo_shadows(depth_m: np.ndarray, fx: float, baseline_m: float, side: str = "right",
@@ -81,29 +81,32 @@ def fill_stereo_shadows(depth_m: np.ndarray, fx: float, baseline_m: float, side:
     return out if side == "right" else np.ascontiguousarray(out[:, ::-1])
 
 
-def open_space_holes(depth_m: np.ndarray, d_max: float, min_px: int, spread_px: float,
+def open_space_holes(depth_m: np.ndarray, d_max: float, spread_px: float,
                      min_depth_m: float = 0.1) -> np.ndarray:
     """``depth_m`` with the open-space regions (see the module docstring) read as a far return
-    beyond ``spread_px`` of any measurement; returns a new array, or the input if none."""
+    beyond ``spread_px`` of any measurement; returns a new array, or the input if none. A region
+    qualifies by reaching farther than ``spread_px`` from every measurement (no pixel count)."""
     holes = (depth_m <= min_depth_m).view(np.uint8)
-    far = (depth_m > d_max).view(np.uint8)
-    if not holes.any() or not far.any():
-        return depth_m
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=8)
-    # Hole regions touching a far return (8-neighbourhood), and large enough.
-    touching = np.unique(labels[cv2.dilate(far, _FULL_3).view(bool) & holes.view(bool)])
-    lut = np.zeros(n, bool)
-    lut[touching] = True
-    lut[0] = False
-    lut &= stats[:, cv2.CC_STAT_AREA] >= min_px
-    if not lut.any():
-        return depth_m
-    # Farther than spread_px from any measurement: the whole (2s+1)^2 box around it is holes.
     k = 2 * int(spread_px) + 1
+    # Farther than spread_px from any measurement: the whole k x k box around it is holes.
     deep = cv2.erode(holes, np.ones((k, k), np.uint8), borderType=cv2.BORDER_REPLICATE) if k > 1 else holes
-    far_region = lut[labels] & deep.view(bool)
+    if not deep.any():
+        return depth_m
+    seeds = cv2.dilate((depth_m > d_max).view(np.uint8), _FULL_3).view(bool) & holes.view(bool)
+    if not seeds.any():
+        return depth_m
+    _, labels = cv2.connectedComponents(holes, connectivity=8, ltype=cv2.CV_16U)
+    touching = np.unique(labels[seeds])  # hole regions touching a far return (8-neighbourhood)
+    touching = touching[touching > 0]
+    if len(touching) <= 8:  # the usual few: one comparison each beats a gather over the frame
+        region = np.zeros(depth_m.shape, bool)
+        for label in touching:
+            region |= labels == label
+    else:
+        region = np.isin(labels, touching)
+    region &= deep.view(bool)
     out = depth_m.copy()
-    np.copyto(out, np.float32(2.0 * d_max), where=far_region)  # a far return: free up to d_max
+    np.copyto(out, np.float32(2.0 * d_max), where=region)  # a far return: free up to d_max
     return out
 
 

@@ -53,8 +53,9 @@ def _pct(x: Any) -> dict[str, float | int | None]:
             "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
-def bench_fill(recording: Path, camera: Any, samples: int) -> dict[str, Any]:
-    from colpred_daemon.perception.filling import DepthPreprocessor
+def bench_fill(recording: Path, camera: Any, samples: int, perception: Any = None) -> dict[str, Any]:
+    """The daemon's preprocessing (``perception``: the mission's PerceptionConfig) per frame."""
+    from colpred_daemon.config.perception import PerceptionConfig
     from colpred_daemon.recording import RecordingReader, decode_depth
     from colpred_daemon.recording import schemas as S
     from colpred_daemon.sources.base import Intrinsics
@@ -65,7 +66,7 @@ def bench_fill(recording: Path, camera: Any, samples: int) -> dict[str, Any]:
             frames.append((decode_depth(m.data), Intrinsics.from_dict(m.data["intrinsics"])))
             if len(frames) >= samples:
                 break
-    pre = DepthPreprocessor(camera)
+    pre = (perception or PerceptionConfig()).preprocessor(camera)
     holes = float(np.mean([np.mean(d == 0) for d, _ in frames]))
     for d, i in frames[:10]:
         pre.process_array(d, i)
@@ -191,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
 
     setup_logging("warning")
     load0 = os.getloadavg()
-    fill = bench_fill(a.recording, cam, a.fill_samples)
+    fill = bench_fill(a.recording, cam, a.fill_samples, cfg.perception)
     runs = []
     from .busy import busy_core
 
