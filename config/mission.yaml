@@ -37,6 +37,14 @@ model:
   device_fallback: false           # true: a missing GPU provider runs on CPU (logged) instead of exit 2
   threads: 1                       # CPU encoder threads (0 = library default)
 
+# Depth preprocessing (colpred_daemon/config/perception.py; docs/architecture.md "Hole rule").
+perception:
+  large_hole: open                 # no-return regions touching a far return read free (fill | free | near | open)
+  large_hole_px: 2000              # fill / free / near: a region of holes this large is "large"
+  open_spread_px: 3                # open: a surface still grows this far (px) into open space
+  stereo_baseline_m: 0.095         # D455: fill occlusion shadows from the baseline (0 = off)
+  stereo_side: right               # the second imager is right of the depth imager
+
 # Goal relative to the pose when offboard is engaged: x forward / y left / z up along the start
 # heading (the paper's experiment: 15 m ahead, behind a wall, at 1.5 m/s).
 goal:

@@ -122,3 +122,15 @@ def test_mission_perception_section_is_validated():
         mission_from_mapping({"perception": {"stereo_side": "up"}}, "m.yaml")
     with pytest.raises(ConfigError, match=r"perception\.open_spread_px: must be"):
         mission_from_mapping({"perception": {"open_spread_px": 40}}, "m.yaml")
+
+
+def test_simulator_preprocesses_as_the_daemon_unless_told_otherwise():
+    from colpred_daemon.config.perception import PerceptionConfig
+    from tools.sim.__main__ import build_base_spec, parse_args
+
+    cfg, pre = PerceptionConfig(), build_base_spec(parse_args([])).preprocessor()
+    assert (pre.large_hole, pre.open_spread_px, pre.stereo_baseline_m) == (
+        cfg.large_hole, cfg.open_spread_px, cfg.stereo_baseline_m)
+    pre = build_base_spec(parse_args(["--hole-rule", "fill", "--stereo-baseline", "0",
+                                      "--open-spread", "1"])).preprocessor()
+    assert (pre.large_hole, pre.open_spread_px, pre.stereo_baseline_m) == ("fill", 1.0, 0.0)

@@ -1,13 +1,18 @@
 """The perception section of a mission: how a device depth frame is prepared for the encoder.
 
-Keys (all optional; the defaults are the daemon's, docs/architecture.md "Hole rule")::
+Keys (all optional; the defaults are the daemon's, docs/architecture.md "Stereo holes" and
+"Hole rule"; chosen on the 3 m/s d455 tuning worlds, docs/benchmarks.md "Stereo holes and the
+open rule")::
 
     perception:
-      large_hole: fill          # rule for large no-return regions: fill | free | near | open
-      large_hole_px: 2000       # a region of holes this large (pixels) is "large"
+      large_hole: open          # rule for large no-return regions: fill | free | near | open
+      large_hole_px: 2000       # fill / free / near: a region of holes this large (pixels) is "large"
       open_spread_px: 3         # rule open: how far a surface still grows into open space (px)
-      stereo_baseline_m: 0.0    # the depth camera's stereo baseline; > 0 fills its occlusion shadows
+      stereo_baseline_m: 0.095  # the depth camera's stereo baseline (D455); 0 = no shadow fill
       stereo_side: right        # where its second imager sits (D455: right of the depth imager)
+
+``DepthPreprocessor(camera)`` with no arguments is IP-Basic alone (rule fill, no stereo step);
+the daemon and the simulator build theirs from this section.
 """
 from __future__ import annotations
 
@@ -19,10 +24,10 @@ from ..geometry import CameraModel
 
 @dataclass(frozen=True)
 class PerceptionConfig:
-    large_hole: Literal["fill", "free", "near", "open"] = "fill"
+    large_hole: Literal["fill", "free", "near", "open"] = "open"
     large_hole_px: int = 2000
     open_spread_px: float = 3.0
-    stereo_baseline_m: float = 0.0
+    stereo_baseline_m: float = 0.095
     stereo_side: Literal["right", "left"] = "right"
 
     def validate(self) -> None:
