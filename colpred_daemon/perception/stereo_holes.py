@@ -95,15 +95,12 @@ def open_space_holes(depth_m: np.ndarray, d_max: float, spread_px: float,
     seeds = cv2.dilate((depth_m > d_max).view(np.uint8), _FULL_3).view(bool) & holes.view(bool)
     if not seeds.any():
         return depth_m
-    _, labels = cv2.connectedComponents(holes, connectivity=8, ltype=cv2.CV_16U)
-    touching = np.unique(labels[seeds])  # hole regions touching a far return (8-neighbourhood)
-    touching = touching[touching > 0]
-    if len(touching) <= 8:  # the usual few: one comparison each beats a gather over the frame
-        region = np.zeros(depth_m.shape, bool)
-        for label in touching:
-            region |= labels == label
-    else:
-        region = np.isin(labels, touching)
+    # 16-bit labels: 8-connected regions of a 480x270 frame number at most a quarter of its pixels
+    n, labels = cv2.connectedComponents(holes, connectivity=8, ltype=cv2.CV_16U)
+    touching = np.zeros(n, bool)
+    touching[labels[seeds]] = True  # hole regions touching a far return (8-neighbourhood)
+    touching[0] = False
+    region = np.take(touching, labels)
     region &= deep.view(bool)
     out = depth_m.copy()
     np.copyto(out, np.float32(2.0 * d_max), where=region)  # a far return: free up to d_max
