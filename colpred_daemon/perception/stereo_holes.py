@@ -95,8 +95,9 @@ def open_space_holes(depth_m: np.ndarray, d_max: float, spread_px: float,
     seeds = cv2.dilate((depth_m > d_max).view(np.uint8), _FULL_3).view(bool) & holes.view(bool)
     if not seeds.any():
         return depth_m
-    # 16-bit labels: 8-connected regions of a 480x270 frame number at most a quarter of its pixels
-    n, labels = cv2.connectedComponents(holes, connectivity=8, ltype=cv2.CV_16U)
+    # 8-connected regions number at most a quarter of the pixels: 16-bit labels while they fit
+    ltype = cv2.CV_16U if holes.size // 4 < 65535 else cv2.CV_32S
+    n, labels = cv2.connectedComponents(holes, connectivity=8, ltype=ltype)
     touching = np.zeros(n, bool)
     touching[labels[seeds]] = True  # hole regions touching a far return (8-neighbourhood)
     touching[0] = False
