@@ -28,7 +28,7 @@ and for a wide region it cannot range: sky, a far end of a corridor, textureless
 the filling, each 8-connected region of holes of at least ``large_hole_px`` pixels is treated by
 the rule:
 
-* ``fill`` (default, IP-Basic as the paper): no special case; the 31x31 dilation spreads the
+* ``fill`` (this class's default, IP-Basic as the paper): no special case; the 31x31 dilation spreads the
   nearest surface into it, what it cannot reach reads free.
 * ``free``: the region reads "beyond range" (free up to d_max), like a measured far return, and is
   never filled over. Trusts that a wide region without a return is open space.
@@ -41,9 +41,11 @@ the rule:
   it large), the ring nearer to a surface is filled by IP-Basic. Regions that touch no far
   return are filled as by ``fill``. See :func:`.stereo_holes.open_space_holes`.
 
-Small holes (fewer pixels) are always filled as above. ``fill`` stays the default by the
-closed-loop comparison (docs/benchmarks.md, "Hole rule: closed-loop comparison"): with the same
-success, ``free`` passed closer to the obstacles and ``near`` crept into timeouts.
+Small holes (fewer pixels) are always filled as above. The daemon's rule is ``open`` with the
+stereo step (``colpred_daemon.config.perception``, the mission's ``perception:``), chosen by the
+closed loop at 3 m/s under the d455 preset (docs/benchmarks.md "Stereo holes and the open rule");
+at 1.5 m/s ``free`` had passed closer to the obstacles and ``near`` crept into timeouts ("Hole
+rule: closed-loop comparison").
 """
 from __future__ import annotations
 
