@@ -38,11 +38,13 @@ model:
   threads: 1                       # CPU encoder threads (0 = library default)
 
 # Depth preprocessing (colpred_daemon/config/perception.py; docs/architecture.md "Hole rule").
+# The defaults (fill, no stereo step) are what the benchmarks were flown with; the D455 candidate
+# (large_hole: open, stereo_baseline_m: 0.095) won on tuning worlds and awaits its benchmark.
 perception:
-  large_hole: open                 # no-return regions touching a far return read free (fill | free | near | open)
+  large_hole: fill                 # rule for large no-return regions: fill | free | near | open
   large_hole_px: 2000              # fill / free / near: a region of holes this large is "large"
   open_spread_px: 3                # open: a surface still grows this far (px) into open space
-  stereo_baseline_m: 0.095         # D455: fill occlusion shadows from the baseline (0 = off)
+  stereo_baseline_m: 0.0           # > 0 (D455: 0.095): fill occlusion shadows from the baseline
   stereo_side: right               # the second imager is right of the depth imager
 
 # Goal relative to the pose when offboard is engaged: x forward / y left / z up along the start

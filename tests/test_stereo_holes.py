@@ -131,6 +131,6 @@ def test_simulator_preprocesses_as_the_daemon_unless_told_otherwise():
     cfg, pre = PerceptionConfig(), build_base_spec(parse_args([])).preprocessor()
     assert (pre.large_hole, pre.open_spread_px, pre.stereo_baseline_m) == (
         cfg.large_hole, cfg.open_spread_px, cfg.stereo_baseline_m)
-    pre = build_base_spec(parse_args(["--hole-rule", "fill", "--stereo-baseline", "0",
+    pre = build_base_spec(parse_args(["--hole-rule", "open", "--stereo-baseline", "0.095",
                                       "--open-spread", "1"])).preprocessor()
-    assert (pre.large_hole, pre.open_spread_px, pre.stereo_baseline_m) == ("fill", 1.0, 0.0)
+    assert (pre.large_hole, pre.open_spread_px, pre.stereo_baseline_m) == ("open", 1.0, 0.095)

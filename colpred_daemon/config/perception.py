@@ -1,8 +1,9 @@
 """The perception section of a mission: how a device depth frame is prepared for the encoder.
 
-Keys (all optional; the defaults are the daemon's, docs/architecture.md "Stereo holes" and
-"Hole rule"; chosen on the 3 m/s d455 tuning worlds, docs/benchmarks.md "Stereo holes and the
-open rule")::
+Keys (all optional; docs/architecture.md "Stereo holes" and "Hole rule"). The defaults are
+IP-Basic alone (rule ``fill``, no stereo step): what every published benchmark row was flown
+with. The candidate that won on the 3 m/s d455 tuning worlds (docs/benchmarks.md "Stereo holes
+and the open rule") is, for a D455::
 
     perception:
       large_hole: open          # rule for large no-return regions: fill | free | near | open
@@ -10,6 +11,8 @@ open rule")::
       open_spread_px: 3         # rule open: how far a surface still grows into open space (px)
       stereo_baseline_m: 0.095  # the depth camera's stereo baseline (D455); 0 = no shadow fill
       stereo_side: right        # where its second imager sits (D455: right of the depth imager)
+
+It becomes the default once the benchmark cells with d455 sensing are re-flown with it.
 
 ``DepthPreprocessor(camera)`` with no arguments is IP-Basic alone (rule fill, no stereo step);
 the daemon and the simulator build theirs from this section.
@@ -24,10 +27,10 @@ from ..geometry import CameraModel
 
 @dataclass(frozen=True)
 class PerceptionConfig:
-    large_hole: Literal["fill", "free", "near", "open"] = "open"
+    large_hole: Literal["fill", "free", "near", "open"] = "fill"
     large_hole_px: int = 2000
     open_spread_px: float = 3.0
-    stereo_baseline_m: float = 0.095
+    stereo_baseline_m: float = 0.0
     stereo_side: Literal["right", "left"] = "right"
 
     def validate(self) -> None:

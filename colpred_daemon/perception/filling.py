@@ -41,11 +41,12 @@ the rule:
   it large), the ring nearer to a surface is filled by IP-Basic. Regions that touch no far
   return are filled as by ``fill``. See :func:`.stereo_holes.open_space_holes`.
 
-Small holes (fewer pixels) are always filled as above. The daemon's rule is ``open`` with the
-stereo step (``colpred_daemon.config.perception``, the mission's ``perception:``), chosen by the
-closed loop at 3 m/s under the d455 preset (docs/benchmarks.md "Stereo holes and the open rule");
-at 1.5 m/s ``free`` had passed closer to the obstacles and ``near`` crept into timeouts ("Hole
-rule: closed-loop comparison").
+Small holes (fewer pixels) are always filled as above. The daemon's rule is the mission's
+``perception:`` (``colpred_daemon.config.perception``): ``fill`` without the stereo step by
+default, what the benchmarks were flown with. ``open`` with the stereo step won on the 3 m/s
+d455 tuning worlds (docs/benchmarks.md "Stereo holes and the open rule") and becomes the default
+once the d455 benchmark cells are re-flown with it; at 1.5 m/s ``free`` had passed closer to the
+obstacles and ``near`` crept into timeouts ("Hole rule: closed-loop comparison").
 """
 from __future__ import annotations
 
