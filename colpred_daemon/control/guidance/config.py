@@ -108,9 +108,16 @@ class GuidanceConfig:
     # Detouring with the goal out of view: stop and turn to look toward it every this many m
     # (0: never).
     look_every_m: float = 2.0
+    look_max_angle: float = 2.0  # ... only with the goal at most this far off the heading (rad)
     # A new path that turns back on the last sub-goal must be this much cheaper (m).
     switch_margin_m: float = 2.0
     stall_block_s: float = 15.0  # after a stall, the cells ahead count as blocked this long
+    # The way refused: following a path's sub-goal (not braking, not turning in place) slower
+    # than refuse_speed for refuse_s is a stall at once (the NMPC's constraint will not take
+    # that way, e.g. into the corner of a dead end that the map shows open): the cells toward
+    # the sub-goal are blocked as after a stall and the path is planned again.
+    refuse_speed: float = 0.15
+    refuse_s: float = 2.5
 
     def validate(self) -> None:
         positive = ("rate_hz", "fov_fraction", "ray_step_m", "look_ahead_m", "min_free_m",
@@ -118,7 +125,7 @@ class GuidanceConfig:
                     "stall_progress_m", "stall_travel_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
                     "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s",
-                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed")
+                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed", "refuse_speed", "refuse_s", "look_max_angle")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

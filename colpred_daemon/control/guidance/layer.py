@@ -128,7 +128,9 @@ class Guidance:
         self._sub: np.ndarray | None = None
         self._leash: tuple[np.ndarray, float] | None = None  # (anchor, radius) for this goal
         self._field = None  # the last cost-to-go field
-        self._look_p = np.full(3, np.inf)  # where the vehicle last looked toward the goal
+        self._look_p = np.full(3, np.inf)  # where the goal was last in view (or looked at)
+        self._progress_p: np.ndarray | None = None  # where progress along the path was last made
+        self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self.stall.reset(math.inf, 0.0)
 
     # -- the tick --------------------------------------------------------------------------
@@ -148,10 +150,17 @@ class Guidance:
         _, _, yaw = quat_to_euler(q)
         dist = float(np.hypot(*(goal[:2] - p[:2])))
         exploring = t < self._explore_until
+        if self._path_progress(p):
+            # Progress along the path is progress: backing out of a dead end lengthens the
+            # straight distance while the way to the goal gets shorter (that was a stall, 6 s
+            # into every way out of a U, and the exploration after it led back in).
+            self.stall.restart(dist, t, p)
         if not exploring and self.stall.update(dist, t, p):
             self.status.stalls += 1
             self._explore_until = t + cfg.explore_s
             self._stall_p = p.copy()
+            self._progress_p = None
+            self._refused_since = None  # the way it was led is blocked below: a new window
             # what led here is blocked from this cell: the goal's heading and the current one
             gy = math.atan2(goal[1] - p[1], goal[0] - p[0])
             for y in (gy, yaw):
@@ -181,6 +190,13 @@ class Guidance:
                 self.planner.advance(t)  # a request of this tick is taken at this instant,
                 # as the daemon's planner task takes it right after the tick
         ref = self._align(self._ref, p, yaw, float(np.hypot(*v[:2])), speed)
+        if self._refused(t, p, ref, float(np.hypot(*v[:2]))):
+            self.status.stalls += 1
+            self._block_ahead(p, t)
+            self.stall.restart(dist, t, p)
+            events.append(GuidanceEvent("stall", f"way refused: below {cfg.refuse_speed:g} m/s "
+                                        f"for {cfg.refuse_s:g} s toward the sub-goal at "
+                                        f"{dist:.2f} m from the goal (mode {ref.mode})"))
         if ref.mode != self.status.mode:
             if ref.mode in (SCAN, ALIGN, EXPLORE):  # direct <-> detour flips are status only
                 events.append(GuidanceEvent(ref.mode, f"{self.status.mode}->{ref.mode} at "
@@ -202,6 +218,10 @@ class Guidance:
             self._explore_until = -math.inf  # far enough from where it stalled: back to the goal
             self.stall.restart(float(np.hypot(*(goal[:2] - cam[:2]))), t, cam)
             exploring = False
+        if cfg.planner and self._leash is not None:
+            self._ask_plan(t, cam, goal)  # a detour is on: plan during turns in place too, so
+            # that the path is fresh when the turn ends (a stale one fell back to the ray
+            # selector for a tick, whose ray led back into the dead end it had turned from)
         if self._turn_to is not None:  # a turn in place toward a chosen heading goes on
             target, deadline = self._turn_to
             err = wrap(target - yaw)
@@ -213,7 +233,14 @@ class Guidance:
                                   self._chosen_yaw)
         if s is None:  # no image yet: the NMPC holds anyway
             return Reference(goal, speed, DIRECT)
-        if s.goal_line_free and not exploring:
+        if s.goal_in_view:
+            self._look_p = cam.copy()  # look_every_m counts from the last view of the goal
+        line_free = s.goal_line_free
+        if line_free and cfg.planner and self._leash is not None:
+            # the first look_ahead_m are free in view, but the map may know what lies beyond:
+            # the closed end of the pocket it has just left (flown straight back into, again)
+            line_free = not self.map.blocked_between(cam, goal, t, cfg.look_ahead_m)
+        if line_free and not exploring:
             self._chosen_yaw = None
             return Reference(goal, speed, DIRECT)
         if (self.mode == DIRECT and not exploring and self._turn_to is None
@@ -233,11 +260,13 @@ class Guidance:
             return self._turn(t, goal_yaw, yaw, goal, speed)
         if (cfg.planner and cfg.look_every_m > 0 and not s.goal_in_view
                 and self.mode in (DETOUR, EXPLORE)
+                and abs(wrap(goal_yaw - yaw)) <= cfg.look_max_angle
                 and float(np.hypot(*(cam[:2] - self._look_p[:2]))) >= cfg.look_every_m):
             # Along a wall the camera looks along the way, the wall (and an opening in it) only
             # at a grazing angle, where the network calls an opening blocked: every
             # look_every_m of detour with the goal out of view, stop and look toward the goal
-            # (a turn in place; the map keeps what it shows)
+            # (a turn in place; the map keeps what it shows). Not with the goal behind: on the
+            # way out of a dead end that shows the closed end the vehicle has just turned from.
             self._look_p = cam.copy()
             return self._turn(t, goal_yaw, yaw, goal, speed)
         if cfg.planner:
@@ -316,9 +345,7 @@ class Guidance:
         not the farthest point in sight: a corner cut short lines the vehicle up badly with an
         opening.) Asks for a new plan at ``plan_rate_hz``; never waits for one."""
         cfg = self.cfg
-        if t >= self._next_plan:
-            self._next_plan = t + 1.0 / cfg.plan_rate_hz
-            self._request(t, cam, goal)
+        self._ask_plan(t, cam, goal)
         self._take_plan(t)
         if not self._path:
             self._sub = None
@@ -328,6 +355,54 @@ class Guidance:
             sub = self._lookahead(t, cam, goal, self._path)
         self._sub = sub
         return sub
+
+    def _ask_plan(self, t: float, cam: np.ndarray, goal: np.ndarray) -> None:
+        if t >= self._next_plan:
+            self._next_plan = t + 1.0 / self.cfg.plan_rate_hz
+            self._request(t, cam, goal)
+
+    def _fresh_field(self):
+        """The newest fresh plan's cost-to-go field, or None."""
+        if self._plan is None or not self._plan_fresh:
+            return None
+        return self._plan.plan
+
+    def _path_progress(self, p: np.ndarray) -> bool:
+        """True when, on the newest plan's field, the cost-to-go from ``p`` is ``stall_progress_m``
+        below that from where progress was last made (one field for both: what the map learns
+        meanwhile, which changes the costs by metres, is not progress)."""
+        field = self._fresh_field()
+        if field is None:
+            return False
+        if self._progress_p is None:
+            self._progress_p = p.copy()
+            return False
+        now, before = field.cost_from(p), field.cost_from(self._progress_p)
+        if not math.isfinite(before):  # the old anchor is blocked or out of this window
+            self._progress_p = p.copy()
+            return False
+        if now <= before - self.cfg.stall_progress_m:
+            self._progress_p = p.copy()
+            return True
+        return False
+
+    def _refused(self, t: float, p: np.ndarray, ref: Reference, v_h: float) -> bool:
+        """True once the vehicle has crawled for ``refuse_s`` toward a path's sub-goal (not a
+        turn in place, not braking, the sub-goal not reached)."""
+        cfg = self.cfg
+        following = (cfg.planner and ref.mode in (DETOUR, EXPLORE) and ref.yaw_rate is None
+                     and ref.speed > cfg.brake_speed and self._sub is not None
+                     and self._fresh_field() is not None
+                     and float(np.hypot(*(ref.goal[:2] - p[:2]))) > 0.5)
+        if not following or v_h >= cfg.refuse_speed:
+            self._refused_since = None
+            return False
+        if self._refused_since is None:
+            self._refused_since = t
+        if t - self._refused_since >= cfg.refuse_s:
+            self._refused_since = None
+            return True
+        return False
 
     def _request(self, t: float, cam: np.ndarray, goal: np.ndarray) -> None:
         """Put a plan request (the map frozen now) in the request slot."""

@@ -119,6 +119,20 @@ class OccupancyMap:
     def blocked_on_segment(self, a: np.ndarray, b: np.ndarray, labels: np.ndarray) -> bool:
         return _blocked_on_segment(self.index, self.cell_m, a, b, labels)
 
+    def blocked_between(self, a: np.ndarray, b: np.ndarray, t: float, skip_m: float = 0.0) -> bool:
+        """Is a cell on the segment a-b, beyond its first ``skip_m``, blocked now (only the
+        segment's cells are read, not the whole grid's labels)."""
+        if self.origin is None:
+            return False
+        d = b[:2] - a[:2]
+        n = float(np.hypot(*d))
+        if n <= skip_m:
+            return False
+        s = np.arange(skip_m, n, 0.5 * self.cell_m)
+        r, c, inside = self.index(a[None, :2] + (s / n)[:, None] * d[None, :])
+        r, c = r[inside], c[inside]
+        return bool(((self.state[r, c] == BLOCKED) & (t - self.stamp[r, c] <= self.forget_s)).any())
+
 
 def _cells(origin: np.ndarray, cell_m: float, n: int,
            pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -104,7 +104,7 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
     went along is known out to the leash by then, so the other side comes first). A path that
     turns back on the last sub-goal is replaced by the way via that sub-goal unless it is
     ``switch_margin_m`` cheaper (what the camera shows as it turns must not flip the vehicle
-    from side to side)."""
+    from side to side), while no blocked cell lies between the camera and that sub-goal."""
     t0 = time.perf_counter()
     cam, goal, leash = req.cam, req.goal, req.leash
     cells = int(3 * cfg.path_lookahead_m / cfg.map_cell_m) + 10
@@ -117,7 +117,11 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
         leash = (leash[0], 2.0 * leash[1])
     path: list[np.ndarray] = [] if field is None else field.path_from(cam, cells)
     old = req.previous_subgoal
-    if field is not None and old is not None and path:
+    if (field is not None and old is not None and path
+            and not req.snapshot.blocked_on_segment(cam, old)):
+        # (only while the last sub-goal is in sight: across a wall the map has found since,
+        # the straight way to it is no way, and holding on to it kept the vehicle pressed
+        # against the corner of a dead end: the NMPC refuses, the plan never changes)
         new_dir = lookahead_point(cfg, req.snapshot, cam, goal, path)[:2] - cam[:2]
         old_dir = old[:2] - cam[:2]
         if float(new_dir @ old_dir) < 0.0:  # the new way turns back on the last one
