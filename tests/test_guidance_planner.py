@@ -195,3 +195,100 @@ def test_two_lockstep_runs_with_the_planner_are_identical(engine):
     assert _positions(a) == _positions(b)
     assert any(e["kind"] in ("stall", "align", "scan", "explore") for e in a.events) or \
         np.abs(np.asarray(a.log.p)[:, 1]).max() > 1.0  # the layer did step in
+
+
+def test_the_tick_never_queries_the_field_when_the_field_task_serves_it(monkeypatch):
+    # run_field=False (the daemon): the tick only asks (a frozen field in the query slot) and
+    # selects once a sample lands; the 75 rays through the head run where the query is served
+    from colpred_daemon.control.guidance.sampling import sample_field
+
+    f = BoxField(WALL)
+    g = Guidance(GuidanceConfig(), f, MOUNT, run_planner=False, run_field=False)
+    real_free = f.free
+    monkeypatch.setattr(f, "free", lambda pts: (_ for _ in ()).throw(
+        AssertionError("field queried inside the control tick")))
+    refs = [_tick(g, f, 0.01 * k) for k in range(20)]
+    assert g.queries.seq >= 2 and g.samples.latest() is None
+    assert all(r.mode == "direct" and np.allclose(r.goal, GOAL) for r in refs)  # nothing known yet
+    monkeypatch.setattr(f, "free", real_free)
+    q = g.queries.latest().value
+    g.samples.put(sample_field(g.cfg, q), q.t)  # served elsewhere (the daemon's field task)
+    monkeypatch.setattr(f, "free", lambda pts: (_ for _ in ()).throw(AssertionError("in tick")))
+    ref = g.update(0.2, P0, quat_from_euler(0.0, 0.0, 0.0), np.zeros(3), GOAL, 1.5)
+    assert ref.mode == DETOUR  # the wall in the sample: the line is blocked
+    r, c, _ = g.map.index(np.array([[1.0, 0.0]]))
+    assert g.map.state[r[0], c[0]] == 1  # and the map marked from it (FREE before the wall)
+
+
+def test_on_wall_time_the_tick_goes_on_while_slow_field_rays_run():
+    """The field task on the planner lane (its own thread): rays that take 0.2 s per image do not
+    hold the tick, and the selection follows when the sample lands."""
+    f = BoxField(WALL)
+    slow_free = f.free
+
+    def slow(pts):
+        time.sleep(0.2)
+        return slow_free(pts)
+
+    f.free = slow
+    g = Guidance(GuidanceConfig(), f, MOUNT, run_planner=False, run_field=False)
+
+    async def main():
+        clock = WallClock()
+        host = SimpleNamespace(clock=clock, stats=RunStats(nominal_period=0.01))
+        task = asyncio.get_running_loop().create_task(Daemon._field_task(host, g))
+        t0 = clock.now()
+        worst, first = 0.0, None
+        try:
+            while clock.now() - t0 < 0.9:
+                c0 = time.perf_counter()
+                ref = _tick(g, f, clock.now())
+                worst = max(worst, time.perf_counter() - c0)
+                if first is None and ref.mode == DETOUR:
+                    first = clock.now() - t0
+                await clock.sleep(0.01)
+        finally:
+            task.cancel()
+            clock.close()
+        return worst, first, host.stats
+
+    worst, first, stats = asyncio.run(main())
+    assert worst < 0.1  # never the 0.2 s (x2 queries) of the rays
+    assert first is not None and first >= 0.2
+    assert len(stats.field_ms) >= 1 and stats.field_ms.tail(10)[0] >= 200.0
+
+
+def test_a_frozen_network_field_answers_for_its_image():
+    from colpred_daemon.control.controller import ImageField
+    from colpred_daemon.control.guidance import NetworkField
+    from colpred_daemon.geometry import Pose
+
+    class DepthHead:  # logit = depth in the image's camera frame - theta[0]
+        def logit_np(self, p_c0, c0_pos, c0_rot, theta):
+            return p_c0[:, 2] - theta[0]
+
+    class Ctrl:
+        free_logit = 0.0
+        head = None
+
+        def __init__(self):
+            self.set(2.0)
+
+        def set(self, reach):  # a new image: free up to `reach` m ahead (camera looks along x)
+            rot = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+            self.img = ImageField(DepthHead(), np.array([reach]), Pose.identity(), rot, 0.0)
+
+        def image_field(self):
+            return self.img
+
+        def collision_logits(self, pts):
+            return self.img.logits(pts)
+
+    ctrl = Ctrl()
+    live = NetworkField(ctrl)
+    frozen = live.frozen()
+    pts = np.array([[1.5, 0.0, 0.0], [2.5, 0.0, 0.0]])
+    assert live.free(pts).tolist() == [True, False] == frozen.free(pts).tolist()
+    ctrl.set(3.0)  # the next image arrives
+    assert live.free(pts).tolist() == [True, True]
+    assert frozen.free(pts).tolist() == [True, False]  # still the image it was frozen with

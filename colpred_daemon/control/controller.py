@@ -128,6 +128,27 @@ def stopping_tail_weights(cfg: NMPCConfig, v0: float, plan_p: np.ndarray | None)
     return np.where(s > stopping_distance(cfg, v0), cfg.stopping_tail_weight, 1.0)
 
 
+@dataclass(frozen=True)
+class ImageField:
+    """One image's collision field, frozen: its code and camera pose (W_T_C0), the head and the
+    range limit. The logits are the OCP's for that image; nothing here changes when the next
+    image arrives, so it may be queried on another thread (the guidance layer's field rays)."""
+
+    head: CollisionHead
+    theta: np.ndarray
+    c0: Pose
+    c0_rot: np.ndarray
+    z_limit: float
+
+    def logits(self, p_cam_w: np.ndarray) -> np.ndarray:
+        """Head logits of camera positions (K, 3) in W, as the OCP judges its nodes."""
+        pts = np.asarray(p_cam_w, dtype=float).reshape(-1, 3)
+        p_c0 = (pts - self.c0.p) @ self.c0_rot
+        if self.z_limit > 0:
+            p_c0 = range_limited(p_c0, self.z_limit)
+        return self.head.logit_np(p_c0, self.c0.p, self.c0_rot, self.theta)
+
+
 class NeuralNMPC:
     def __init__(self, cfg: NMPCConfig, head: CollisionHead, mount: CameraMount,
                  cache_root: str | None = None) -> None:
@@ -379,13 +400,16 @@ class NeuralNMPC:
         """Head logits of camera positions ``p_cam_w`` (K, 3) in W for the current image, as
         the OCP judges its nodes (same C0 transform and range limit); ValueError before an image.
         Queries only: the solver's parameters and warm start are untouched."""
-        if self._c0 is None or self._theta is None:
+        field = self.image_field()
+        if field is None:
             raise ValueError("no image yet")
-        pts = np.asarray(p_cam_w, dtype=float).reshape(-1, 3)
-        p_c0 = (pts - self._c0.p) @ self._c0_rot
-        if self._z_limit > 0:
-            p_c0 = range_limited(p_c0, self._z_limit)
-        return self.head.logit_np(p_c0, self._c0.p, self._c0_rot, self._theta)
+        return field.logits(p_cam_w)
+
+    def image_field(self) -> ImageField | None:
+        """The current image's field, frozen (:class:`ImageField`); None before an image."""
+        if self._c0 is None or self._theta is None:
+            return None
+        return ImageField(self.head, self._theta, self._c0, self._c0_rot, self._z_limit)
 
     def _setpoint(self, x0: np.ndarray, u0: np.ndarray) -> ControlCommand:
         # Scalar maths on purpose: numpy on 3/4-vectors costs ~10x more at 100 Hz.

@@ -248,7 +248,7 @@ class Daemon:
         out = {}
         for name, buf in (("jitter_ms", s.jitter_ms), ("late_ms", s.late_ms),
                           ("solve_ms", s.solve_ms), ("frame_to_setpoint_ms", s.frame_latency_ms),
-                          ("plan_ms", s.plan_ms)):
+                          ("plan_ms", s.plan_ms), ("field_ms", s.field_ms)):
             d = pct(buf.tail(n))
             out[name] = {k: (round(v, 3) if isinstance(v, float) else v)
                          for k, v in d.items() if k in ("n", "p50", "p99")}
@@ -302,6 +302,8 @@ class Daemon:
                 tg.create_task(self.link.run(self.clock, self._on_pose), name="link")
                 tg.create_task(self._perception_task(), name="perception")
                 tg.create_task(self._control_task(), name="control")
+                if self.guidance is not None:
+                    tg.create_task(self._field_task(self.guidance), name="field")
                 if self.guidance is not None and self.cfg.guidance.planner:
                     tg.create_task(self._planner_task(self.guidance), name="planner")
                 tg.create_task(self._offboard_task(), name="offboard")
@@ -621,8 +623,9 @@ class Daemon:
         else:
             self.event("guidance_unavailable", "the controller has no collision field query")
             return None
-        # run_planner=False: the control tick only reads the newest plan; _planner_task plans
-        return Guidance(cfg, fld, self.mount, run_planner=False)
+        # the control tick only reads the newest plan and field sample: _planner_task plans,
+        # _field_task samples the field rays
+        return Guidance(cfg, fld, self.mount, run_planner=False, run_field=False)
 
     async def _planner_task(self, guidance: Guidance) -> None:
         """The guidance layer's planner, off the control tick: the newest plan request (a
@@ -643,6 +646,23 @@ class Daemon:
             guidance.plans.put(res, res.t)
             self.stats.plan_ms.append(res.compute_ms)
             self.stats.plan_wait_ms.append((self.clock.now() - res.t) * 1e3)
+
+    async def _field_task(self, guidance: Guidance) -> None:
+        """The guidance layer's field rays, off the control tick: the newest query (an image's
+        field frozen, the camera position, the goal) on the ``planner`` lane, its sample into
+        ``guidance.samples`` at once; the tick marks its map and selects when one lands
+        (control/guidance/sampling.py)."""
+        from ..control.guidance.sampling import sample_field
+
+        cfg = guidance.cfg
+        seq = 0
+        while True:
+            item = await guidance.queries.wait_newer(seq)
+            seq = item.seq
+            res = await self.clock.run_blocking(sample_field, cfg, item.value, cfg.planner,
+                                                lane="planner")
+            guidance.samples.put(res, res.t)
+            self.stats.field_ms.append(res.compute_ms)
 
     def _guided_step(self, t: float, pose: PoseSample) -> tuple[Any, Reference | None, float]:
         """Off the loop: the guidance reference, then the NMPC toward it (or a turn in place);

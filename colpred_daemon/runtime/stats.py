@@ -89,6 +89,7 @@ class RunStats:
     encode_ms: SampleRing = field(default_factory=_buf)
     plan_ms: SampleRing = field(default_factory=_buf)  # guidance plan (its own thread), wall
     plan_wait_ms: SampleRing = field(default_factory=_buf)  # request -> plan published
+    field_ms: SampleRing = field(default_factory=_buf)  # guidance field rays (planner lane), wall
     ticks: int = 0
     overruns: int = 0
     frames: int = 0
@@ -144,6 +145,7 @@ class RunStats:
             "encode_ms": pct(self.encode_ms),
             "plan_ms": pct(self.plan_ms),
             "plan_wait_ms": pct(self.plan_wait_ms),
+            "field_ms": pct(self.field_ms),
             "frames": self.frames, "frames_rejected": self.frames_rejected,
             "latents": self.latents, "latents_without_pose": self.latents_without_pose,
             "latent_solves": self.latent_solves,

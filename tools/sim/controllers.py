@@ -19,6 +19,7 @@ image, ``oracle`` the exact geometry (:class:`ExactField`) restricted to what th
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -65,6 +66,10 @@ class ExactField:
 
     def view(self) -> Pose | None:
         return self._view
+
+    def frozen(self) -> "ExactField":
+        """This view's field (a copy: the next set_view does not change it)."""
+        return copy.copy(self)
 
     def free(self, points_w: np.ndarray) -> np.ndarray:
         from tools.worlds.clearance import clearance

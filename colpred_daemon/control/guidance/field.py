@@ -24,6 +24,31 @@ class CollisionField(Protocol):
         """(K,) bool: is a camera at each of the W points (K, 3) free of collision."""
 
 
+def frozen(field: CollisionField) -> CollisionField:
+    """The field of the current image, frozen (it answers for that image whatever arrives
+    next: safe to query on another thread), if the field can be frozen (``frozen()``); else the
+    field itself (test doubles, queried where they are asked)."""
+    freeze = getattr(field, "frozen", None)
+    return field if freeze is None else freeze()
+
+
+class FrozenNetworkField:
+    """:class:`NetworkField` of one image (the controller's :class:`ImageField`)."""
+
+    def __init__(self, image: Any, free_logit: float, half_fov: float) -> None:
+        self.image = image
+        self.free_logit = float(free_logit)
+        self.half_fov = float(half_fov)
+
+    def view(self) -> Pose | None:
+        return None if self.image is None else self.image.c0
+
+    def free(self, points_w: np.ndarray) -> np.ndarray:
+        if self.image is None:
+            raise ValueError("no image yet")
+        return self.image.logits(points_w) <= self.free_logit
+
+
 class NetworkField:
     """The network's field, from the controller that holds the current image's code."""
 
@@ -38,6 +63,10 @@ class NetworkField:
 
     def free(self, points_w: np.ndarray) -> np.ndarray:
         return self.ctrl.collision_logits(points_w) <= self.ctrl.free_logit - self.margin
+
+    def frozen(self) -> FrozenNetworkField:
+        return FrozenNetworkField(self.ctrl.image_field(), self.ctrl.free_logit - self.margin,
+                                  self.half_fov)
 
 
 def camera_yaw(view: Pose) -> float:

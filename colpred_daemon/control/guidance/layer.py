@@ -37,12 +37,13 @@ from ...geometry import CameraMount
 from ...runtime.slots import Slot
 from ...geometry.frames import quat_to_euler, quat_to_rot
 from .config import GuidanceConfig
-from .field import CollisionField, camera_yaw, ray_samples
+from .field import CollisionField, frozen
 from .memory import Memory
 from .occupancy import OccupancyMap
 from .planner import LockstepPlanner, PlanRequest, PlanResult, lookahead_point, plan_age
 from .progress import StallDetector
-from .selector import Survey, survey, wrap
+from .sampling import FieldQuery, FieldSample
+from .selector import Survey, SurveyRays, score, wrap
 
 DIRECT, DETOUR, SCAN, ALIGN, EXPLORE = "direct", "detour", "scan", "align", "explore"
 
@@ -88,6 +89,10 @@ class Guidance:
     # simulator's direct engine, tests). False: someone else serves ``requests`` into ``plans``
     # (the daemon's planner task, on its own thread); the tick only reads the newest plan.
     run_planner: bool = True
+    # True: update() samples the image's field rays itself, at once (the same instant as the
+    # query). False: someone else serves ``queries`` into ``samples`` (the daemon's field task,
+    # on the planner lane); the tick marks its map and selects when a sample lands.
+    run_field: bool = True
 
     def __post_init__(self) -> None:
         self.cfg.validate()
@@ -99,7 +104,11 @@ class Guidance:
         # the only coupling with the planner: latest-value slots, a request out, a plan back
         self.requests: Slot[PlanRequest] = Slot("plan_request")
         self.plans: Slot[PlanResult] = Slot("plan")
-        self.planner = LockstepPlanner(self.cfg, self.requests, self.plans)
+        self.queries: Slot[FieldQuery] = Slot("field_query")
+        self.samples: Slot[FieldSample] = Slot("field_sample")
+        self.planner = LockstepPlanner(self.cfg, self.requests, self.plans, self.queries,
+                                       self.samples)
+        self._sample_seq = 0
         self._epoch = 0
         self.reset()
 
@@ -129,6 +138,7 @@ class Guidance:
         self._leash: tuple[np.ndarray, float] | None = None  # (anchor, radius) for this goal
         self._field = None  # the last cost-to-go field
         self._look_p = np.full(3, np.inf)  # where the goal was last in view (or looked at)
+        self._seen_free = False  # the last `direct` came from a survey that saw the line free
         self._progress_p: np.ndarray | None = None  # where progress along the path was last made
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self.stall.reset(math.inf, 0.0)
@@ -178,14 +188,25 @@ class Guidance:
         if self.mode == SCAN and self._ref is not None and self._ref.yaw_rate is not None:
             self._scan_turned += abs(self._ref.yaw_rate) * dt
         view = self.field.view()
-        fresh = view is not None and view is not self._view
-        if self._ref is None or (fresh and t >= self._next_select):
+        if view is not None and view is not self._view and t >= self._next_select:
+            # a new image: ask for its rays, on its field frozen (served off the tick by the
+            # daemon's field task; by the lockstep planner right here, at this instant)
             self._view = view
             self._next_select = t + 1.0 / cfg.rate_hz
             cam = p + quat_to_rot(q) @ np.asarray(self.mount.position, float)
-            if cfg.planner and view is not None:
-                self._observe(t, cam, view)
-            self._ref = self._select(t, cam, goal, speed, yaw, float(np.hypot(*v[:2])))
+            self.queries.put(FieldQuery(self._epoch, t, cam, goal.copy(), frozen(self.field),
+                                        view), t)
+            if self.run_field:
+                self.planner.sample()
+        sample = self._take_sample(t)
+        if self._ref is None or sample is not None:
+            if cfg.planner and sample is not None and sample.survey is not None:
+                self.map.observe(sample.survey.origin, sample.map_yaws, sample.map_ds,
+                                 sample.map_ok, sample.t, cfg.map_fill_m)
+            rays = None if sample is None else sample.survey
+            cam = (p + quat_to_rot(q) @ np.asarray(self.mount.position, float)) if rays is None \
+                else rays.origin
+            self._ref = self._select(t, cam, goal, speed, yaw, float(np.hypot(*v[:2])), rays)
             if cfg.planner and self.run_planner:
                 self.planner.advance(t)  # a request of this tick is taken at this instant,
                 # as the daemon's planner task takes it right after the tick
@@ -210,8 +231,21 @@ class Guidance:
         return Reference(ref.goal, ref.speed, ref.mode, ref.yaw_rate, tuple(events))
 
     # -- choosing -----------------------------------------------------------------------------
+    def _take_sample(self, t: float) -> FieldSample | None:
+        """The newest field sample not used yet, for this goal and not older than
+        ``plan_max_age_s`` (a stuck field task: no selection until one lands; the last reference
+        and the NMPC's constraint meanwhile)."""
+        item = self.samples.latest()
+        if item is None or item.seq <= self._sample_seq:
+            return None
+        self._sample_seq = item.seq
+        res = item.value
+        if res.epoch != self._epoch or t - res.t > self.cfg.plan_max_age_s:
+            return None
+        return res
+
     def _select(self, t: float, cam: np.ndarray, goal: np.ndarray, speed: float, yaw: float,
-                v_h: float) -> Reference:
+                v_h: float, rays: SurveyRays | None) -> Reference:
         cfg = self.cfg
         exploring = t < self._explore_until
         if exploring and float(np.hypot(*(cam[:2] - self._stall_p[:2]))) > cfg.explore_distance_m:
@@ -229,9 +263,10 @@ class Guidance:
                 return Reference(goal, speed, ALIGN, math.copysign(cfg.scan_yaw_rate, err))
             self._turn_to = None
         w_goal = cfg.explore_goal_weight if exploring else 1.0
-        s: Survey | None = survey(self.field, cfg, cam, goal, self.memory, t, w_goal,
-                                  self._chosen_yaw)
-        if s is None:  # no image yet: the NMPC holds anyway
+        s: Survey | None = None if rays is None else score(
+            rays, cfg, goal, self.memory, t, self.field.half_fov, w_goal, self._chosen_yaw)
+        if s is None:  # no image (or no sample of one) yet: the NMPC holds anyway
+            self._seen_free = False
             return Reference(goal, speed, DIRECT)
         if s.goal_in_view:
             self._look_p = cam.copy()  # look_every_m counts from the last view of the goal
@@ -242,11 +277,14 @@ class Guidance:
             line_free = not self.map.blocked_between(cam, goal, t, cfg.look_ahead_m)
         if line_free and not exploring:
             self._chosen_yaw = None
+            self._seen_free = True
             return Reference(goal, speed, DIRECT)
-        if (self.mode == DIRECT and not exploring and self._turn_to is None
+        if (self.mode == DIRECT and self._seen_free and not exploring and self._turn_to is None
                 and v_h >= cfg.intervene_speed * speed):
             # The line is blocked but the NMPC keeps its pace (a pillar it swerves around):
             # it copes; the layer steps in once it slows down in front of what blocks the way.
+            # (Only once a survey has shown the line free: `direct` before the first sample of
+            # an image is no such judgement.)
             return Reference(goal, speed, DIRECT)
         dist = float(np.hypot(*(goal[:2] - cam[:2])))
         goal_yaw = math.atan2(goal[1] - cam[1], goal[0] - cam[0])
@@ -312,14 +350,6 @@ class Guidance:
         return Reference(goal, speed, SCAN, self._scan_dir * cfg.scan_yaw_rate)
 
     # -- the map and its path ----------------------------------------------------------------
-    def _observe(self, t: float, cam: np.ndarray, view) -> None:
-        cfg = self.cfg
-        half = cfg.fov_fraction * self.field.half_fov
-        yaws = camera_yaw(view) + np.linspace(-half, half, cfg.map_headings)
-        ok, ds = ray_samples(self.field, cam, yaws, cfg.ray_start_m, cfg.map_step_m,
-                             cfg.look_ahead_m)
-        self.map.observe(cam, yaws, ds, ok, t, cfg.map_fill_m)
-
     def _block_ahead(self, p: np.ndarray, t: float) -> None:
         """After a stall: the way the vehicle was led (toward the sub-goal) counts as blocked for
         ``stall_block_s`` (the NMPC would not take it: its constraint is the last word)."""

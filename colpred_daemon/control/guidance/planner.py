@@ -30,6 +30,7 @@ import numpy as np
 
 from .config import GuidanceConfig
 from .occupancy import MapSnapshot, Plan, cost_to_go
+from .sampling import FieldQuery, FieldSample, sample_field
 
 T = TypeVar("T")
 
@@ -184,12 +185,26 @@ class LockstepPlanner(Generic[T]):
     requests put meanwhile are superseded by the newest (latest-value slots, no queue)."""
 
     def __init__(self, cfg: GuidanceConfig, requests: LatestSlot[PlanRequest],
-                 plans: LatestSlot[PlanResult]) -> None:
+                 plans: LatestSlot[PlanResult], queries: "LatestSlot[FieldQuery] | None" = None,
+                 samples: "LatestSlot[FieldSample] | None" = None) -> None:
         self.cfg = cfg
         self.requests = requests
         self.plans = plans
+        self.queries = queries
+        self.samples = samples
         self._served = 0  # seq of the last request taken
+        self._sampled = 0  # seq of the last field query taken
         self._pending: tuple[float, PlanResult] | None = None  # (publish at, result)
+
+    def sample(self) -> None:
+        """Serve the newest field query now (the rays cost no modelled time: as in the tick)."""
+        if self.queries is None or self.samples is None:
+            return
+        item = self.queries.latest()
+        if item is None or item.seq <= self._sampled:
+            return
+        self._sampled = item.seq
+        self.samples.put(sample_field(self.cfg, item.value, self.cfg.planner), item.value.t)
 
     def advance(self, t: float) -> None:
         if self._pending is not None and t >= self._pending[0] - 1e-9:

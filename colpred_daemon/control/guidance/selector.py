@@ -33,18 +33,23 @@ class Survey:
     best: Choice | None  # cheapest ray open up to look_ahead_m, or None
 
 
-def survey(field: CollisionField, cfg: GuidanceConfig, origin: np.ndarray, goal: np.ndarray,
-           memory: Memory, t: float, goal_weight: float = 1.0,
-           previous_yaw: float | None = None) -> Survey | None:
-    """Query the field over candidate headings (and the goal's own bearing) from ``origin`` (the
-    camera position now, W); None without an image.
+@dataclass(frozen=True)
+class SurveyRays:
+    """The field's answer along the survey's rays from ``origin``: what :func:`score` needs."""
 
-    Only rays free up to the sensing range are candidates: a shorter one may be a pocket that
-    shows its end only once the vehicle is in it. Their cost is the tangent-bug heuristic
-    ``|x - O| + goal_weight |O - goal|`` of their end point O (a detour around a wall costs its
-    length, so the vehicle heads for the wall's near end, not for the point closest to the goal
-    in front of it), plus the memory's penalties: seconds spent in O's cell, the heading found
-    blocked from here, and the turn away from the previous choice (hysteresis)."""
+    origin: np.ndarray  # camera position (W) the rays start at
+    cam_yaw: float  # the image's optical axis (rad, ENU)
+    yaws: np.ndarray  # (H,) candidate headings, world
+    free_m: np.ndarray  # (H,) their free depths
+    goal_yaw: float
+    goal_free_m: float  # free depth along the goal's own bearing
+
+
+def survey_rays(field: CollisionField, cfg: GuidanceConfig, origin: np.ndarray,
+                goal: np.ndarray) -> SurveyRays | None:
+    """Query the field over candidate headings (and the goal's own bearing) from ``origin`` (the
+    camera position, W); None without an image. One field query (the costly part of a survey:
+    it may run off the control tick on a frozen field)."""
     view = field.view()
     if view is None:
         return None
@@ -52,11 +57,38 @@ def survey(field: CollisionField, cfg: GuidanceConfig, origin: np.ndarray, goal:
     cam_yaw = camera_yaw(view)
     yaws = cam_yaw + np.linspace(-half, half, cfg.headings)
     to_goal = goal[:2] - origin[:2]
-    dist = float(np.hypot(*to_goal))
     goal_yaw = math.atan2(to_goal[1], to_goal[0])
-    goal_in_view = abs(wrap(goal_yaw - cam_yaw)) <= half
     free, _ = ray_free_depths(field, origin, np.append(yaws, goal_yaw), cfg.ray_start_m,
                               cfg.ray_step_m, cfg.look_ahead_m)
+    return SurveyRays(np.asarray(origin, float).copy(), cam_yaw, yaws, free[:-1], goal_yaw,
+                      float(free[-1]))
+
+
+def survey(field: CollisionField, cfg: GuidanceConfig, origin: np.ndarray, goal: np.ndarray,
+           memory: Memory, t: float, goal_weight: float = 1.0,
+           previous_yaw: float | None = None) -> Survey | None:
+    """:func:`survey_rays` then :func:`score`; None without an image."""
+    rays = survey_rays(field, cfg, origin, goal)
+    if rays is None:
+        return None
+    return score(rays, cfg, goal, memory, t, field.half_fov, goal_weight, previous_yaw)
+
+
+def score(rays: SurveyRays, cfg: GuidanceConfig, goal: np.ndarray, memory: Memory, t: float,
+          half_fov: float, goal_weight: float = 1.0, previous_yaw: float | None = None) -> Survey:
+    """What the survey's rays say (cheap: no field query; the memory is read and marked).
+
+    Only rays free up to the sensing range are candidates: a shorter one may be a pocket that
+    shows its end only once the vehicle is in it. Their cost is the tangent-bug heuristic
+    ``|x - O| + goal_weight |O - goal|`` of their end point O (a detour around a wall costs its
+    length, so the vehicle heads for the wall's near end, not for the point closest to the goal
+    in front of it), plus the memory's penalties: seconds spent in O's cell, the heading found
+    blocked from here, and the turn away from the previous choice (hysteresis)."""
+    origin, yaws, goal_yaw = rays.origin, rays.yaws, rays.goal_yaw
+    half = cfg.fov_fraction * half_fov
+    dist = float(np.hypot(*(goal[:2] - origin[:2])))
+    goal_in_view = abs(wrap(goal_yaw - rays.cam_yaw)) <= half
+    free = np.append(rays.free_m, rays.goal_free_m)
     goal_line_free = bool(goal_in_view and free[-1] >= min(dist, cfg.look_ahead_m) - 1e-9)
     if goal_in_view and not goal_line_free:
         memory.mark_blocked(origin, goal_yaw, t, 1.0)
