@@ -5,8 +5,13 @@ Each control tick :meth:`Guidance.update` returns a :class:`Reference`; the daem
 safety layer underneath. With ``reference.yaw_rate`` set the command is zero velocity plus that
 yaw rate instead (a turn in place: translation-free, so safe without the NMPC).
 
+Each new image's rays (the survey's and the map's) are asked for on a frozen copy of its field
+and come back as a sample (:mod:`.sampling`: inside the tick, or off it in the daemon); the
+selection runs on each sample.
+
 Modes:
-* ``direct``  the straight line to the goal is in view and free: the mission goal itself;
+* ``direct``  the straight line to the goal is in view and free (and, once a detour toward it
+              is on, not blocked in the map beyond the sensing range): the mission goal itself;
 * ``detour``  it is not, and the vehicle slowed below ``intervene_speed`` x speed (while it
               keeps its pace the NMPC copes, e.g. with a pillar): a sub-goal along the path
               over the local map (:mod:`.occupancy`; lined up with a narrow passage first,
@@ -24,6 +29,8 @@ Modes:
 * ``explore`` after a stall: up to ``explore_s`` (or ``explore_distance_m`` away from the
               stall) the goal weighs little in the choice, visited cells and blocked headings
               (:mod:`.memory`) as much as ever; no new stall is detected meanwhile.
+A stall is no progress for ``stall_window_s`` (toward the goal, or down the plan's cost-to-go),
+or at once a path's sub-goal that the vehicle crawls toward for ``refuse_s`` (the way refused).
 Events (``stall``, ``escape``, mode changes) are returned with the reference.
 """
 from __future__ import annotations
@@ -40,7 +47,7 @@ from .config import GuidanceConfig
 from .field import CollisionField, frozen
 from .memory import Memory
 from .occupancy import OccupancyMap
-from .planner import LockstepPlanner, PlanRequest, PlanResult, lookahead_point, plan_age
+from .planner import REACHED_M, LockstepPlanner, PlanRequest, PlanResult, lookahead_point, plan_age
 from .progress import StallDetector
 from .sampling import FieldQuery, FieldSample
 from .selector import Survey, SurveyRays, score, wrap
@@ -423,7 +430,7 @@ class Guidance:
         following = (cfg.planner and ref.mode in (DETOUR, EXPLORE) and ref.yaw_rate is None
                      and ref.speed > cfg.brake_speed and self._sub is not None
                      and self._fresh_field() is not None
-                     and float(np.hypot(*(ref.goal[:2] - p[:2]))) > 0.5)
+                     and float(np.hypot(*(ref.goal[:2] - p[:2]))) > REACHED_M)
         if not following or v_h >= cfg.refuse_speed:
             self._refused_since = None
             return False

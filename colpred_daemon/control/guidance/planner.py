@@ -33,6 +33,8 @@ from .occupancy import MapSnapshot, Plan, cost_to_go
 from .sampling import FieldQuery, FieldSample, sample_field
 
 T = TypeVar("T")
+# A sub-goal this close to the camera is reached (m): no turn-back hysteresis on it, no refusal.
+REACHED_M = 0.5
 
 
 class StampedLike(Protocol[T]):  # runtime.slots.Stamped
@@ -119,10 +121,12 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
     path: list[np.ndarray] = [] if field is None else field.path_from(cam, cells)
     old = req.previous_subgoal
     if (field is not None and old is not None and path
+            and float(np.hypot(*(old[:2] - cam[:2]))) > REACHED_M
             and not req.snapshot.blocked_on_segment(cam, old)):
-        # (only while the last sub-goal is in sight: across a wall the map has found since,
-        # the straight way to it is no way, and holding on to it kept the vehicle pressed
-        # against the corner of a dead end: the NMPC refuses, the plan never changes)
+        # (only while the last sub-goal is ahead and in sight. Reached, its bearing is noise:
+        # held on one plan and not on the next, the sub-goal flipped, and the turn in place
+        # with it, for seconds. Across a wall the map has found since, the straight way to it
+        # is no way: held, it kept the vehicle pressed against the corner of a dead end)
         new_dir = lookahead_point(cfg, req.snapshot, cam, goal, path)[:2] - cam[:2]
         old_dir = old[:2] - cam[:2]
         if float(new_dir @ old_dir) < 0.0:  # the new way turns back on the last one
