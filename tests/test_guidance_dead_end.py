@@ -128,3 +128,21 @@ def test_the_map_keeps_it_from_flying_back_into_the_pocket():
     assert ref.mode != DIRECT
     assert ref.mode == DETOUR or ref.yaw_rate is not None
     assert abs(ref.goal[1]) > 1.0 or ref.yaw_rate is not None  # around an arm, not into the U
+
+
+def test_a_turn_in_place_keeps_its_way_round_when_the_reference_flips_sides():
+    # two sub-goals on either side of the vehicle, taken in turns from plan to plan: the turn
+    # toward them keeps the way round it started with until one of them is in front
+    from colpred_daemon.control.guidance import ALIGN, Reference
+
+    g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
+    left = Reference(np.array([0.0, 3.0, Z]), 1.5, DETOUR)  # +90 deg
+    right = Reference(np.array([0.0, -3.0, Z]), 1.5, DETOUR)  # -90 deg
+    first = g._align(left, np.zeros(3), 0.0, 0.0, 1.5)
+    assert first.yaw_rate is not None and first.yaw_rate > 0
+    g.status.mode = ALIGN  # (update() records the mode it returned)
+    again = g._align(right, np.zeros(3), 0.0, 0.0, 1.5)
+    assert again.yaw_rate is not None and again.yaw_rate > 0  # not back the other way
+    g.status.mode = DETOUR  # a turn ended: the next one starts toward its own side
+    fresh = g._align(right, np.zeros(3), 0.0, 0.0, 1.5)
+    assert fresh.yaw_rate is not None and fresh.yaw_rate < 0

@@ -146,6 +146,7 @@ class Guidance:
         self._field = None  # the last cost-to-go field
         self._look_p = np.full(3, np.inf)  # where the goal was last in view (or looked at)
         self._seen_free = False  # the last `direct` came from a survey that saw the line free
+        self._align_sign: float | None = None  # the way round of the turn toward the reference
         self._progress_p: np.ndarray | None = None  # where progress along the path was last made
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self.stall.reset(math.inf, 0.0)
@@ -517,13 +518,20 @@ class Guidance:
         """Turn in place toward a reference far off the heading while (nearly) stopped."""
         self.mode = ref.mode
         if ref.yaw_rate is not None:
+            self._align_sign = None
             return ref
         bearing = wrap(math.atan2(ref.goal[1] - p[1], ref.goal[0] - p[0]) - yaw)
         # hysteresis: once turning, turn until the reference is well inside the view
+        turning = self.status.mode == ALIGN and self._align_sign is not None
         limit = self.cfg.align_angle * (0.5 if self.status.mode == ALIGN else 1.0)
         if abs(bearing) > limit and v_h < self.cfg.align_speed:
-            rate = math.copysign(min(self.cfg.scan_yaw_rate, 2.0 * abs(bearing)), bearing)
+            # ... and the same way round: with two sub-goals on either side, taken in turns
+            # from plan to plan, the turn flipped with them for seconds (dead end 1002)
+            sign = self._align_sign if turning else math.copysign(1.0, bearing)
+            self._align_sign = sign
+            rate = math.copysign(min(self.cfg.scan_yaw_rate, 2.0 * abs(bearing)), sign)
             return Reference(ref.goal, speed, ALIGN, rate)
+        self._align_sign = None
         if abs(bearing) > limit and ref.mode in (DETOUR, EXPLORE):
             # a sharp turn of the path (into an opening beside it) at speed: brake first, then
             # turn in place; in a wide turn the network sees the opening only at an angle,
