@@ -153,30 +153,37 @@ def test_on_wall_time_the_tick_goes_on_while_a_slow_plan_runs(monkeypatch):
     cfg = GuidanceConfig()
     f = BoxField(WALL)
     g = Guidance(cfg, f, MOUNT, run_planner=False)
+    worst, first_plan, _ = _ticks_on_wall_time(g, f, Daemon._planner_task, 0.8,
+                                               lambda ref: g.status.plans > 0)
+    assert slow.is_set()
+    assert worst < 0.1  # never the 0.3 s of the plan
+    assert first_plan is not None and first_plan >= 0.3
 
+
+def _ticks_on_wall_time(g, f, serve, seconds, landed):
+    """100 Hz ticks on a WallClock for ``seconds`` with the daemon task ``serve`` (its
+    _planner_task or _field_task) running: (the longest tick s, when ``landed(ref)`` first held
+    s after the start or None, the run's stats)."""
     async def main():
         clock = WallClock()
         host = SimpleNamespace(clock=clock, stats=RunStats(nominal_period=0.01))
-        task = asyncio.get_running_loop().create_task(Daemon._planner_task(host, g))
+        task = asyncio.get_running_loop().create_task(serve(host, g))
         t0 = clock.now()
-        worst, first_plan = 0.0, None
+        worst, first = 0.0, None
         try:
-            while clock.now() - t0 < 0.8:
+            while clock.now() - t0 < seconds:
                 c0 = time.perf_counter()
-                _tick(g, f, clock.now())  # the daemon's tick passes the clock's time
+                ref = _tick(g, f, clock.now())  # the daemon's tick passes the clock's time
                 worst = max(worst, time.perf_counter() - c0)
-                if first_plan is None and g.status.plans:
-                    first_plan = clock.now() - t0
+                if first is None and landed(ref):
+                    first = clock.now() - t0
                 await clock.sleep(0.01)
         finally:
             task.cancel()
             clock.close()
-        return worst, first_plan
+        return worst, first, host.stats
 
-    worst, first_plan = asyncio.run(main())
-    assert slow.is_set()
-    assert worst < 0.1  # never the 0.3 s of the plan
-    assert first_plan is not None and first_plan >= 0.3
+    return asyncio.run(main())
 
 
 def _positions(res):
@@ -232,27 +239,8 @@ def test_on_wall_time_the_tick_goes_on_while_slow_field_rays_run():
 
     f.free = slow
     g = Guidance(GuidanceConfig(), f, MOUNT, run_planner=False, run_field=False)
-
-    async def main():
-        clock = WallClock()
-        host = SimpleNamespace(clock=clock, stats=RunStats(nominal_period=0.01))
-        task = asyncio.get_running_loop().create_task(Daemon._field_task(host, g))
-        t0 = clock.now()
-        worst, first = 0.0, None
-        try:
-            while clock.now() - t0 < 0.9:
-                c0 = time.perf_counter()
-                ref = _tick(g, f, clock.now())
-                worst = max(worst, time.perf_counter() - c0)
-                if first is None and ref.mode == DETOUR:
-                    first = clock.now() - t0
-                await clock.sleep(0.01)
-        finally:
-            task.cancel()
-            clock.close()
-        return worst, first, host.stats
-
-    worst, first, stats = asyncio.run(main())
+    worst, first, stats = _ticks_on_wall_time(g, f, Daemon._field_task, 0.9,
+                                              lambda ref: ref.mode == DETOUR)
     assert worst < 0.1  # never the 0.2 s (x2 queries) of the rays
     assert first is not None and first >= 0.2
     assert len(stats.field_ms) >= 1 and stats.field_ms.tail(10)[0] >= 200.0
