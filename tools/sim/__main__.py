@@ -133,7 +133,7 @@ def preflight(base: EpisodeSpec, controllers: list[str], seed: int) -> None:
         load_model(base.model_dir, expected_camera=base.camera_model)
 
 
-def _code_version() -> str:
+def code_version() -> str:
     """git commit of the tree the batch ran on (+ "-dirty"), for the benchmark record."""
     import subprocess
 
@@ -158,7 +158,7 @@ def write_batch_json(path: str, cmd: str, groups: list[dict], rows: list[dict], 
     """The batch record: command, code version, ``extra`` fields, aggregates, episode rows."""
     slim = [{k: v for k, v in r.items() if k != "solve_times_ms"} for r in rows]
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps({"command": cmd, "code": _code_version(), **extra,
+    Path(path).write_text(json.dumps({"command": cmd, "code": code_version(), **extra,
                                       "aggregates": groups, "episodes": slim}, indent=1))
 
 

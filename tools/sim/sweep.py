@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as e:
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
-    from .__main__ import _code_version, dispatch_batch, print_errors, write_batch_json
+    from .__main__ import code_version, dispatch_batch, print_errors, write_batch_json
     from .batch import aggregate, table
 
     seeds = range(a.seed, a.seed + a.episodes)
@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"sweep: {n_cells} cells x {a.episodes} episodes; {n_cells - n_fly // a.episodes} cells "
           f"reused or already flown, {n_fly} episodes to fly ({len(todo)} batches, {where})",
           file=sys.stderr)
-    code = _code_version()
+    code = code_version()
     sources = {key: {"source": c["source"], "code": c["code"], "episodes": len(c["rows"])}
                for key, c in have.items()}
     rows: list[dict[str, Any]] = [r for c in have.values() for r in c["rows"]]
