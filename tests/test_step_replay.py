@@ -73,3 +73,34 @@ def test_replay_solves_the_same_problems():
         assert a.ok and b.ok
         assert np.allclose(a.u_horizon, b.u_horizon, atol=1e-6)
     assert cmd is log.outputs[-1]
+
+
+def test_paced_replay_starts_steps_on_the_grid():
+    import time
+
+    class Stamped(FakeSolver):
+        def __init__(self) -> None:
+            super().__init__()
+            self.starts: list[float] = []
+
+        def step(self):
+            self.starts.append(time.perf_counter())
+            return super().step()
+
+    log = StepLog(FakeSolver(), outputs=[])
+    log.set_state(np.array([1.0, 0.0]))
+    for _ in range(6):
+        log.step()
+    made: list[Stamped] = []
+
+    def factory():
+        made.append(Stamped())
+        return made[-1]
+
+    again: list = []
+    replay_alone(factory, log, again, period_s=0.02)
+    gaps = np.diff(made[0].starts)
+    assert again == log.outputs                      # pacing changes when, not what
+    # One step per instant of a 20 ms grid: a late start (sleep overshoot) shortens the next gap
+    # but does not move the grid.
+    assert 0.0195 <= (made[0].starts[-1] - made[0].starts[0]) / 5 < 0.03 and gaps.min() > 0.005

@@ -1,14 +1,16 @@
 """NMPC step latency in closed loop: acados SQP-RTI vs CasADi (ipopt), plus compile / cached start.
 
 ``python -m tools.bench nmpc [--model models/default] [--steps 2000] [--backends acados casadi]
-[--casadi-steps N] [--head network|sphere] [--cache-dir D] [--json out.json]``
+[--casadi-steps N] [--head network|sphere] [--cache-dir D] [--period-ms 10] [--json out.json]``
 
 The loop: the paper's model is integrated (RK4, 10 ms) with the first input of each solution,
 flying toward a goal 15 m ahead at 1.5 m/s; every 3rd step (a 33 Hz camera) ``set_image`` is
 called again with a fixed latent z and the current camera pose (a new image changes parameters
 only). The timed quantity is ``NeuralNMPC.step()``: set parameters + one SQP-RTI iteration (or one
 ipopt solve) + read the horizon + per-node scores + setpoint mapping. p50/p99/max are over the
-steps after ``--warmup``.
+steps after ``--warmup``. The steps run back to back unless ``--period-ms`` paces them (acados
+only) at the daemon's rate; paced, a step costs more (cold caches, a core woken from idle), and
+that is the figure to hold the daemon's in-loop step against (docs/benchmarks.md "pacing").
 
 z: with a model directory, the encoder's latent of a synthetic depth image (a pillar 3 m ahead);
 without one, a randomly initialised head of the planned size (n_z 128, lift 32, hidden 64x3) and
@@ -79,7 +81,7 @@ def _build(cfg, head_or_model, mount, cache: str):
 
 
 def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool,
-                split: bool = False) -> dict[str, Any]:
+                split: bool = False, period_s: float = 0.0) -> dict[str, Any]:
     from colpred_daemon.control.dynamics import rk4
     from colpred_daemon.geometry import Pose
 
@@ -92,7 +94,11 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool,
     cpu = np.empty(steps + warmup)  # process CPU time: what a free core does (no preemption)
     prep = np.zeros(steps + warmup)
     worst_score = 0.0
+    nxt = time.perf_counter()
     for k in range(steps + warmup):
+        if period_s > 0:  # paced: the step starts on the next instant of the control grid
+            nxt = max(nxt + period_s, time.perf_counter())
+            time.sleep(max(0.0, nxt - time.perf_counter()))
         if k % 3 == 0:
             if sphere:  # the analytic scene: a ball 5 m ahead of the start, world-fixed
                 ctrl.set_image(np.array([5.0, 0.3, 1.5, 1.0]), Pose.identity())
@@ -140,10 +146,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-split", action="store_true",
                    help="skip the split-RTI row (step = feedback phase, prepare() after it)")
     p.add_argument("--cache-dir", default=None, help="acados code cache (default: a fresh temp dir)")
+    p.add_argument("--period-ms", type=float, default=0.0,
+                   help="pace the steps at this period (the daemon's is 10 ms), sleeping between; "
+                   "0 = back to back (default). Paced, a step meets the caches and the core as a "
+                   "100 Hz loop leaves them")
     p.add_argument("--json", dest="json_path", default=None)
     args = p.parse_args(argv)
     if args.steps < 200 or args.warmup < 1 or (args.casadi_steps is not None and args.casadi_steps < 100):
         print("error: --steps must be >= 200, --casadi-steps >= 100 and --warmup >= 1", file=sys.stderr)
+        return 2
+    if not 0.0 <= args.period_ms <= 1000.0:
+        print(f"error: --period-ms must be in [0, 1000], got {args.period_ms}", file=sys.stderr)
         return 2
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from colpred_daemon.control import NMPCConfig, SphereHead
@@ -179,19 +192,22 @@ def main(argv: list[str] | None = None) -> int:
             warmup = args.warmup if backend == "acados" else min(args.warmup, 10)
             print(f"{backend} ({symbolics}): built in {first_s:.1f} s, running {steps} steps ...",
                   file=sys.stderr)
-            r = closed_loop(ctrl, z, steps, warmup, args.head == "sphere", split)
+            r = closed_loop(ctrl, z, steps, warmup, args.head == "sphere", split,
+                            args.period_ms / 1e3 if backend == "acados" else 0.0)
             row = {"backend": backend, "symbolics": symbolics, "split": split,
                    "solver": (f"split RTI feedback, {symbolics}" if split else
                               f"SQP-RTI+HPIPM GN, {symbolics}") if backend == "acados"
                    else f"{cfg.casadi_solver} to convergence",
                    "first_start_s": first_s, "cached_start_s": second_s,
-                   "compiled": bool(backend == "acados" and not be.cached), **r}
+                   "compiled": bool(backend == "acados" and not be.cached),
+                   "period_ms": args.period_ms if backend == "acados" else 0.0, **r}
             if backend == "acados":
                 row["compile_s"] = be.compile_s
                 row["hash"] = be.hash
             rows.append(row)
     load_after = os.getloadavg()[0]
-    print(f"NMPC step latency (closed loop, {STEP_DT * 1e3:.0f} ms model steps), head: {source}")
+    paced = f"steps paced at {args.period_ms:g} ms" if args.period_ms else "steps back to back"
+    print(f"NMPC step latency (closed loop, {STEP_DT * 1e3:.0f} ms model steps, {paced}), head: {source}")
     print(f"{'backend':8s} {'solver':26s} {'steps':>6s} {'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s}"
           f" {'cpu p50':>8s} {'cpu p99':>8s} {'1st start s':>11s} {'cached s':>9s}")
     for r in rows:

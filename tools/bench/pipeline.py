@@ -24,7 +24,9 @@ split-RTI preparation, and the solves on latent arrival.
 The NMPC step against the same steps alone (``tools/bench/step_replay.py``): the dry-run's
 controller logs its inputs, and after the run a fresh controller solves the same problems in
 this process with nothing else running; the p50 ratio, per kind of step (split-RTI feedback,
-full iteration), is what the loop's surroundings cost the step (issue 17: <= 1.3).
+full iteration), is what the loop's surroundings cost the step (issue 17: <= 1.3). The replay runs
+twice: back to back, as `tools.bench nmpc` times the step, and paced at the control period, each
+step on the next instant of a 10 ms grid as the loop's ticks are (`step_vs_paced`).
 """
 from __future__ import annotations
 
@@ -108,7 +110,11 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
         wall = time.perf_counter() - t0
         qos_us = qos.latency_us if qos.held else None
     # The same steps again, alone in this process: what the loop's surroundings cost the step.
+    # Twice: back to back (what `tools.bench nmpc` times) and paced at the control period (the
+    # caches and the core as a 100 Hz loop leaves them): their difference is the rate's own cost.
     step_vs_alone = compare(logs[0].steps, replay_alone(factory, logs[0])) if logs else {}
+    step_vs_paced = (compare(logs[0].steps, replay_alone(factory, logs[0], period_s=asm.daemon.stats.nominal_period))
+                     if logs else {})
     st = asm.daemon.stats
     s = st.summary()
     # Exclude the warm-up second: first ticks carry solver warm-up and engagement.
@@ -138,6 +144,7 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
         "nmpc_backend": getattr(cfg.nmpc, "backend", "?"),
         "cpu_latency_request_us": qos_us,
         "step_vs_alone": step_vs_alone,
+        "step_vs_paced": step_vs_paced,
     }
 
 
@@ -242,11 +249,12 @@ def main(argv: list[str] | None = None) -> int:
     print(_row("NMPC step on latent arrival", d["latent_solve_ms"]))
     print(_row("split-RTI preparation (from the loop)", d["prepare_ms"]))
     print(_row("split-RTI preparation CPU", d["prepare_cpu_ms"]))
-    for kind, sv in d["step_vs_alone"].items():
-        if sv.get("n"):
-            print(f"| NMPC {kind} step: in the loop / the same steps alone | {sv['loop_p50_ms']:.3f} / "
-                  f"{sv['alone_p50_ms']:.3f} | {sv['loop_p99_ms']:.3f} / {sv['alone_p99_ms']:.3f} | "
-                  f"p50 ratio {sv['ratio_p50']:.2f} | {sv['n']} | ratio <= 1.3 |")
+    for key, how in (("step_vs_alone", "alone, back to back"), ("step_vs_paced", "alone, paced")):
+        for kind, sv in d.get(key, {}).items():
+            if sv.get("n"):
+                print(f"| NMPC {kind} step: in the loop / the same steps {how} | {sv['loop_p50_ms']:.3f} / "
+                      f"{sv['alone_p50_ms']:.3f} | {sv['loop_p99_ms']:.3f} / {sv['alone_p99_ms']:.3f} | "
+                      f"p50 ratio {sv['ratio_p50']:.2f} | {sv['n']} | ratio <= 1.3 |")
     print(f"overruns {d['overruns']}, solves on latent arrival {d['latent_solves']}, "
           f"frames {d['frames']} (rejected {d['frames_rejected']}), "
           f"motion setpoints {d['motion_setpoints']}/{d['setpoints']}")

@@ -73,12 +73,21 @@ class StepLog:
         return out
 
 
-def replay_alone(factory: Callable[[], Any], log: StepLog,
-                 outputs: list[Any] | None = None) -> list[tuple[str, float, float]]:
+def replay_alone(factory: Callable[[], Any], log: StepLog, outputs: list[Any] | None = None,
+                 period_s: float = 0.0) -> list[tuple[str, float, float]]:
     """The logged calls again on a fresh controller from ``factory``, in this thread with nothing
-    else running; returns (kind, wall ms, CPU ms) per step, in the same order as ``log.steps``."""
+    else running; returns (kind, wall ms, CPU ms) per step, in the same order as ``log.steps``.
+
+    ``period_s`` > 0 paces the steps: each starts at the next instant of a grid with that period
+    (sleeping between), as the loop's ticks do. Back to back (0), a step finds the previous one's
+    code and data still in the caches and the core awake; at 100 Hz it finds neither, and that
+    alone costs the step about as much as the loop does (docs/benchmarks.md "pipeline: pacing")."""
     fresh = StepLog(factory(), outputs=outputs)
+    nxt = time.perf_counter()
     for name, args, kw in log.calls:
+        if name == "step" and period_s > 0:
+            nxt = max(nxt + period_s, time.perf_counter())
+            time.sleep(max(0.0, nxt - time.perf_counter()))
         getattr(fresh, name)(*args, **kw)
     return fresh.steps
 
