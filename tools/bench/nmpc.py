@@ -159,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --period-ms must be in [0, 1000], got {args.period_ms}", file=sys.stderr)
         return 2
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from colpred_daemon.config.mission import RuntimeConfig
     from colpred_daemon.control import NMPCConfig, SphereHead
+    from colpred_daemon.runtime.pm_qos import hold_cpu_latency
     from colpred_daemon.geometry import CameraMount
 
     mount = CameraMount()
@@ -192,8 +194,13 @@ def main(argv: list[str] | None = None) -> int:
             warmup = args.warmup if backend == "acados" else min(args.warmup, 10)
             print(f"{backend} ({symbolics}): built in {first_s:.1f} s, running {steps} steps ...",
                   file=sys.stderr)
-            r = closed_loop(ctrl, z, steps, warmup, args.head == "sphere", split,
-                            args.period_ms / 1e3 if backend == "acados" else 0.0)
+            paced = args.period_ms > 0 and backend == "acados"
+            # Paced, as the daemon runs it: under its CPU latency request (no deep idle states
+            # between ticks; the mission's default, 0 us), held only while these steps run.
+            with hold_cpu_latency(paced, RuntimeConfig().cpu_latency_us) as qos:
+                r = closed_loop(ctrl, z, steps, warmup, args.head == "sphere", split,
+                                args.period_ms / 1e3 if paced else 0.0)
+                r["cpu_latency_request_us"] = qos.latency_us if qos.held else None
             row = {"backend": backend, "symbolics": symbolics, "split": split,
                    "solver": (f"split RTI feedback, {symbolics}" if split else
                               f"SQP-RTI+HPIPM GN, {symbolics}") if backend == "acados"

@@ -109,12 +109,13 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
         code = asyncio.run(_dry_run(asm))
         wall = time.perf_counter() - t0
         qos_us = qos.latency_us if qos.held else None
-    # The same steps again, alone in this process: what the loop's surroundings cost the step.
-    # Twice: back to back (what `tools.bench nmpc` times) and paced at the control period (the
-    # caches and the core as a 100 Hz loop leaves them): their difference is the rate's own cost.
-    step_vs_alone = compare(logs[0].steps, replay_alone(factory, logs[0])) if logs else {}
-    step_vs_paced = (compare(logs[0].steps, replay_alone(factory, logs[0], period_s=asm.daemon.stats.nominal_period))
-                     if logs else {})
+        # The same steps again, alone in this process: what the loop's surroundings cost the
+        # step. Twice: back to back (what `tools.bench nmpc` times) and paced at the control
+        # period (the caches and the core as a 100 Hz loop leaves them, under the same CPU
+        # latency request): their difference is the rate's own cost.
+        step_vs_alone = compare(logs[0].steps, replay_alone(factory, logs[0])) if logs else {}
+        step_vs_paced = (compare(logs[0].steps, replay_alone(
+            factory, logs[0], period_s=asm.daemon.stats.nominal_period)) if logs else {})
     st = asm.daemon.stats
     s = st.summary()
     # Exclude the warm-up second: first ticks carry solver warm-up and engagement.
