@@ -83,6 +83,14 @@ def test_sweep_resumes_from_its_cells_and_reuses_other_batches(tmp_path, capsys)
     assert main([a if a != "1000" else "1002" for a in argv]) == 0
     assert "0 cells reused or already flown, 2 episodes to fly" in capsys.readouterr().err
     assert len(list(cells_dir.glob("*.json"))) == 4  # one file per cell and seed range
+    # --no-fly on a grid with a cell nobody flew: the others tabulated and plotted, it is named
+    plot = tmp_path / "partial.png"
+    grid = ["--speeds" if a == "--speeds" else ("1,1.5,2" if a == "1,1.5" else a) for a in argv]
+    assert main([*grid, "--no-fly", "--plot", str(plot)]) == 0
+    err = capsys.readouterr().err
+    assert "1 of 3 cells missing, left out: corridor/ideal/2/oracle" in err and "0 episodes to fly" in err
+    assert plot.stat().st_size > 0 and len(list(cells_dir.glob("*.json"))) == 4
+    assert sorted(g["speed"] for g in json.loads(out.read_text())["aggregates"]) == [1.0, 1.5]
 
 
 def test_sweep_reuse_of_a_bad_file_is_one_line_exit_2(tmp_path, capsys):

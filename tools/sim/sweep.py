@@ -74,6 +74,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="write each flown cell here as its own batch JSON; cells already there are not flown again")
     ap.add_argument("--reuse", nargs="+", default=[], metavar="JSON",
                     help="batch JSONs whose episodes stand in for the cells they cover")
+    ap.add_argument("--no-fly", action="store_true",
+                    help="fly nothing: tabulate and plot the cells in --cells-dir and --reuse, list the missing")
     return ap.parse_args(argv)
 
 
@@ -212,6 +214,12 @@ def main(argv: list[str] | None = None) -> int:
         if (sp.scenario, sp.sensing, float(sp.speed), sp.controller) not in have:
             todo.setdefault((sp.scenario, sp.sensing, float(sp.speed)), []).append(sp)
     n_cells = len(specs) // a.episodes
+    if a.no_fly and todo:  # a partial grid: what is there, and what is not
+        missing = sorted({(sp.scenario, sp.sensing, float(sp.speed), sp.controller)
+                          for g in todo.values() for sp in g})
+        print(f"sweep: --no-fly: {len(missing)} of {n_cells} cells missing, left out: "
+              + ", ".join(f"{sc}/{se}/{v:g}/{c}" for sc, se, v, c in missing), file=sys.stderr)
+        todo = {}
     n_fly = sum(len(v) for v in todo.values())
     where = a.cluster or f"{a.workers or 1} worker(s)"
     print(f"sweep: {n_cells} cells x {a.episodes} episodes; {n_cells - n_fly // a.episodes} cells "
