@@ -78,34 +78,72 @@ def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray
         raise ValueError(f"depth frame shape {d.shape} does not match its intrinsics "
                          f"{intr.height}x{intr.width}")
     d = np.ascontiguousarray(d, dtype=np.float32)
-    if not np.isfinite(d).all():
-        raise ValueError("depth frame contains NaN or infinite values")
-    if (d < 0).any():
+    # Two reductions, no temporaries (a NaN propagates into both); the masks only to say which.
+    if d.size and not (d.min() >= 0.0 and d.max() < np.inf):
+        if not np.isfinite(d).all():
+            raise ValueError("depth frame contains NaN or infinite values")
         raise ValueError("depth frame contains negative depths")
     return d
 
 
+# Hole filling works on uint16 codes: whole millimetres minus one, a hole is 65535 (below).
+MM_PER_M = 1000.0
+EMPTY_CODE = 65535
+
+
+def depth_codes(depth_m: np.ndarray, min_depth_m: float = 0.1) -> np.ndarray:
+    """A metric depth image (float32) as uint16 codes: round(mm) - 1, 65535 for a hole
+    (<= ``min_depth_m``, exactly the float comparison; so is a depth under 0.5 mm), depths from
+    32.767 m on saturate to 32767 (far, never a hole).
+
+    A hole is the *largest* code, so an erosion (min filter) spreads the nearer surface into it
+    and never a hole into a surface: IP-Basic's dilation of inverted depth, with the order
+    reversed. The ``- 1`` makes a hole's 0 the int16 -1, whose uint16 bits are 65535."""
+    x = cv2.threshold(depth_m, min_depth_m, 0.0, cv2.THRESH_TOZERO)[1]  # holes -> 0
+    return cv2.addWeighted(x, MM_PER_M, x, 0.0, -1.0, dtype=cv2.CV_16S).view(np.uint16)
+
+
+def fill_codes(codes: np.ndarray) -> np.ndarray:
+    """IP-Basic (see the module docstring) on :func:`depth_codes`; 65535 = still empty."""
+    c = cv2.erode(codes, _DIAMOND_5)
+    c = cv2.morphologyEx(c, cv2.MORPH_OPEN, _FULL_5)  # IP-Basic's closing, order reversed
+    if c.max() == EMPTY_CODE:  # holes left (a read-only reduction; most frames have none)
+        holes = c == EMPTY_CODE
+        np.copyto(c, cv2.erode(c, _FULL_7), where=holes)
+        holes = c == EMPTY_CODE
+        if holes.any():
+            np.copyto(c, cv2.erode(c, _FULL_31), where=holes)
+    return cv2.medianBlur(c, 5)
+
+
+def max_code(max_depth_m: float) -> int:
+    """The code of ``max_depth_m``: codes above it (and empty ones) read as d_max, "free"."""
+    code = round(max_depth_m * MM_PER_M) - 1
+    if not 0 <= code < 32767:  # int16 codes saturate at 32767 (32.768 m and beyond)
+        raise ValueError(f"d_max must be in [0.5 mm, 32.767 m] for the millimetre hole "
+                         f"filling, got {max_depth_m} m")
+    return code
+
+
+def normalized_codes(codes: np.ndarray, max_depth_m: float) -> np.ndarray:
+    """Codes -> depth / d_max in [0, 1] (float32, correctly rounded: whole millimetres over d_max
+    in whole millimetres); beyond d_max and empty (65535) read 1."""
+    top = max_code(max_depth_m)
+    mm = cv2.min(codes, top)  # the empty code too: "no return within range"
+    cv2.add(mm, 1, dst=mm)
+    # a division, not a multiplication by 1 / d_max: 2 m reads 0.4f exactly, as it did in float
+    return cv2.divide(mm, float(top + 1), dtype=cv2.CV_32F)
+
+
 def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1) -> np.ndarray:
     """IP-Basic-style hole filling of a metric depth image (0 = hole, > max_depth_m = free up to
-    max_depth_m). Returns metres, 0 = empty (a hole too far from any measurement)."""
-    # Inverted depth: 0 marks a hole, larger = nearer; offset so valid pixels are >= 0.1 and a
-    # return beyond range (clipped to max_depth_m) is a valid, farthest value, never filled over.
-    big = np.float32(max_depth_m + 0.1)
-    # In place and with masked copies (np.copyto where=): the same values as boolean-index
-    # assignment, without the gather/scatter passes (issue 17: filling <= 1.5 ms p99).
-    inv = np.minimum(depth_m, np.float32(max_depth_m))  # float32, new array
-    np.subtract(big, inv, out=inv)
-    np.copyto(inv, np.float32(0.0), where=depth_m <= min_depth_m)
-    inv = cv2.dilate(inv, _DIAMOND_5)
-    inv = cv2.morphologyEx(inv, cv2.MORPH_CLOSE, _FULL_5)
-    np.copyto(inv, cv2.dilate(inv, _FULL_7), where=inv < 0.05)
-    empty = inv < 0.05
-    if empty.any():
-        np.copyto(inv, cv2.dilate(inv, _FULL_31), where=empty)
-    inv = cv2.medianBlur(inv, 5)
-    empty = inv < 0.05
-    out = np.subtract(big, inv, out=inv)
-    np.copyto(out, np.float32(0.0), where=empty)
+    max_depth_m). Returns metres (whole millimetres, at most max_depth_m), 0 = empty (a hole too
+    far from any measurement)."""
+    c = fill_codes(depth_codes(depth_m, min_depth_m))
+    mm = cv2.min(c, max_code(max_depth_m))
+    cv2.add(mm, 1, dst=mm)
+    out = cv2.divide(mm, MM_PER_M, dtype=cv2.CV_32F)
+    np.copyto(out, np.float32(0.0), where=c == EMPTY_CODE)
     return out
 
 
@@ -174,6 +212,7 @@ class DepthPreprocessor:
             raise ValueError(f"stereo_baseline_m must be in [0, 1] m, got {self.stereo_baseline_m}")
         if self.stereo_side not in STEREO_SIDES:
             raise ValueError(f"stereo_side must be one of {', '.join(STEREO_SIDES)}, got {self.stereo_side!r}")
+        max_code(self.camera.d_max)  # the millimetre codes hold d_max
         self._model_intr = Intrinsics.from_camera(self.camera)
         self._maps: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -195,9 +234,8 @@ class DepthPreprocessor:
         d = treat_large_holes(d, self.large_hole, self.large_hole_px, self.camera.d_max, self.min_depth_m,
                               self.open_spread_px)
         if self.fill:
-            d = fill_holes(d, self.camera.d_max, self.min_depth_m)
-        else:
-            d = np.where(d > self.min_depth_m, d, 0.0).astype(np.float32)
+            return normalized_codes(fill_codes(depth_codes(d, self.min_depth_m)), self.camera.d_max)
+        d = np.where(d > self.min_depth_m, d, 0.0).astype(np.float32)
         out = d * np.float32(1.0 / self.camera.d_max)
         np.copyto(out, np.float32(1.0), where=d <= 0.0)  # no return within range
         np.clip(out, 0.0, 1.0, out=out)
