@@ -1,8 +1,9 @@
 """The millimetre hole filling against the float32 IP-Basic it replaced (kept here as the
 reference): within 0.5 mm (the rounding to whole millimetres) plus float rounding, on the
 shipped sample's frames and on synthetic frames with holes at the edges, large holes, frames
-without holes, blind frames, depths at the minimum range and beyond d_max, every hole rule and
-the stereo step."""
+without holes, blind frames, depths near the minimum range and beyond d_max, every hole rule
+and the stereo step. One rule moved by the rounding: a hole is a depth of at most min_depth_m
+in whole millimetres (under min_depth_m + 0.5 mm), tested on its own."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -94,9 +95,9 @@ def _frames(seed: int) -> list[np.ndarray]:
     d = base.copy()
     d[rng.random(d.shape) < 0.6] = 0.0  # mostly holes
     frames.append(d)
-    d = base.copy()  # at the minimum range: 0.1 m is a hole, the next float32 is not
+    d = base.copy()  # at the minimum range: 0.1 m is a hole, 0.1006 m is not
     d[10:20, 10:20] = np.float32(0.1)
-    d[30:40, 30:40] = np.nextafter(np.float32(0.1), np.float32(1.0))
+    d[30:40, 30:40] = np.float32(0.1006)
     d[50:60, 50:60] = 0.05
     d[70:80, 70:80] = CAM.d_max  # exactly d_max, and a hair under and over it
     d[90:100, 90:100] = np.nextafter(np.float32(CAM.d_max), np.float32(0.0))
@@ -144,17 +145,20 @@ def test_fill_holes_metres_api():
 
 
 def test_codes_order_and_the_hole_code():
-    d = np.array([[0.0, 0.1, np.nextafter(np.float32(0.1), np.float32(1)), 0.25, 5.0, 40.0]],
-                 np.float32)
-    assert F.depth_codes(d, 0.1).tolist() == [[65535, 65535, 99, 249, 4999, 32767]]
+    d = np.array([[0.0, 0.1, 0.1004, 0.1006, 0.25, 5.0, 40.0]], np.float32)
+    # nearer = larger; a hole is 0; up to min_depth_m + 0.5 mm is a hole; from 32.767 m on, 32768
+    assert F.nearness_codes(d, 0.1).tolist() == [[0, 0, 0, 65535 - 101, 65535 - 250, 65535 - 5000,
+                                                  32768]]
     # normalized: whole millimetres over d_max, correctly rounded, at any width (OpenCV's
-    # vector and scalar paths): 2 m reads 0.4f as the float chain gave it
-    codes = np.arange(0, 5037, dtype=np.uint16).reshape(1, -1)
-    codes[0, -30:] = F.EMPTY_CODE
-    want = np.minimum((codes.astype(np.float64) + 1) / 5000.0, 1.0).astype(np.float32)
+    # vector and scalar paths): 2 m reads 0.4f as the float chain gave it; empty reads 1
+    mm = np.arange(1, 5038, dtype=np.int64).reshape(1, -1)
+    codes = (65535 - mm).astype(np.uint16)
+    codes[0, -30:] = 0
+    want = np.minimum(mm / 5000.0, 1.0).astype(np.float32)
+    want[0, -30:] = 1.0
     for w in (7, 37, 480, 5037):
-        assert np.array_equal(F.normalized_codes(codes[:, :w], CAM.d_max), want[:, :w])
-    assert F.normalized_codes(np.full((3, 9), 1999, np.uint16), CAM.d_max)[0, 0] == np.float32(0.4)
+        assert np.array_equal(F.normalized(codes[:, :w], CAM.d_max), want[:, :w])
+    assert F.normalized(np.full((3, 9), 65535 - 2000, np.uint16), CAM.d_max)[0, 0] == np.float32(0.4)
 
 
 def test_d_max_the_codes_cannot_hold_is_refused():

@@ -86,64 +86,65 @@ def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray
     return d
 
 
-# Hole filling works on uint16 codes: whole millimetres minus one, a hole is 65535 (below).
+# The filling works on uint16 *nearness* codes, IP-Basic's inverted depth in whole millimetres
+# (a D455's unit): 65535 - mm for a measured pixel (nearer = larger), 0 for a hole.
 MM_PER_M = 1000.0
-EMPTY_CODE = 65535
+_MAX_MM = 32766  # the int16 conversion holds -(mm + 1) down to -32768
 
 
-def depth_codes(depth_m: np.ndarray, min_depth_m: float = 0.1) -> np.ndarray:
-    """A metric depth image (float32) as uint16 codes: round(mm) - 1, 65535 for a hole
-    (<= ``min_depth_m``, exactly the float comparison; so is a depth under 0.5 mm), depths from
-    32.767 m on saturate to 32767 (far, never a hole).
-
-    A hole is the *largest* code, so an erosion (min filter) spreads the nearer surface into it
-    and never a hole into a surface: IP-Basic's dilation of inverted depth, with the order
-    reversed. The ``- 1`` makes a hole's 0 the int16 -1, whose uint16 bits are 65535."""
-    x = cv2.threshold(depth_m, min_depth_m, 0.0, cv2.THRESH_TOZERO)[1]  # holes -> 0
-    return cv2.addWeighted(x, MM_PER_M, x, 0.0, -1.0, dtype=cv2.CV_16S).view(np.uint16)
+def nearness_codes(depth_m: np.ndarray, min_depth_m: float = 0.1) -> np.ndarray:
+    """A metric depth image (float32, checked) as nearness codes: 65535 - round(mm), 0 for a
+    hole (a depth of at most ``min_depth_m`` in whole millimetres); from 32.767 m on, 32768."""
+    # -(mm + 1) as int16 (saturating), whose uint16 bits are 65535 - mm; then holes to 0
+    s = cv2.addWeighted(depth_m, -MM_PER_M, depth_m, 0.0, -1.0, dtype=cv2.CV_16S)
+    hole_max_mm = round(min_depth_m * MM_PER_M)
+    cv2.threshold(s, -(hole_max_mm + 2), 0, cv2.THRESH_TOZERO_INV, dst=s)
+    return s.view(np.uint16)
 
 
-def fill_codes(codes: np.ndarray) -> np.ndarray:
-    """IP-Basic (see the module docstring) on :func:`depth_codes`; 65535 = still empty."""
-    c = cv2.erode(codes, _DIAMOND_5)
-    c = cv2.morphologyEx(c, cv2.MORPH_OPEN, _FULL_5)  # IP-Basic's closing, order reversed
-    if c.max() == EMPTY_CODE:  # holes left (a read-only reduction; most frames have none)
-        holes = c == EMPTY_CODE
-        np.copyto(c, cv2.erode(c, _FULL_7), where=holes)
-        holes = c == EMPTY_CODE
+def ip_basic(codes: np.ndarray) -> np.ndarray:
+    """IP-Basic (see the module docstring) on nearness codes, in place until the median (a new
+    array); 0 = still empty."""
+    cv2.dilate(codes, _DIAMOND_5, dst=codes)
+    cv2.morphologyEx(codes, cv2.MORPH_CLOSE, _FULL_5, dst=codes)
+    if codes.min() == 0:  # holes left (a read-only reduction; most frames have none)
+        holes = codes == 0
+        np.copyto(codes, cv2.dilate(codes, _FULL_7), where=holes)
+        holes = codes == 0
         if holes.any():
-            np.copyto(c, cv2.erode(c, _FULL_31), where=holes)
-    return cv2.medianBlur(c, 5)
+            np.copyto(codes, cv2.dilate(codes, _FULL_31), where=holes)
+    return cv2.medianBlur(codes, 5)
 
 
-def max_code(max_depth_m: float) -> int:
-    """The code of ``max_depth_m``: codes above it (and empty ones) read as d_max, "free"."""
-    code = round(max_depth_m * MM_PER_M) - 1
-    if not 0 <= code < 32767:  # int16 codes saturate at 32767 (32.768 m and beyond)
-        raise ValueError(f"d_max must be in [0.5 mm, 32.767 m] for the millimetre hole "
-                         f"filling, got {max_depth_m} m")
-    return code
+def max_mm(max_depth_m: float) -> int:
+    """d_max in whole millimetres; ValueError if the codes cannot hold it."""
+    mm = round(max_depth_m * MM_PER_M)
+    if not 1 <= mm <= _MAX_MM:
+        raise ValueError(f"d_max must be in [0.5 mm, {_MAX_MM / MM_PER_M} m] for the "
+                         f"millimetre hole filling, got {max_depth_m} m")
+    return mm
 
 
-def normalized_codes(codes: np.ndarray, max_depth_m: float) -> np.ndarray:
-    """Codes -> depth / d_max in [0, 1] (float32, correctly rounded: whole millimetres over d_max
-    in whole millimetres); beyond d_max and empty (65535) read 1."""
-    top = max_code(max_depth_m)
-    mm = cv2.min(codes, top)  # the empty code too: "no return within range"
-    cv2.add(mm, 1, dst=mm)
-    # a division, not a multiplication by 1 / d_max: 2 m reads 0.4f exactly, as it did in float
-    return cv2.divide(mm, float(top + 1), dtype=cv2.CV_32F)
+def _millimetres(codes: np.ndarray, top_mm: int) -> np.ndarray:
+    """Filled codes -> uint16 mm, at most ``top_mm``; an empty code reads ``top_mm`` too."""
+    mm = cv2.max(codes, 65535 - top_mm)
+    return cv2.bitwise_not(mm, dst=mm)  # 65535 - code
+
+
+def normalized(codes: np.ndarray, max_depth_m: float) -> np.ndarray:
+    """Filled codes -> depth / d_max in [0, 1] (float32); beyond d_max and empty read 1."""
+    top = max_mm(max_depth_m)
+    # a division (correctly rounded), not a product with 1 / d_max: 2 m reads 0.4f, as in float
+    return cv2.divide(_millimetres(codes, top), float(top), dtype=cv2.CV_32F)
 
 
 def fill_holes(depth_m: np.ndarray, max_depth_m: float, min_depth_m: float = 0.1) -> np.ndarray:
     """IP-Basic-style hole filling of a metric depth image (0 = hole, > max_depth_m = free up to
     max_depth_m). Returns metres (whole millimetres, at most max_depth_m), 0 = empty (a hole too
     far from any measurement)."""
-    c = fill_codes(depth_codes(depth_m, min_depth_m))
-    mm = cv2.min(c, max_code(max_depth_m))
-    cv2.add(mm, 1, dst=mm)
-    out = cv2.divide(mm, MM_PER_M, dtype=cv2.CV_32F)
-    np.copyto(out, np.float32(0.0), where=c == EMPTY_CODE)
+    c = ip_basic(nearness_codes(np.asarray(depth_m, np.float32), min_depth_m))
+    out = cv2.divide(_millimetres(c, max_mm(max_depth_m)), MM_PER_M, dtype=cv2.CV_32F)
+    np.copyto(out, np.float32(0.0), where=c == 0)
     return out
 
 
@@ -212,7 +213,7 @@ class DepthPreprocessor:
             raise ValueError(f"stereo_baseline_m must be in [0, 1] m, got {self.stereo_baseline_m}")
         if self.stereo_side not in STEREO_SIDES:
             raise ValueError(f"stereo_side must be one of {', '.join(STEREO_SIDES)}, got {self.stereo_side!r}")
-        max_code(self.camera.d_max)  # the millimetre codes hold d_max
+        max_mm(self.camera.d_max)  # the millimetre codes hold d_max
         self._model_intr = Intrinsics.from_camera(self.camera)
         self._maps: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -234,7 +235,7 @@ class DepthPreprocessor:
         d = treat_large_holes(d, self.large_hole, self.large_hole_px, self.camera.d_max, self.min_depth_m,
                               self.open_spread_px)
         if self.fill:
-            return normalized_codes(fill_codes(depth_codes(d, self.min_depth_m)), self.camera.d_max)
+            return normalized(ip_basic(nearness_codes(d, self.min_depth_m)), self.camera.d_max)
         d = np.where(d > self.min_depth_m, d, 0.0).astype(np.float32)
         out = d * np.float32(1.0 / self.camera.d_max)
         np.copyto(out, np.float32(1.0), where=d <= 0.0)  # no return within range

@@ -2,11 +2,13 @@
 
 ``python -m tools.bench pipeline [--recording samples/flight_sample.mcap]
 [--config config/mission_dryrun.yaml] [--model DIR] [--backend acados|casadi] [--fill-samples 300]
-[--repeat 1] [--json out.json]``
+[--fill-pace-ms MS] [--repeat 1] [--json out.json]``
 
 Measures, after warm-up:
 
-* hole filling (+ clipping/normalization) per 480x270 frame of the recording, alone;
+* hole filling (+ clipping/normalization) per 480x270 frame of the recording, alone: back to
+  back and paced at the recording's frame interval (``--fill-pace-ms``), which is what the
+  daemon's perception thread sees (cold caches: 1.5-2x the back-to-back figure);
 * a dry-run at the recorded pace (wall clock, the production task graph: capture, pose, perception
   off the loop, 100 Hz control with the NMPC step off the loop, recorder thread): control-loop
   period jitter |dT - T|, tick lateness, depth frame -> first setpoint computed with its latent,
@@ -55,33 +57,53 @@ def _pct(x: Any) -> dict[str, float | int | None]:
             "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
-def bench_fill(recording: Path, camera: Any, samples: int, perception: Any = None) -> dict[str, Any]:
-    """The daemon's preprocessing (``perception``: the mission's PerceptionConfig) per frame."""
+def bench_fill(recording: Path, camera: Any, samples: int, perception: Any = None,
+               pace_ms: float | None = None) -> dict[str, Any]:
+    """The daemon's preprocessing (``perception``: the mission's PerceptionConfig) per frame,
+    back to back (``fill_ms``) and paced (``fill_paced_ms``): one frame per ``pace_ms`` (default:
+    the recording's median frame interval), as the camera gives them. Paced, each frame finds
+    the caches cold (other threads and processes ran in between), as it does in the daemon;
+    back to back, the frame and the buffers of the last one are still in them. ``pace_ms`` 0:
+    no paced figures."""
     from colpred_daemon.config.perception import PerceptionConfig
     from colpred_daemon.recording import RecordingReader, decode_depth
     from colpred_daemon.recording import schemas as S
     from colpred_daemon.sources.base import Intrinsics
 
     frames = []
+    stamps = []
     with RecordingReader(recording) as rec:
         for m in rec.messages([S.TOPIC_DEPTH]):
             frames.append((decode_depth(m.data), Intrinsics.from_dict(m.data["intrinsics"])))
+            stamps.append(m.stamp)
             if len(frames) >= samples:
                 break
+    if pace_ms is None:
+        pace_ms = float(np.median(np.diff(stamps))) * 1e3 if len(stamps) > 1 else 0.0
     pre = (perception or PerceptionConfig()).preprocessor(camera)
     holes = float(np.mean([np.mean(d == 0) for d, _ in frames]))
     for d, i in frames[:10]:
         pre.process_array(d, i)
-    ts = []
-    k = 0
-    while len(ts) < samples:
-        d, i = frames[k % len(frames)]
-        t0 = time.perf_counter()
-        pre.process_array(d, i)
-        ts.append((time.perf_counter() - t0) * 1e3)
-        k += 1
-    return {"fill_ms": _pct(ts), "frames": len(frames), "hole_fraction": holes,
-            "shape": list(frames[0][0].shape)}
+
+    def timed(pause_s: float) -> tuple[list[float], list[float]]:
+        wall, cpu = [], []
+        for k in range(samples):
+            d, i = frames[k % len(frames)]
+            if pause_s:
+                time.sleep(pause_s)
+            c0, t0 = time.thread_time(), time.perf_counter()
+            pre.process_array(d, i)
+            wall.append((time.perf_counter() - t0) * 1e3)
+            cpu.append((time.thread_time() - c0) * 1e3)
+        return wall, cpu
+
+    ts, _ = timed(0.0)
+    res = {"fill_ms": _pct(ts), "frames": len(frames), "hole_fraction": holes,
+           "shape": list(frames[0][0].shape), "fill_pace_ms": pace_ms}
+    if pace_ms > 0:
+        wall, cpu = timed(pace_ms * 1e-3)
+        res["fill_paced_ms"], res["fill_paced_cpu_ms"] = _pct(wall), _pct(cpu)
+    return res
 
 
 async def _dry_run(asm: Any) -> int:
@@ -171,6 +193,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backend", choices=("acados", "casadi"), help="override nmpc.backend")
     ap.add_argument("--spin-ms", type=float, help="override runtime.spin_s (ms)")
     ap.add_argument("--fill-samples", type=int, default=300)
+    ap.add_argument("--fill-pace-ms", type=float, metavar="MS",
+                    help="also time the filling alone one frame per MS (default: the "
+                    "recording's frame interval; 0: back to back only)")
     ap.add_argument("--repeat", type=int, default=1, help="dry-runs (the worst p99 is reported)")
     ap.add_argument("--busy-core", type=int, metavar="CPU",
                     help="run a busy loop (an ordinary process) pinned to this CPU during the "
@@ -200,7 +225,10 @@ def main(argv: list[str] | None = None) -> int:
 
     setup_logging("warning")
     load0 = os.getloadavg()
-    fill = bench_fill(a.recording, cam, a.fill_samples, cfg.perception)
+    if a.fill_pace_ms is not None and not 0.0 <= a.fill_pace_ms <= 1000.0:
+        print(f"error: --fill-pace-ms must be in [0, 1000], got {a.fill_pace_ms}", file=sys.stderr)
+        return 2
+    fill = bench_fill(a.recording, cam, a.fill_samples, cfg.perception, a.fill_pace_ms)
     runs = []
     from .busy import busy_core
 
@@ -235,7 +263,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{load0[0]:.1f} -> {load1[0]:.1f}")
     print("| metric (ms) | p50 | p99 | max | n | target |")
     print("|---|---|---|---|---|---|")
-    print(_row("hole filling (alone)", fill["fill_ms"]))
+    print(_row("hole filling (alone, back to back)", fill["fill_ms"]))
+    if "fill_paced_ms" in fill:
+        print(_row(f"hole filling (alone, one frame per {fill['fill_pace_ms']:.1f} ms)",
+                   fill["fill_paced_ms"]))
+        print(_row("hole filling paced, CPU (its thread)", fill["fill_paced_cpu_ms"]))
     print(_row("control period jitter", d["jitter_ms"], "p99 <= 0.5 idle, 1 busy"))
     print(_row("control tick lateness", d["late_ms"]))
     print(_row("depth -> first setpoint", d["frame_to_setpoint_ms"], "p99 <= 12 idle, 20 busy"))
