@@ -228,7 +228,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.fill_pace_ms is not None and not 0.0 <= a.fill_pace_ms <= 1000.0:
         print(f"error: --fill-pace-ms must be in [0, 1000], got {a.fill_pace_ms}", file=sys.stderr)
         return 2
-    fill = bench_fill(a.recording, cam, a.fill_samples, cfg.perception, a.fill_pace_ms)
+    from colpred_daemon.runtime.pm_qos import hold_cpu_latency
+
+    # the daemon's wake-up latency request, as in the dry-runs: paced, the filling starts from
+    # an idle core as it does in the daemon
+    with hold_cpu_latency(cfg.runtime.cpu_latency_qos, cfg.runtime.cpu_latency_us):
+        fill = bench_fill(a.recording, cam, a.fill_samples, cfg.perception, a.fill_pace_ms)
     runs = []
     from .busy import busy_core
 
