@@ -1,6 +1,6 @@
 """Depth preprocessing: device frame (metres, holes = 0) -> model camera image (normalized, [0, 1]).
 
-Steps, all OpenCV on float32 (about 1-2 ms per 480x270 frame on one core):
+Steps (about 0.55 ms per 480x270 frame on one core back to back, 0.9-1 ms one frame per 33 ms):
 
 1. **Check** the frame: 2-D, finite, non-negative, shape equal to its intrinsics. Bad frames raise
    ValueError; the daemon counts and skips them (a NaN never reaches the encoder).
@@ -15,13 +15,24 @@ Steps, all OpenCV on float32 (about 1-2 ms per 480x270 frame on one core):
    into holes (conservative for collision avoidance), diamond dilation, closing, fill of small
    holes with a 7x7 dilation, fill of large holes with a 31x31 dilation, 5x5 median to remove
    outliers, then invert back. Pixels still empty have no return within range.
-   A *hole* is a pixel without a measurement (0, or under ``min_depth_m``). A pixel that measured
+   The inverted depth is a uint16 *nearness code* in whole millimetres (a D455's unit):
+   65535 - mm, 0 for a hole (:func:`nearness_codes`: a saturating int16 conversion and a
+   threshold). OpenCV's 16-bit morphology and median are the float chain's order statistics on
+   fewer bytes, in place; the output is the float chain's within the 0.5 mm of the rounding
+   (bit for bit up to float rounding on whole-millimetre frames such as recordings;
+   ``tests/test_filling_mm.py`` keeps the float chain as its reference). Paced at the camera's
+   rate the cost follows the number of native calls more than the bytes (each finds its code
+   and data cold after 33 ms), so there are few: 11 per frame.
+   A *hole* is a pixel without a measurement (0, or at most ``min_depth_m`` in whole
+   millimetres). A pixel that measured
    a depth *beyond* d_max is not a hole: it says "free up to d_max" and is kept as d_max, so the
    large-hole fill never grows a silhouette into open space behind it (the training images show
    open space as 1 and never saw such halos). A device that reports 0 for the sky or for ranges it
    cannot measure gets those pixels filled conservatively, as IP-Basic does.
-5. **Clip and normalize**: depth / d_max clipped to [0, 1]; beyond d_max and still-empty holes
-   are 1. Depths under ``min_depth_m`` (the stereo minimum range) count as holes.
+5. **Clip and normalize**: depth / d_max clipped to [0, 1] (whole millimetres over d_max in whole
+   millimetres, correctly rounded); beyond d_max and still-empty holes are 1. Depths at most
+   ``min_depth_m`` (the stereo minimum range) count as holes. Without filling (``fill=False``)
+   the float path of before: no rounding.
 
 **Large no-return regions** (``large_hole`` rule; a D455 writes 0 both for a small stereo failure
 and for a wide region it cannot range: sky, a far end of a corridor, textureless walls). Before
