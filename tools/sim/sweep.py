@@ -147,9 +147,15 @@ def cells(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def _series(groups: list[dict[str, Any]], sen: str, scen: str, ctrl: str) -> list[dict[str, Any]]:
+    return sorted((g for g in groups if (g["sensing"], g["scenario"], g["controller"]) == (sen, scen, ctrl)),
+                  key=lambda g: g["speed"])
+
+
 def plot(groups: list[dict[str, Any]], path: str | Path) -> Path:
-    """Success rate against speed, one panel per (sensing, world), one line per controller, with
-    the 95 % Wilson interval as error bars."""
+    """Per sensing, two rows of panels (one per world): success rate against reference speed with
+    the 95 % Wilson interval as error bars, and the successes' flight speed against it (the line
+    y = x is the reference: below it the vehicle creeps). One line per controller."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -158,34 +164,46 @@ def plot(groups: list[dict[str, Any]], path: str | Path) -> Path:
     sensings = list(dict.fromkeys(g["sensing"] for g in groups))
     scens = list(dict.fromkeys(g["scenario"] for g in groups))
     ctrls = list(dict.fromkeys(g["controller"] for g in groups))
-    fig, axes = plt.subplots(len(sensings), len(scens), figsize=(5.2 * len(scens), 3.6 * len(sensings)),
-                             squeeze=False, sharex=True, sharey=True)
+    lows = [100 * g[SUCCESS]["ci95"][0] for g in groups]
+    y0 = max(0.0, 10 * (min(lows, default=0.0) // 10) - 5)  # zoom on the interesting band
+    vmin = min((g["speed"] for g in groups), default=0.0) - 0.25
+    vmax = max((g["speed"] for g in groups), default=1.0) + 0.25
+    fig, axes = plt.subplots(2 * len(sensings), len(scens), figsize=(5.2 * len(scens), 3.3 * 2 * len(sensings)),
+                             squeeze=False, sharex=True)
     for i, sen in enumerate(sensings):
         for j, scen in enumerate(scens):
-            ax = axes[i][j]
+            ax, axv = axes[2 * i][j], axes[2 * i + 1][j]
             for k, c in enumerate(ctrls):
-                gs = sorted((g for g in groups if (g["sensing"], g["scenario"], g["controller"]) == (sen, scen, c)),
-                            key=lambda g: g["speed"])
+                gs = _series(groups, sen, scen, c)
                 if not gs:
                     continue
                 v = [g["speed"] + 0.03 * (k - (len(ctrls) - 1) / 2) for g in gs]  # side by side
                 rate = [100 * g[SUCCESS]["rate"] for g in gs]
                 lo = [r - 100 * g[SUCCESS]["ci95"][0] for r, g in zip(rate, gs)]
                 hi = [100 * g[SUCCESS]["ci95"][1] - r for r, g in zip(rate, gs)]
-                n = min(g["episodes"] for g in gs)
+                ns = sorted({g["episodes"] for g in gs})
+                n = f"{ns[0]}" if len(ns) == 1 else f"{ns[0]}-{ns[-1]}"
                 ax.errorbar(v, rate, yerr=[lo, hi], marker="o", capsize=3, label=f"{c} (n={n}/cell)")
-            ax.set_title(f"{scen}, sensing {sen}")
-            ax.set_ylim(-3, 103)
-            ax.grid(alpha=0.3)
-            if i == len(sensings) - 1:
-                ax.set_xlabel("reference speed (m/s)")
+                fv = [(x, g.get("flight_speed_mps")) for x, g in zip(v, gs) if g.get("flight_speed_mps")]
+                if fv:
+                    axv.plot([x for x, _ in fv], [y for _, y in fv], marker="o", label=c)
+            ax.set_title(f"{scen}, sensing {sen}: success")
+            ax.set_ylim(y0, 102)
+            axv.plot([vmin, vmax], [vmin, vmax], color="0.6", ls="--", lw=1, label="reference")
+            axv.set_xlim(vmin, vmax)
+            axv.set_title(f"{scen}, sensing {sen}: flight speed of the successes")
+            for a_ in (ax, axv):
+                a_.grid(alpha=0.3)
+                a_.legend(loc="lower right" if a_ is axv else "lower left", fontsize=8)
             if j == 0:
                 ax.set_ylabel("success (%), 95 % Wilson interval")
-            ax.legend(loc="lower left", fontsize=8)
+                axv.set_ylabel("flight speed (m/s)")
+    for ax in axes[-1]:
+        ax.set_xlabel("reference speed (m/s)")
     fig.tight_layout()
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
 
