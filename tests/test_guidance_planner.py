@@ -280,3 +280,37 @@ def test_a_frozen_network_field_answers_for_its_image():
     ctrl.set(3.0)  # the next image arrives
     assert live.free(pts).tolist() == [True, True]
     assert frozen.free(pts).tolist() == [True, False]  # still the image it was frozen with
+
+
+def test_the_leash_widens_to_its_cap_and_no_further_when_plans_keep_failing():
+    # the goal walled in on every side: no path at any leash. Each failed plan widened the
+    # leash eightfold, and the layer kept the widest: 1e47 m after a while in a corridor
+    from colpred_daemon.control.guidance.occupancy import OccupancyMap
+    from colpred_daemon.control.guidance.planner import PlanRequest
+
+    cfg = GuidanceConfig()
+    m = OccupancyMap(0.2, 40.0, 60.0)
+    xs, ys = np.meshgrid(np.arange(-1.0, 7.01, 0.1), np.arange(-4.0, 4.01, 0.1))
+    m.mark_free(np.stack([xs.ravel(), ys.ravel()], axis=1), 0.0)
+    ring = [(5.0, 7.0, -1.0, -0.6), (5.0, 7.0, 0.6, 1.0), (5.0, 5.4, -1.0, 1.0),
+            (6.6, 7.0, -1.0, 1.0)]  # a closed box around the goal at (6, 0)
+    for x0, x1, y0, y1 in ring:
+        xs, ys = np.meshgrid(np.arange(x0, x1 + 1e-9, 0.1), np.arange(y0, y1 + 1e-9, 0.1))
+        m.mark_blocked(np.stack([xs.ravel(), ys.ravel()], axis=1), 0.0)
+    goal = np.array([6.0, 0.0, Z])
+    leash = (P0[:2].copy(), cfg.leash_m)
+    widths = []
+    for k in range(6):
+        res = make_plan(cfg, PlanRequest(1, 0.1 * k, P0.copy(), goal, leash, None,
+                                         m.snapshot(0.0)))
+        assert res.plan is None and not res.path  # nothing reachable: no path
+        leash = res.leash  # what the layer keeps for the next request
+        widths.append(leash[1])
+    assert widths[0] == 4 * cfg.leash_m  # doubled twice within one plan, as before ...
+    assert max(widths) == cfg.leash_max_m  # ... but bounded
+    assert widths[-1] == widths[1]
+
+
+def test_the_leash_cap_is_validated():
+    with pytest.raises(ValueError, match="leash_max_m"):
+        GuidanceConfig(leash_m=4.5, leash_max_m=4.0).validate()

@@ -97,8 +97,11 @@ class GuidanceConfig:
     path_lookahead_m: float = 1.5
     # The path keeps within leash_m of the segment from where the detour began to the goal,
     # twice that once nothing is left inside (a search that doubles: one side of a long wall,
-    # then the other, then farther).
+    # then the other, then farther), never wider than leash_max_m (plans that keep failing
+    # doubled it without bound: 1e47 m in a corridor; beyond the plan window's reach a wider
+    # leash changes nothing anyway).
     leash_m: float = 4.5
+    leash_max_m: float = 18.0
     # A narrow passage on the path (clearance below gap_clear_m within gap_ahead_m): first to
     # a point lineup_m in front of it on its axis, then through (lineup_m 0: off).
     gap_clear_m: float = 0.45
@@ -124,7 +127,7 @@ class GuidanceConfig:
                     "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "look_at_goal_m", "look_interval_s", "stall_window_s",
                     "stall_progress_m", "stall_travel_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
-                    "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "switch_margin_m", "stall_block_s",
+                    "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "leash_max_m", "switch_margin_m", "stall_block_s",
                     "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed", "refuse_speed", "refuse_s", "look_max_angle")
         for name in positive:
             v = getattr(self, name)
@@ -149,5 +152,8 @@ class GuidanceConfig:
             raise ValueError("plan_max_age_s must exceed plan_latency_s + 1 / plan_rate_hz (a plan "
                              f"must be usable before the next one), got {self.plan_max_age_s} <= "
                              f"{self.plan_latency_s} + 1 / {self.plan_rate_hz}")
+        if self.leash_max_m < self.leash_m:
+            raise ValueError(f"leash_max_m must be >= leash_m, got {self.leash_max_m} < "
+                             f"{self.leash_m}")
         if self.align_angle > math.pi:
             raise ValueError(f"align_angle must be <= pi, got {self.align_angle}")

@@ -103,8 +103,9 @@ def lookahead_point(cfg: GuidanceConfig, snapshot: MapSnapshot, cam: np.ndarray,
 def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
     """The path for one request, from the request alone (safe on another thread).
 
-    With nothing reachable inside the leash it searches twice as wide, up to twice (the side it
-    went along is known out to the leash by then, so the other side comes first). A path that
+    With nothing reachable inside the leash it searches twice as wide, up to twice and never
+    wider than ``leash_max_m`` (the side it went along is known out to the leash by then, so the
+    other side comes first; the leash returned is the widest one searched). A path that
     turns back on the last sub-goal is replaced by the way via that sub-goal unless it is
     ``switch_margin_m`` cheaper (what the camera shows as it turns must not flip the vehicle
     from side to side), while no blocked cell lies between the camera and that sub-goal."""
@@ -115,9 +116,10 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
     for _ in range(3):
         field = cost_to_go(req.snapshot, cam, goal, req.t, cfg.plan_radius_m, cfg.unknown_cost,
                            cfg.near_cost, cfg.near_band_m, leash)
-        if field is not None:
+        wider = min(2.0 * leash[1], cfg.leash_max_m)
+        if field is not None or wider <= leash[1]:
             break
-        leash = (leash[0], 2.0 * leash[1])
+        leash = (leash[0], wider)
     path: list[np.ndarray] = [] if field is None else field.path_from(cam, cells)
     old = req.previous_subgoal
     if (field is not None and old is not None and path
