@@ -14,6 +14,7 @@ import numpy as np
 from colpred_daemon.control.guidance import DETOUR, DIRECT, Guidance, GuidanceConfig
 from colpred_daemon.control.guidance.occupancy import OccupancyMap
 from colpred_daemon.control.guidance.planner import PlanRequest, lookahead_point, make_plan
+from colpred_daemon.control.guidance.selector import wrap
 from colpred_daemon.geometry import quat_from_euler
 
 from test_guidance import MOUNT, BoxField
@@ -138,11 +139,48 @@ def test_a_turn_in_place_keeps_its_way_round_when_the_reference_flips_sides():
     g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
     left = Reference(np.array([0.0, 3.0, Z]), 1.5, DETOUR)  # +90 deg
     right = Reference(np.array([0.0, -3.0, Z]), 1.5, DETOUR)  # -90 deg
-    first = g._align(left, np.zeros(3), 0.0, 0.0, 1.5)
+    first = g._align(0.0, left, np.zeros(3), 0.0, 0.0, 1.5)
     assert first.yaw_rate is not None and first.yaw_rate > 0
     g.status.mode = ALIGN  # (update() records the mode it returned)
-    again = g._align(right, np.zeros(3), 0.0, 0.0, 1.5)
+    again = g._align(0.0, right, np.zeros(3), 0.0, 0.0, 1.5)
     assert again.yaw_rate is not None and again.yaw_rate > 0  # not back the other way
     g.status.mode = DETOUR  # a turn ended: the next one starts toward its own side
-    fresh = g._align(right, np.zeros(3), 0.0, 0.0, 1.5)
+    fresh = g._align(0.0, right, np.zeros(3), 0.0, 0.0, 1.5)
     assert fresh.yaw_rate is not None and fresh.yaw_rate < 0
+
+
+def test_a_turn_in_place_finishes_toward_the_heading_it_started_for():
+    # corridor 1004, between two pillars: a turn toward a sub-goal behind on the right (-146
+    # deg) had begun when the next plans put the sub-goal ahead on the right (-45 deg). Re-aimed
+    # at it with its way round kept, the turn went on clockwise the long way (280 deg), the
+    # plans flipped again meanwhile, and it spun full circles for 5 s. Now a turn ends facing
+    # the heading it started for, and the next one starts from there toward the reference of
+    # that moment, the short way.
+    from colpred_daemon.control.guidance import Reference
+
+    cfg = GuidanceConfig()
+    g = Guidance(cfg, BoxField([]), MOUNT)
+    behind, ahead = math.radians(-146.0), math.radians(-45.0)  # world headings of the sub-goals
+    refs = [Reference(np.array([3 * math.cos(a), 3 * math.sin(a), Z]), 1.5, DETOUR)
+            for a in (behind, ahead)]
+    yaw, unwrapped, dt = math.radians(17.0), [], 0.01
+    ends: list[float] = []  # the heading where each turn one way round stopped
+    way = 0.0  # the way round of the turn going on (0: none)
+    for k in range(int(8.0 / dt)):
+        t = k * dt
+        ref = refs[0] if t < 1.5 else refs[1]  # the plans change their mind mid-turn
+        out = g._align(t, ref, np.zeros(3), wrap(yaw), 0.0, 1.5)
+        g.status.mode = out.mode  # (update() records the mode it returned)
+        now = 0.0 if out.yaw_rate is None else math.copysign(1.0, out.yaw_rate)
+        if way and now != way:
+            ends.append(yaw)
+        way = now
+        if out.yaw_rate is not None:
+            yaw += out.yaw_rate * dt
+        unwrapped.append(yaw)
+    tol = 0.5 * cfg.align_angle + 0.02
+    assert min(unwrapped) >= behind - 0.05, min(unwrapped)  # never on past it: no spin
+    assert len(ends) == 2, ends  # the turn it started, then one back
+    assert abs(wrap(ends[0] - behind)) <= tol and ends[1] > ends[0]
+    assert abs(wrap(ends[1] - ahead)) <= tol
+    assert out.yaw_rate is None and out.mode == DETOUR  # facing the sub-goal: the NMPC flies

@@ -119,9 +119,9 @@ def test_a_sharp_turn_of_the_path_at_speed_brakes_first():
     g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
     from colpred_daemon.control.guidance import Reference
     ref = Reference(np.array([0.0, -3.0, Z]), 1.5, DETOUR)  # 90 deg right of the heading
-    fast = g._align(ref, np.zeros(3), 0.0, 1.4, 1.5)
+    fast = g._align(0.0, ref, np.zeros(3), 0.0, 1.4, 1.5)
     assert fast.yaw_rate is None and fast.speed == GuidanceConfig().brake_speed
-    slow = g._align(ref, np.zeros(3), 0.0, 0.1, 1.5)
+    slow = g._align(0.0, ref, np.zeros(3), 0.0, 0.1, 1.5)
     assert slow.yaw_rate is not None and slow.yaw_rate < 0.0
 
 

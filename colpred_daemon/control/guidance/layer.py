@@ -146,7 +146,8 @@ class Guidance:
         self._field = None  # the last cost-to-go field
         self._look_p = np.full(3, np.inf)  # where the goal was last in view (or looked at)
         self._seen_free = False  # the last `direct` came from a survey that saw the line free
-        self._align_sign: float | None = None  # the way round of the turn toward the reference
+        # a turn in place toward the reference: (world yaw it turns to, way round, deadline)
+        self._align_turn: tuple[float, float, float] | None = None
         self._progress_p: np.ndarray | None = None  # where progress along the path was last made
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self.stall.reset(math.inf, 0.0)
@@ -218,7 +219,7 @@ class Guidance:
             if cfg.planner and self.run_planner:
                 self.planner.advance(t)  # a request of this tick is taken at this instant,
                 # as the daemon's planner task takes it right after the tick
-        ref = self._align(self._ref, p, yaw, float(np.hypot(*v[:2])), speed)
+        ref = self._align(t, self._ref, p, yaw, float(np.hypot(*v[:2])), speed)
         if self._refused(t, p, ref, float(np.hypot(*v[:2]))):
             self.status.stalls += 1
             self._block_ahead(p, t)
@@ -513,29 +514,37 @@ class Guidance:
         self._turn_to = (target, t + 2.0 * math.pi / cfg.scan_yaw_rate)
         return Reference(goal, speed, ALIGN, math.copysign(cfg.scan_yaw_rate, wrap(target - yaw)))
 
-    def _align(self, ref: Reference, p: np.ndarray, yaw: float, v_h: float,
+    def _align(self, t: float, ref: Reference, p: np.ndarray, yaw: float, v_h: float,
                speed: float) -> Reference:
-        """Turn in place toward a reference far off the heading while (nearly) stopped."""
+        """Turn in place toward a reference far off the heading while (nearly) stopped.
+
+        A turn, once started, goes on toward the heading it started for, the way round it
+        started, until it faces that heading (within half ``align_angle``) or the time a whole
+        turn takes has passed; the references that come meanwhile (a new plan's sub-goal every
+        0.2 s) are taken up once it ends. (Re-aimed at each plan, with the sub-goal flipping
+        between ahead and behind as the map changed with the view between two pillars, the
+        turn kept its way round toward each new aim and spun full circles: corridor 1004.)"""
+        cfg = self.cfg
         self.mode = ref.mode
         if ref.yaw_rate is not None:
-            self._align_sign = None
+            self._align_turn = None
             return ref
+        if self._align_turn is not None and self.status.mode == ALIGN:
+            target, sign, deadline = self._align_turn
+            err = wrap(target - yaw)
+            if abs(err) > 0.5 * cfg.align_angle and t < deadline:
+                rate = math.copysign(min(cfg.scan_yaw_rate, 2.0 * abs(err)), sign)
+                return Reference(ref.goal, speed, ALIGN, rate)
+        self._align_turn = None  # it faces what it turned for: the reference as it is now
         bearing = wrap(math.atan2(ref.goal[1] - p[1], ref.goal[0] - p[0]) - yaw)
-        # hysteresis: once turning, turn until the reference is well inside the view
-        turning = self.status.mode == ALIGN and self._align_sign is not None
-        limit = self.cfg.align_angle * (0.5 if self.status.mode == ALIGN else 1.0)
-        if abs(bearing) > limit and v_h < self.cfg.align_speed:
-            # ... and the same way round: with two sub-goals on either side, taken in turns
-            # from plan to plan, the turn flipped with them for seconds (dead end 1002)
-            sign = self._align_sign if turning else math.copysign(1.0, bearing)
-            self._align_sign = sign
-            rate = math.copysign(min(self.cfg.scan_yaw_rate, 2.0 * abs(bearing)), sign)
+        if abs(bearing) > cfg.align_angle and v_h < cfg.align_speed:
+            sign = math.copysign(1.0, bearing)
+            self._align_turn = (wrap(yaw + bearing), sign, t + 2.0 * math.pi / cfg.scan_yaw_rate)
+            rate = math.copysign(min(cfg.scan_yaw_rate, 2.0 * abs(bearing)), sign)
             return Reference(ref.goal, speed, ALIGN, rate)
-        self._align_sign = None
-        if abs(bearing) > limit and ref.mode in (DETOUR, EXPLORE):
+        if abs(bearing) > cfg.align_angle and ref.mode in (DETOUR, EXPLORE):
             # a sharp turn of the path (into an opening beside it) at speed: brake first, then
             # turn in place; in a wide turn the network sees the opening only at an angle,
             # blocked, and the NMPC flies past it
-            return Reference(ref.goal, self.cfg.brake_speed, ref.mode)
+            return Reference(ref.goal, cfg.brake_speed, ref.mode)
         return ref
-
