@@ -227,3 +227,24 @@ def test_no_stall_while_the_vehicle_travels_along_a_wall():
     assert fired and 8.0 < fired[0] <= 8.0 + 5.0
     still = StallDetector(window_s=5.0, progress_m=0.5, travel_m=2.0)
     assert any(still.update(3.0, 0.1 * k, np.zeros(2)) for k in range(60))
+
+
+def test_the_layer_leaves_a_slowed_nmpc_that_still_makes_way_alone():
+    # a pillar on the line: the NMPC slows to 0.5-0.65 m/s as it swerves between pillars.
+    # Stepping in there (at 0.5 x speed), the layer braked and turned in place toward paths
+    # over a map the pillars clutter, and spun (corridor 1004, 1007, 1017); it waits until the
+    # vehicle has (nearly) stopped, as it does in front of a wall
+    f = BoxField([])
+    cfg = GuidanceConfig()
+    g = Guidance(cfg, f, MOUNT)
+    assert _update(g, 0.0, v=(1.5, 0.0, 0.0)).mode == DIRECT  # the line seen free
+    f.boxes = [(1.5, 1.8, -0.2, 0.2)]
+    for k in range(1, 6):
+        f.set_view(0.0)
+        ref = _update(g, 0.1 * k, v=(0.55, 0.0, 0.0))
+        assert ref.mode == DIRECT and ref.yaw_rate is None and np.allclose(ref.goal, GOAL)
+    assert 0.55 < 0.5 * 1.5  # (below the old gate)
+    for k in range(6, 10):
+        f.set_view(0.0)
+        ref = _update(g, 0.1 * k, v=(0.9 * cfg.intervene_speed * 1.5, 0.0, 0.0))
+    assert ref.mode != DIRECT  # stopping in front of it: the layer steps in

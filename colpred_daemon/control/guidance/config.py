@@ -28,8 +28,11 @@ class GuidanceConfig:
     ray_step_m: float = 0.2
     look_ahead_m: float = 3.0
     # With the straight line blocked, the layer steps in only once the horizontal speed is
-    # below this fraction of the reference speed (the NMPC alone swerves around pillars).
-    intervene_speed: float = 0.5
+    # below this fraction of the reference speed (the NMPC alone swerves around pillars; at 0.5
+    # it stepped in as the NMPC slowed to 0.5-0.65 m/s between them, braked and turned in
+    # place toward paths over a map the pillars' bands clutter, and spun there: corridor
+    # 1004, 1007, 1017. In front of a wall or a dead end's closed end the NMPC stops anyway).
+    intervene_speed: float = 0.2
     # A ray whose first blocked sample is shallower than this marks its heading blocked from
     # the cell in the memory; a candidate must be free all along (up to look_ahead_m).
     min_free_m: float = 1.2

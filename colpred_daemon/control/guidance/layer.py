@@ -536,7 +536,10 @@ class Guidance:
                 rate = math.copysign(min(cfg.scan_yaw_rate, 2.0 * abs(err)), sign)
                 return Reference(ref.goal, speed, ALIGN, rate)
         self._align_turn = None  # it faces what it turned for: the reference as it is now
-        bearing = wrap(math.atan2(ref.goal[1] - p[1], ref.goal[0] - p[0]) - yaw)
+        rel = ref.goal[:2] - p[:2]
+        if float(np.hypot(*rel)) <= REACHED_M:
+            return ref  # a reference this close is reached: its bearing is noise, no turn for it
+        bearing = wrap(math.atan2(rel[1], rel[0]) - yaw)
         if abs(bearing) > cfg.align_angle and v_h < cfg.align_speed:
             sign = math.copysign(1.0, bearing)
             self._align_turn = (wrap(yaw + bearing), sign, t + 2.0 * math.pi / cfg.scan_yaw_rate)
