@@ -230,21 +230,31 @@ def test_no_stall_while_the_vehicle_travels_along_a_wall():
 
 
 def test_the_layer_leaves_a_slowed_nmpc_that_still_makes_way_alone():
-    # a pillar on the line: the NMPC slows to 0.5-0.65 m/s as it swerves between pillars.
-    # Stepping in there (at 0.5 x speed), the layer braked and turned in place toward paths
-    # over a map the pillars clutter, and spun (corridor 1004, 1007, 1017); it waits until the
-    # vehicle has (nearly) stopped, as it does in front of a wall
+    # a pillar on the line: the NMPC slows to 0.5-0.65 m/s as it swerves between pillars, at
+    # times to 0.2 m/s for a moment. Stepping in there (at once, below 0.5 x speed), the layer
+    # braked and turned in place toward paths over a map the pillars clutter, and spun
+    # (corridor 1004, 1007, 1017); it waits until the vehicle has (nearly) stopped for
+    # intervene_s, as it does in front of a wall
     f = BoxField([])
     cfg = GuidanceConfig()
     g = Guidance(cfg, f, MOUNT)
     assert _update(g, 0.0, v=(1.5, 0.0, 0.0)).mode == DIRECT  # the line seen free
     f.boxes = [(1.5, 1.8, -0.2, 0.2)]
-    for k in range(1, 6):
+    t = 0.0
+    for _ in range(5):
+        t += 0.1
         f.set_view(0.0)
-        ref = _update(g, 0.1 * k, v=(0.55, 0.0, 0.0))
+        ref = _update(g, t, v=(0.55, 0.0, 0.0))
         assert ref.mode == DIRECT and ref.yaw_rate is None and np.allclose(ref.goal, GOAL)
     assert 0.55 < 0.5 * 1.5  # (below the old gate)
-    for k in range(6, 10):
+    slow = (0.9 * cfg.intervene_speed * 1.5, 0.0, 0.0)
+    t_slow = t + 0.1
+    while t + 0.1 < t_slow + cfg.intervene_s - 0.05:  # slow for a moment: still the NMPC's
+        t += 0.1
         f.set_view(0.0)
-        ref = _update(g, 0.1 * k, v=(0.9 * cfg.intervene_speed * 1.5, 0.0, 0.0))
-    assert ref.mode != DIRECT  # stopping in front of it: the layer steps in
+        assert _update(g, t, v=slow).mode == DIRECT
+    for _ in range(3):  # stopped in front of it for intervene_s: the layer steps in
+        t += 0.1
+        f.set_view(0.0)
+        ref = _update(g, t, v=slow)
+    assert ref.mode != DIRECT

@@ -33,6 +33,9 @@ class GuidanceConfig:
     # place toward paths over a map the pillars' bands clutter, and spun there: corridor
     # 1004, 1007, 1017. In front of a wall or a dead end's closed end the NMPC stops anyway).
     intervene_speed: float = 0.2
+    # ... and has been for intervene_s (between pillars the NMPC slows down for a moment and
+    # picks up again; in front of a wall it stays stopped).
+    intervene_s: float = 1.0
     # A ray whose first blocked sample is shallower than this marks its heading blocked from
     # the cell in the memory; a candidate must be free all along (up to look_ahead_m).
     min_free_m: float = 1.2
@@ -136,7 +139,7 @@ class GuidanceConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
+        for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
                      "unknown_cost", "near_cost", "lineup_m", "look_every_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):

@@ -146,6 +146,7 @@ class Guidance:
         self._field = None  # the last cost-to-go field
         self._look_p = np.full(3, np.inf)  # where the goal was last in view (or looked at)
         self._seen_free = False  # the last `direct` came from a survey that saw the line free
+        self._slow_since: float | None = None  # below intervene_speed x speed since then
         # a turn in place toward the reference: (world yaw it turns to, way round, deadline)
         self._align_turn: tuple[float, float, float] | None = None
         self._progress_p: np.ndarray | None = None  # where progress along the path was last made
@@ -288,8 +289,13 @@ class Guidance:
             self._chosen_yaw = None
             self._seen_free = True
             return Reference(goal, speed, DIRECT)
+        slow = v_h < cfg.intervene_speed * speed
+        if not slow:
+            self._slow_since = None
+        elif self._slow_since is None:
+            self._slow_since = t
         if (self.mode == DIRECT and self._seen_free and not exploring and self._turn_to is None
-                and v_h >= cfg.intervene_speed * speed):
+                and (not slow or t - self._slow_since < cfg.intervene_s)):
             # The line is blocked but the NMPC keeps its pace (a pillar it swerves around):
             # it copes; the layer steps in once it slows down in front of what blocks the way.
             # (Only once a survey has shown the line free: `direct` before the first sample of
