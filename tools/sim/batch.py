@@ -35,7 +35,13 @@ def episode_specs(base: EpisodeSpec, controllers: Iterable[str], episodes: int, 
 
 
 def _init_worker() -> None:
+    from colpred_daemon.runtime.threads import limit_compute_threads
+
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # numpy's OpenBLAS is loaded by now, so the variable alone came too late: it ran 2 threads
+    # and spin-waited on the other core for each small call (the guidance layer's field rays
+    # through the head: 4x the CPU per call on the shared 2-core machine)
+    limit_compute_threads(1)
     try:
         import torch
 
