@@ -231,3 +231,19 @@ def test_violation_bound_follows_the_configured_collision_bound():
     assert score_bound(NMPCConfig(collision_bound=0.5)) == pytest.approx(0.5)  # the paper's
     # exp(logit)/2 <= 0.1 <=> logit <= ln 0.2 <=> sigmoid <= 0.2 / 1.2
     assert score_bound(NMPCConfig(collision_bound=0.1)) == pytest.approx(1 / 6)
+
+
+def test_a_batch_worker_caps_blas_at_one_thread():
+    # numpy's OpenBLAS is loaded before the worker starts, so OMP_NUM_THREADS set there came
+    # too late: it ran one thread per core and spin-waited on the other for each small call
+    import subprocess
+    import sys
+
+    code = ("import numpy, tools.sim.batch as b; b._init_worker(); "
+            "from threadpoolctl import threadpool_info; "
+            "print(max(i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'))")
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS",
+                                                              "OPENBLAS_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, check=True, timeout=60)
+    assert out.stdout.strip().splitlines()[-1] == "1", out.stdout + out.stderr
