@@ -12,8 +12,9 @@ selection runs on each sample.
 Modes:
 * ``direct``  the straight line to the goal is in view and free (and, once a detour toward it
               is on, not blocked in the map beyond the sensing range): the mission goal itself;
-* ``detour``  it is not, and the vehicle slowed below ``intervene_speed`` x speed (while it
-              keeps its pace the NMPC copes, e.g. with a pillar): a sub-goal along the path
+* ``detour``  it is not, and the vehicle has been below ``intervene_speed`` x speed for
+              ``intervene_s`` (while it keeps a pace, or slows for a moment, the NMPC
+              copes, e.g. with pillars): a sub-goal along the path
               over the local map (:mod:`.occupancy`; lined up with a narrow passage first,
               braking before a sharp turn, stopping every ``look_every_m`` to look toward a
               hidden goal), or without a path the best open heading (:mod:`.selector`),
@@ -25,7 +26,8 @@ Modes:
 * ``align``   the reference is far off the heading and the vehicle nearly stopped, or the goal
               is near (``look_at_goal_m``) but out of view: turn toward it (the NMPC's velocity
               cost has no yaw gradient at v = 0, so it would hover; following the view's edge
-              around a near goal would orbit it);
+              around a near goal would orbit it); a turn ends facing the heading it started
+              for, whatever the plans say meanwhile;
 * ``explore`` after a stall: up to ``explore_s`` (or ``explore_distance_m`` away from the
               stall) the goal weighs little in the choice, visited cells and blocked headings
               (:mod:`.memory`) as much as ever; no new stall is detected meanwhile.
