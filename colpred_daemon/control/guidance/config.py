@@ -54,6 +54,9 @@ class GuidanceConfig:
     # is this slow: at v = 0 the NMPC's velocity cost does not depend on the yaw (no gradient).
     align_angle: float = 1.0
     align_speed: float = 0.3
+    # After such a turn the reference it turned toward is held this long (a newer sub-goal far
+    # off the heading waits; one in front is taken at once).
+    hold_s: float = 2.0
     # A detour's sub-goal that far off the heading at speed: this reference speed (brake), then
     # the turn in place.
     brake_speed: float = 0.1
@@ -130,7 +133,7 @@ class GuidanceConfig:
 
     def validate(self) -> None:
         positive = ("rate_hz", "fov_fraction", "ray_step_m", "look_ahead_m", "min_free_m",
-                    "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "look_at_goal_m", "look_interval_s", "stall_window_s",
+                    "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "hold_s", "look_at_goal_m", "look_interval_s", "stall_window_s",
                     "stall_progress_m", "stall_travel_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
                     "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "leash_max_m", "switch_margin_m", "stall_block_s",

@@ -149,8 +149,10 @@ class Guidance:
         self._look_p = np.full(3, np.inf)  # where the goal was last in view (or looked at)
         self._seen_free = False  # the last `direct` came from a survey that saw the line free
         self._slow_since: float | None = None  # below intervene_speed x speed since then
-        # a turn in place toward the reference: (world yaw it turns to, way round, deadline)
-        self._align_turn: tuple[float, float, float] | None = None
+        # a turn in place toward the reference: (world yaw it turns to, way round, deadline,
+        # the reference it turns toward); after it, that reference held: (it, until)
+        self._align_turn: tuple[float, float, float, np.ndarray] | None = None
+        self._held: tuple[np.ndarray, float] | None = None
         self._progress_p: np.ndarray | None = None  # where progress along the path was last made
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self.stall.reset(math.inf, 0.0)
@@ -307,10 +309,12 @@ class Guidance:
         goal_yaw = math.atan2(goal[1] - cam[1], goal[0] - cam[0])
         if (not s.goal_in_view and dist < cfg.look_at_goal_m and not exploring
                 and self.memory.blocked(cam, goal_yaw, t) < 0.5
-                and t - self._last_look >= cfg.look_interval_s):
+                and t - self._last_look >= cfg.look_interval_s
+                and not (cfg.planner and self.map.blocked_between(cam, goal, t))):
             # The goal near but out of view: following the view's edge would orbit (pure pursuit at a fixed bearing is a circle); stop
-            # and turn to look, unless the goal was seen blocked from this cell already or was
-            # looked at just now.
+            # and turn to look, unless the goal was seen blocked from this cell already, was
+            # looked at just now, or the map has a wall between (the closed end of the dead
+            # end it is turning away from: the look showed it again, 2.5 s, dead end 1008).
             self._last_look = t
             return self._turn(t, goal_yaw, yaw, goal, speed)
         if (cfg.planner and cfg.look_every_m > 0 and not s.goal_in_view
@@ -538,19 +542,33 @@ class Guidance:
             self._align_turn = None
             return ref
         if self._align_turn is not None and self.status.mode == ALIGN:
-            target, sign, deadline = self._align_turn
+            target, sign, deadline, aim = self._align_turn
             err = wrap(target - yaw)
             if abs(err) > 0.5 * cfg.align_angle and t < deadline:
                 rate = math.copysign(min(cfg.scan_yaw_rate, 2.0 * abs(err)), sign)
                 return Reference(ref.goal, speed, ALIGN, rate)
-        self._align_turn = None  # it faces what it turned for: the reference as it is now
+            # it faces what it turned for: it goes there for hold_s, unless a newer sub-goal
+            # is in front as well (turned toward each plan's sub-goal in turn, it turned back
+            # and forth at the mouth of a dead end for 8 s: dead end 1000)
+            self._held = (aim, t + cfg.hold_s)
+        self._align_turn = None
+        if self._held is not None:
+            aim, until = self._held
+            if (t < until and ref.mode in (DETOUR, EXPLORE)
+                    and float(np.hypot(*(aim[:2] - p[:2]))) > REACHED_M):
+                off = wrap(math.atan2(ref.goal[1] - p[1], ref.goal[0] - p[0]) - yaw)
+                if abs(off) > cfg.align_angle:
+                    ref = Reference(aim, ref.speed, ref.mode)
+            else:
+                self._held = None
         rel = ref.goal[:2] - p[:2]
         if float(np.hypot(*rel)) <= REACHED_M:
             return ref  # a reference this close is reached: its bearing is noise, no turn for it
         bearing = wrap(math.atan2(rel[1], rel[0]) - yaw)
         if abs(bearing) > cfg.align_angle and v_h < cfg.align_speed:
             sign = math.copysign(1.0, bearing)
-            self._align_turn = (wrap(yaw + bearing), sign, t + 2.0 * math.pi / cfg.scan_yaw_rate)
+            self._align_turn = (wrap(yaw + bearing), sign, t + 2.0 * math.pi / cfg.scan_yaw_rate,
+                                ref.goal.copy())
             rate = math.copysign(min(cfg.scan_yaw_rate, 2.0 * abs(bearing)), sign)
             return Reference(ref.goal, speed, ALIGN, rate)
         if abs(bearing) > cfg.align_angle and ref.mode in (DETOUR, EXPLORE):
