@@ -184,3 +184,56 @@ def test_a_turn_in_place_finishes_toward_the_heading_it_started_for():
     assert abs(wrap(ends[0] - behind)) <= tol and ends[1] > ends[0]
     assert abs(wrap(ends[1] - ahead)) <= tol
     assert out.yaw_rate is None and out.mode == DETOUR  # facing the sub-goal: the NMPC flies
+
+
+def test_after_a_turn_its_subgoal_is_held_for_hold_s():
+    # at the mouth of a dead end the plans put the sub-goal left, then right, then left: each
+    # finished turn took the sub-goal of that moment and turned again (dead end 1000: 8.7 s).
+    # After a turn the sub-goal it turned toward is held for hold_s; one in front is taken.
+    from colpred_daemon.control.guidance import ALIGN, Reference
+
+    cfg = GuidanceConfig()
+    g = Guidance(cfg, BoxField([]), MOUNT)
+    left = Reference(np.array([0.0, 3.0, Z]), 1.5, DETOUR)
+    right = Reference(np.array([0.5, -3.0, Z]), 1.5, DETOUR)
+    yaw, t, dt = 0.0, 0.0, 0.01
+    out = g._align(t, left, np.zeros(3), yaw, 0.0, 1.5)
+    while out.yaw_rate is not None:  # the turn toward the left one
+        g.status.mode = out.mode
+        yaw += out.yaw_rate * dt
+        t += dt
+        out = g._align(t, left, np.zeros(3), yaw, 0.0, 1.5)
+    g.status.mode = out.mode
+    t_end = t
+    while t < t_end + cfg.hold_s - 0.05:  # the plans now say right, behind the heading
+        t += dt
+        out = g._align(t, right, np.zeros(3), yaw, 0.0, 1.5)
+        g.status.mode = out.mode
+        assert out.yaw_rate is None and np.allclose(out.goal, left.goal)  # held: fly there
+    t += 0.1
+    out = g._align(t, right, np.zeros(3), yaw, 0.0, 1.5)
+    assert out.mode == ALIGN and out.yaw_rate is not None and out.yaw_rate < 0  # then the turn
+    ahead = Reference(np.array([3.0 * math.cos(yaw), 3.0 * math.sin(yaw), Z]), 1.5, DETOUR)
+    g2 = Guidance(cfg, BoxField([]), MOUNT)
+    g2._held = (left.goal.copy(), 10.0)
+    assert np.allclose(g2._align(0.0, ahead, np.zeros(3), yaw, 0.0, 1.5).goal, ahead.goal)
+
+
+def test_no_look_at_a_near_goal_behind_a_mapped_wall():
+    # in front of a dead end's closed end, the goal 2.8 m away behind it, turned away from it
+    # toward the way out: a look at the near goal showed the closed end again (dead end 1008)
+    field = BoxField(U)
+    g = Guidance(GuidanceConfig(), field, MOUNT)
+    g.map = _u_map()
+    goal = np.array([6.5, 0.3, Z])
+    p = np.array([3.6, 0.0, Z])
+    yaw = math.pi * 0.75  # the goal out of view, behind on the right
+    for k in range(4):
+        field.set_view(yaw, p + np.array([0.1 * math.cos(yaw), 0.1 * math.sin(yaw), 0.0]))
+        g.update(0.1 * k, p, quat_from_euler(0.0, 0.0, yaw), np.zeros(3), goal, 1.5)
+    assert g._last_look == -math.inf  # the near-goal look never fired
+    g2 = Guidance(GuidanceConfig(), field, MOUNT)  # the same without the map's wall: it looks
+    for k in range(4):
+        field.set_view(yaw, p + np.array([0.1 * math.cos(yaw), 0.1 * math.sin(yaw), 0.0]))
+        g2.update(0.1 * k, p, quat_from_euler(0.0, 0.0, yaw), np.zeros(3), goal, 1.5)
+    assert g2._last_look > -math.inf
