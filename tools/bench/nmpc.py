@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from .pacing import Grid
+
 STEP_DT = 0.01
 GOAL_DIST = 15.0
 
@@ -94,11 +96,9 @@ def closed_loop(ctrl, z: np.ndarray, steps: int, warmup: int, sphere: bool,
     cpu = np.empty(steps + warmup)  # process CPU time: what a free core does (no preemption)
     prep = np.zeros(steps + warmup)
     worst_score = 0.0
-    nxt = time.perf_counter()
+    grid = Grid(period_s)  # paced: each step starts on the next instant of the control grid
     for k in range(steps + warmup):
-        if period_s > 0:  # paced: the step starts on the next instant of the control grid
-            nxt = max(nxt + period_s, time.perf_counter())
-            time.sleep(max(0.0, nxt - time.perf_counter()))
+        grid.wait()
         if k % 3 == 0:
             if sphere:  # the analytic scene: a ball 5 m ahead of the start, world-fixed
                 ctrl.set_image(np.array([5.0, 0.3, 1.5, 1.0]), Pose.identity())

@@ -23,6 +23,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .pacing import Grid
+
 # Calls that change what the next step solves; replayed in order.
 INPUT_CALLS = ("set_image", "set_state", "set_odometry", "set_goal", "set_avoidance", "reset")
 FEEDBACK, FULL = "feedback", "full"
@@ -83,11 +85,10 @@ def replay_alone(factory: Callable[[], Any], log: StepLog, outputs: list[Any] | 
     code and data still in the caches and the core awake; at 100 Hz it finds neither, and that
     alone costs the step about as much as the loop does (docs/benchmarks.md "pipeline: pacing")."""
     fresh = StepLog(factory(), outputs=outputs)
-    nxt = time.perf_counter()
+    grid = Grid(period_s)
     for name, args, kw in log.calls:
-        if name == "step" and period_s > 0:
-            nxt = max(nxt + period_s, time.perf_counter())
-            time.sleep(max(0.0, nxt - time.perf_counter()))
+        if name == "step":
+            grid.wait()
         getattr(fresh, name)(*args, **kw)
     return fresh.steps
 
