@@ -45,6 +45,8 @@ from typing import Any
 
 import numpy as np
 
+from .pacing import Grid
+
 ROOT = Path(__file__).resolve().parents[2]
 WARMUP_S = 1.0
 
@@ -85,12 +87,12 @@ def bench_fill(recording: Path, camera: Any, samples: int, perception: Any = Non
     for d, i in frames[:10]:
         pre.process_array(d, i)
 
-    def timed(pause_s: float) -> tuple[list[float], list[float]]:
+    def timed(period_s: float) -> tuple[list[float], list[float]]:
         wall, cpu = [], []
+        grid = Grid(period_s)  # one frame per period, as the camera gives them (0: back to back)
         for k in range(samples):
             d, i = frames[k % len(frames)]
-            if pause_s:
-                time.sleep(pause_s)
+            grid.wait()
             c0, t0 = time.thread_time(), time.perf_counter()
             pre.process_array(d, i)
             wall.append((time.perf_counter() - t0) * 1e3)
