@@ -382,6 +382,31 @@ def test_goal_reached_zero_velocity(autopilot):
     run(h, body)
 
 
+def test_inside_the_tolerance_it_flies_on_to_the_goal_then_holds(autopilot):
+    # Slow (0.3 m/s: little coasting): stopped at the tolerance's edge it stayed 0.5 m out; now
+    # it flies on to within half the tolerance and holds there.
+    goal = np.array([1.5, 0.0, 1.5])
+    h = make(autopilot, {"goal": {"position": [1.5, 0.0, 0.0], "speed": 0.3}})
+
+    async def body(h):
+        await h.until(14.0)
+        d = h.daemon
+        assert np.linalg.norm(h.core.state.p - goal) < 0.26
+        assert d.goal_reached and d.status()["goal_reached"] and d.status()["goal_hold"]
+        kinds = [e["kind"] for e in d.stats.events]
+        assert kinds.index("goal_reached") < kinds.index("goal_hold")
+        tail = h.sent_between(13.0)
+        assert tail and all(sp.is_zero for sp in tail)  # held: no turn back toward the goal
+        h.core.model.p = h.core.model.p - np.array([1.0, 0.0, 0.0])  # a gust: 1 m back
+        await h.until(15.0)
+        assert not d.status()["goal_hold"] and h.sent_between(14.5)[-1].forward > 0.1
+        await h.until(26.0)
+        assert np.linalg.norm(h.core.state.p - goal) < 0.26 and d.status()["goal_hold"]
+        assert [e["kind"] for e in d.stats.events].count("goal_hold") == 2
+
+    run(h, body)
+
+
 def test_same_inputs_same_setpoints(autopilot):
     def once():
         h = make(autopilot)

@@ -63,6 +63,13 @@ LATENT_SOLVE_GUARD_S = 0.003
 # Split RTI: no preparation after a latent's solve this close to the next tick (1-2 ms of work,
 # seen from the loop, that the tick would wait for); that tick then runs a full iteration.
 PREPARE_GUARD_S = 0.004
+# Arrival (Daemon._arrival): inside goal.tolerance_m the NMPC flies on toward the goal; the
+# daemon holds (zero setpoints) once within ARRIVAL_SETTLE_M of it, or once it has passed its
+# closest approach (by ARRIVAL_PASSED_M, above the odometry's centimetre noise) after coming
+# within ARRIVAL_THROUGH_SHARE of the tolerance; a pass farther out turns back to the goal.
+ARRIVAL_SETTLE_M = 0.05
+ARRIVAL_PASSED_M = 0.05
+ARRIVAL_THROUGH_SHARE = 0.5
 
 
 class EncoderLike(Protocol):
@@ -139,6 +146,8 @@ class Daemon:
         self.goal_world: np.ndarray | None = None
         self.start_pose: PoseSample | None = None
         self.goal_reached = False
+        self._holding_goal = False
+        self._closest_to_goal = math.inf
         self.avoidance = True
         self.guidance: Guidance | None = None  # built with the controller (guidance.enabled)
         self._image_stamp: float | None = None  # capture time of the image the NMPC holds
@@ -202,6 +211,8 @@ class Daemon:
     def set_goal_relative(self, xyz: Any) -> None:
         self.goal_rel = np.array(xyz, float)
         self.goal_reached = False
+        self._holding_goal = False
+        self._closest_to_goal = math.inf
         if self.start_pose is not None:
             self._apply_goal()
 
@@ -228,6 +239,7 @@ class Daemon:
                       "latent": age(self.latent_slot)},
             "goal_world": None if self.goal_world is None else self.goal_world.tolist(),
             "goal_relative": self.goal_rel.tolist(), "goal_reached": self.goal_reached,
+            "goal_hold": self._holding_goal,
             "avoidance": self.avoidance,
             "guidance": ({"enabled": True, **self.guidance.status.as_dict()}
                          if self.guidance is not None else {"enabled": False}),
@@ -520,13 +532,10 @@ class Daemon:
         elif reason is None and self.goal_world is not None:
             assert pose is not None
             now_pose = self.history.at(t) or pose
-            if np.linalg.norm(now_pose.p - self.goal_world) <= self.cfg.goal.tolerance_m:
-                if on_latent:
-                    return  # the tick marks the goal reached
-                if not self.goal_reached:
-                    self.goal_reached = True
-                    self.event("goal_reached", f"p={np.round(now_pose.p, 2).tolist()}",
-                               logging.INFO)
+            arrived = self._arrival(now_pose.p, on_latent)
+            if arrived is None:
+                return  # the tick decides
+            if arrived:
                 reason = "goal_reached"
             else:
                 ctrl.set_odometry(now_pose.p, now_pose.q, now_pose.v)
@@ -664,13 +673,57 @@ class Daemon:
             guidance.samples.put(res, res.t)
             self.stats.field_ms.append(res.compute_ms)
 
+    def _arrival(self, p: np.ndarray, on_latent: bool) -> bool | None:
+        """Whether the vehicle holds at the goal (zero setpoints); None: a solve on a latent's
+        arrival leaves the decision to the tick. ``goal_reached`` is reported on entering
+        ``goal.tolerance_m``; from there the NMPC flies on toward the goal itself (its reference
+        ramps down toward it) until the vehicle is at the goal (``ARRIVAL_SETTLE_M``) or is
+        flying away after passing through its inner part (``ARRIVAL_THROUGH_SHARE`` of the
+        tolerance); after a pass farther out it turns back. Aiming at the goal, not at the
+        tolerance's edge, keeps the true error to the odometry's own: stopped at the edge, the
+        vehicle was left that far from the goal on an estimate off by the drift (simulated d455
+        at 1 m/s: 7 of 60 runs hovered 0.5 m short until the time limit). Turning back after a
+        pass through the centre would spin the vehicle on the spot. Pushed out of the tolerance
+        while holding (a gust), it flies back."""
+        d = float(np.linalg.norm(p - self.goal_world))
+        tol = self.cfg.goal.tolerance_m
+        if not self.goal_reached and d <= tol:
+            if on_latent:
+                return None
+            self.goal_reached = True
+            self.event("goal_reached", f"p={np.round(p, 2).tolist()}", logging.INFO)
+        if not self.goal_reached:
+            return False
+        if on_latent and self._holding_goal:
+            return None
+        if self._holding_goal:
+            hold = d <= tol
+            self._closest_to_goal = d
+        else:
+            self._closest_to_goal = min(self._closest_to_goal, d)
+            hold = d <= ARRIVAL_SETTLE_M or (
+                self._closest_to_goal <= ARRIVAL_THROUGH_SHARE * tol
+                and d > self._closest_to_goal + ARRIVAL_PASSED_M)
+            if hold:
+                if on_latent:
+                    return None
+                self.event("goal_hold", f"p={np.round(p, 2).tolist()} d={d:.2f} m", logging.INFO)
+        self._holding_goal = hold  # pushed out of the tolerance: fly back to the goal
+        return hold
+
     def _guided_step(self, t: float, pose: PoseSample) -> tuple[Any, Reference | None, float]:
         """Off the loop: the guidance reference, then the NMPC toward it (or a turn in place);
         also the step's CPU time in this thread (ms; against the wall time it tells waiting
         for the GIL or a core from a slower computation)."""
         assert self.controller is not None and self.goal_world is not None
         c0 = time.thread_time()
-        cmd, ref = guided_step(self.guidance, self.controller, t, pose.p, pose.q, pose.v,
+        guidance = self.guidance
+        if self.goal_reached and guidance is not None:
+            # At the goal there is no detour to find (a hold is no stall): the NMPC alone,
+            # toward the goal itself rather than the layer's last sub-goal.
+            guidance = None
+            self.controller.set_goal(self.goal_world, self.cfg.goal.speed)
+        cmd, ref = guided_step(guidance, self.controller, t, pose.p, pose.q, pose.v,
                                self.goal_world, self.cfg.goal.speed)
         return cmd, ref, (time.thread_time() - c0) * 1e3
 
@@ -772,6 +825,8 @@ class Daemon:
             g = self.start_pose.p + np.array([c * r[0] - s * r[1], s * r[0] + c * r[1], r[2]])
         self.goal_world = g
         self.goal_reached = False
+        self._holding_goal = False
+        self._closest_to_goal = math.inf
         if self.guidance is not None:
             self.guidance.reset()
         assert self.controller is not None
