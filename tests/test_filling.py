@@ -68,6 +68,22 @@ def test_resampling_other_intrinsics_keeps_z_depth():
     assert np.mean(np.abs(a - b) < 0.02) > 0.97
 
 
+def test_plus_inf_is_no_return_beyond_range_minus_inf_is_rejected():
+    # ROS REP 117 (32FC1): +Inf = no return within range (free), -Inf = too close to measure
+    d = _scene()
+    far = np.zeros(d.shape, bool)
+    far[:, :40] = True  # a band of sky at the left edge
+    d[far] = np.inf
+    out = DepthPreprocessor(CAM).process_array(d)
+    assert np.all(out[:, :30] == 1.0)  # read free (not filled over from the scene beside it)
+    ref = d.copy()
+    ref[far] = 2.0 * CAM.d_max  # a measured far return: the same image
+    assert np.array_equal(out, DepthPreprocessor(CAM).process_array(ref))
+    d[5, 5] = -np.inf
+    with pytest.raises(ValueError, match="-Inf"):
+        DepthPreprocessor(CAM).process_array(d)
+
+
 @pytest.mark.parametrize("bad, match", [
     (np.full(CAM.shape, np.nan, np.float32), "NaN"),
     (np.full((10, 10), 1.0, np.float32), "does not match"),

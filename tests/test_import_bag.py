@@ -165,3 +165,21 @@ def test_mount_flag_replaces_tf_static(tmp_path, capsys):
         pose = f["pose"][1]
     spec = BagSpec()
     assert np.allclose(pose[:3], body_pose(spec, 1 / spec.fps).compose(MOUNT.pose).p, atol=1e-6)
+
+
+def test_rep117_32fc1_pixels():
+    # NaN (invalid) and -Inf (too close) are no data; +Inf (no return within range) stays and is
+    # recorded as beyond range, read back beyond any d_max
+    from types import SimpleNamespace
+
+    from colpred_daemon.recording.writer import BEYOND_RANGE_MM, to_mm
+    from tools.import_bag.bag import depth_metres
+
+    px = np.array([[np.nan, -np.inf, np.inf, 2.0, -1.0]], "<f4")
+    msg = SimpleNamespace(encoding="32FC1", height=1, width=5, step=20, is_bigendian=0,
+                          data=np.frombuffer(px.tobytes(), np.uint8),
+                          header=SimpleNamespace(stamp=SimpleNamespace(sec=1, nanosec=0)))
+    stamp, d = depth_metres(msg)
+    assert stamp == 1.0 and d.tolist() == [[0.0, 0.0, np.inf, 2.0, 0.0]]
+    assert to_mm(d).tolist() == [[0, 0, BEYOND_RANGE_MM, 2000, 0]]
+

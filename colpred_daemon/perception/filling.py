@@ -2,8 +2,9 @@
 
 Steps (about 0.55 ms per 480x270 frame on one core back to back, 0.9-1 ms one frame per 33 ms):
 
-1. **Check** the frame: 2-D, finite, non-negative, shape equal to its intrinsics. Bad frames raise
-   ValueError; the daemon counts and skips them (a NaN never reaches the encoder).
+1. **Check** the frame: 2-D, no NaN, non-negative, shape equal to its intrinsics (+Inf, "no
+   return within range" in ROS REP 117, reads as beyond d_max). Bad frames raise ValueError; the
+   daemon counts and skips them (a NaN never reaches the encoder).
 2. **Resample** to the model camera if the device intrinsics differ. Both cameras share the optical
    centre and axes, so the z-depth of a ray is the same in both; only pixel coordinates move. A
    precomputed nearest-neighbour ``cv2.remap`` (no blending across depth edges); model pixels
@@ -81,7 +82,11 @@ HOLE_RULES = ("fill", "free", "near", "open")
 
 
 def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
-    """Validate a device depth image; returns it as contiguous float32 or raises ValueError."""
+    """Validate a device depth image; returns it as contiguous float32 or raises ValueError.
+
+    +Inf is a valid pixel, "no return within the sensor's range" (ROS REP 117, 32FC1 images): it
+    reads as beyond d_max, free, like any measured far return. NaN (REP 117: an invalid
+    measurement), -Inf (too close to measure) and negative depths reject the frame."""
     d = np.asarray(depth)
     if d.ndim != 2:
         raise ValueError(f"depth frame must be 2-D, got shape {d.shape}")
@@ -89,12 +94,23 @@ def check_depth(depth: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray
         raise ValueError(f"depth frame shape {d.shape} does not match its intrinsics "
                          f"{intr.height}x{intr.width}")
     d = np.ascontiguousarray(d, dtype=np.float32)
-    # Two reductions, no temporaries (a NaN propagates into both); the masks only to say which.
-    if d.size and not (d.min() >= 0.0 and d.max() < np.inf):
-        if not np.isfinite(d).all():
-            raise ValueError("depth frame contains NaN or infinite values")
+    # One reduction, no temporaries (a NaN propagates into it, +Inf passes); the masks only to
+    # say which.
+    if d.size and not d.min() >= 0.0:
+        if np.isnan(d).any():
+            raise ValueError("depth frame contains NaN values")
+        if np.isneginf(d).any():
+            raise ValueError("depth frame contains -Inf values (too close to measure)")
         raise ValueError("depth frame contains negative depths")
     return d
+
+
+def no_return_as_far(depth_m: np.ndarray, max_depth_m: float) -> np.ndarray:
+    """+Inf pixels (no return within range) as a far return (2 d_max), the checked frame itself
+    when it has none (one reduction; the conversions below would read Inf as a hole)."""
+    if depth_m.size and depth_m.max() == np.inf:
+        return np.minimum(depth_m, np.float32(2.0 * max_depth_m))
+    return depth_m
 
 
 # The filling works on uint16 *nearness* codes, IP-Basic's inverted depth in whole millimetres
@@ -239,7 +255,7 @@ class DepthPreprocessor:
 
     def process_array(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
         intr = intr or self._model_intr
-        d = self.resample(check_depth(depth_m, intr), intr)
+        d = self.resample(no_return_as_far(check_depth(depth_m, intr), self.camera.d_max), intr)
         if self.stereo_baseline_m > 0:
             d = fill_stereo_shadows(d, self.camera.fx, self.stereo_baseline_m, self.stereo_side,
                                     self.min_depth_m)

@@ -325,15 +325,19 @@ def chunked_b64encode(raw: bytes, chunk: int = 3 * 8192) -> bytes:
     return b"".join(base64.b64encode(raw[i:i + chunk]) for i in range(0, len(raw), chunk))
 
 
+BEYOND_RANGE_MM = 65535  # +Inf (REP 117: no return within range) -> the farthest code, free
+
+
 def to_mm(depth_m: np.ndarray) -> np.ndarray:
-    """Metres -> 16UC1 millimetres (NaN/inf/negative -> 0 = no data).
+    """Metres -> 16UC1 millimetres (NaN / -Inf / negative -> 0 = no data; +Inf, "no return
+    within range", and anything beyond 65.5 m -> 65535, read back as 65.5 m: beyond any d_max).
 
     In place in one float32 buffer: the obvious chain (nan_to_num, divide, rint, clip, astype)
     allocated four temporaries per frame and cost 1.2 ms CPU per 480x270 frame in the pipeline
     against 0.4 ms alone."""
     d = np.asarray(depth_m, np.float32)
     buf = np.divide(d, np.float32(S.DEPTH_UNIT_M), dtype=np.float32)
-    np.nan_to_num(buf, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+    np.nan_to_num(buf, copy=False, nan=0.0, posinf=float(BEYOND_RANGE_MM), neginf=0.0)
     np.rint(buf, out=buf)
     np.clip(buf, 0, 65535, out=buf)
     return buf.astype("<u2")

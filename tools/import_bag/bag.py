@@ -113,7 +113,8 @@ def image_encoding(msg: Any) -> str:
 
 
 def depth_metres(msg: Any, scale: float | None = None) -> tuple[float, np.ndarray]:
-    """(header stamp s, float32 (H, W) metres, 0 = no data) of a depth ``sensor_msgs/Image``."""
+    """(header stamp s, float32 (H, W) metres, 0 = no data, +Inf = no return within range) of a
+    depth ``sensor_msgs/Image``."""
     enc = image_encoding(msg)
     if enc not in DEPTH_ENCODINGS:
         raise BagError(f"depth encoding {enc!r} is not supported (16UC1 mm or 32FC1 m)")
@@ -127,7 +128,9 @@ def depth_metres(msg: Any, scale: float | None = None) -> tuple[float, np.ndarra
     img = data[: h * step].reshape(h, step)[:, : w * itemsize].copy().view(dt).reshape(h, w)
     unit = DEPTH_ENCODINGS[enc] if scale is None else scale
     out = img.astype(np.float32) * np.float32(1.0 if unit is None else unit)
-    out[~np.isfinite(out) | (out < 0)] = 0.0  # NaN / inf = no data (32FC1 convention)
+    # REP 117 (32FC1): NaN = invalid, -Inf = too close: no data (0); +Inf = no return within
+    # range: kept, the recorder writes it as beyond range (free), not as a hole to fill
+    out[np.isnan(out) | (out < 0)] = 0.0
     return header_stamp(msg.header), out
 
 

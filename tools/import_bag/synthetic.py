@@ -104,7 +104,7 @@ def write_bag(path: str | Path, spec: BagSpec, ros: int, storage: str = "sqlite3
         if enc == "16UC1":
             raw = np.clip(np.rint(np.nan_to_num(depth, posinf=0.0) * 1000), 0, 65535).astype("<u2")
         elif enc == "32FC1":
-            raw = np.where(np.isfinite(depth), depth, np.nan).astype("<f4")
+            raw = depth.astype("<f4")  # REP 117: +Inf where nothing is hit within range
         else:  # rgb8 / anything else: three bytes per pixel
             raw = np.zeros((spec.height, spec.width, 3), np.uint8)
         step = raw.nbytes // spec.height
