@@ -1,7 +1,9 @@
 """The guidance layer's local map and its path (issue 12): occupancy.py and its use by the layer."""
 import math
+from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from colpred_daemon.control.guidance import DETOUR, Guidance, GuidanceConfig
 from colpred_daemon.control.guidance.field import ray_samples
@@ -161,3 +163,59 @@ def test_no_passage_along_a_wall():
     cam, goal = np.array([0.0, 0.0, Z]), np.array([5.0, 0.0, Z])
     field = cost_to_go(m, cam, goal, 0.0, 8.0, 0.3, 4.0, 0.8)
     assert find_passage(GuidanceConfig(), field, field.path_from(cam, 100), cam) is None
+
+
+def _slot_layer(cfg=None):
+    """The layer of the test above, after looking around in front of the opening y in [0.9, 1.9]
+    (its plan has found the passage)."""
+    field = BoxField([(2.0, 2.8, -9.0, 0.9), (2.0, 2.8, 1.9, 9.0)])
+    g = Guidance(cfg or GuidanceConfig(), field, MOUNT)
+    p = np.array([0.4, 0.0, Z])
+    goal = np.array([5.0, 1.4, Z])
+    for k, yaw in enumerate(np.linspace(-0.8, 0.8, 9)):
+        field.set_view(yaw, p + np.array([0.1, 0.0, 0.0]))
+        g.update(0.1 * k, p, quat_from_euler(0.0, 0.0, yaw), np.zeros(3), goal, 1.5)
+    assert g._plan is not None and g._plan.passage is not None
+    return g, goal
+
+
+def test_the_lineup_point_reached_off_the_axis_leads_through():
+    # the NMPC brings the vehicle no nearer to a sub-goal 0.3 m away: there, 0.35 m off the
+    # axis (beyond lineup_tol_m), the sub-goal is through the opening, not the lineup point
+    g, goal = _slot_layer()
+    cfg, ps = g.cfg, g._plan.passage
+    lineup = ps.centre - ps.axis * cfg.lineup_m
+    side = np.array([-ps.axis[1], ps.axis[0]])
+    near = lineup - 0.2 * ps.axis + 0.35 * side
+    assert math.hypot(*(near - lineup)) < 0.5
+    sub = g._lined_up(1.0, np.r_[near, Z], goal)
+    assert float((sub[:2] - ps.centre) @ ps.axis) == pytest.approx(cfg.path_lookahead_m)
+    # farther off the axis and not at the lineup point yet: the lineup point
+    far = lineup - 0.2 * ps.axis + 0.7 * side
+    sub = g._lined_up(1.0, np.r_[far, Z], goal)
+    assert np.allclose(sub[:2], lineup)
+
+
+def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
+    # the map's channel through a slot closes for a view: a plan without the passage keeps the
+    # vehicle lined up with it for passage_hold_s, not sent round the wall's other end
+    g, goal = _slot_layer(GuidanceConfig(passage_hold_s=3.0))
+    ps = g._plan.passage
+    cam = np.array([0.4, 0.0, Z])
+    first = g._lined_up(1.0, cam, goal)
+    assert first is not None
+    g._plan = replace(g._plan, passage=None)  # a newer plan that found no passage
+    assert np.allclose(g._lined_up(3.5, cam, goal), first)  # held (2.5 s since last found)
+    assert g._lined_up(4.1, cam, goal) is None  # 3.1 s: let go, the path instead
+    # a stall or a refused way drops a held passage at once
+    g._plan = replace(g._plan, passage=ps)
+    g._lined_up(5.0, cam, goal)
+    g._plan = replace(g._plan, passage=None)
+    g._sub = first
+    g._block_ahead(cam, 5.1)
+    assert g._lined_up(5.2, cam, goal) is None
+    # off (0 s): only the newest plan's passage counts
+    g0, goal = _slot_layer(GuidanceConfig(passage_hold_s=0.0))
+    g0._lined_up(1.0, cam, goal)
+    g0._plan = replace(g0._plan, passage=None)
+    assert g0._lined_up(1.1, cam, goal) is None

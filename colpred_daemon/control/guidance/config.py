@@ -118,6 +118,10 @@ class GuidanceConfig:
     gap_ahead_m: float = 4.0
     lineup_m: float = 1.2
     lineup_tol_m: float = 0.25
+    # A passage a plan found is lined up with and flown through for this long after the last
+    # plan that found it, while the newer plans find none (the map's channel through a slot
+    # flickers shut for single views); 0: only the newest plan's.
+    passage_hold_s: float = 3.0
     # Detouring with the goal out of view: stop and turn to look toward it every this many m
     # (0: never).
     look_every_m: float = 2.0
@@ -144,7 +148,7 @@ class GuidanceConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
-                     "unknown_cost", "near_cost", "lineup_m", "look_every_m"):
+                     "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

@@ -49,7 +49,8 @@ from .config import GuidanceConfig
 from .field import CollisionField, frozen
 from .memory import Memory
 from .occupancy import OccupancyMap
-from .planner import REACHED_M, LockstepPlanner, PlanRequest, PlanResult, lookahead_point, plan_age
+from .planner import (REACHED_M, LockstepPlanner, Passage, PlanRequest, PlanResult, lookahead_point,
+                      plan_age)
 from .progress import StallDetector
 from .sampling import FieldQuery, FieldSample
 from .selector import Survey, SurveyRays, score, wrap
@@ -155,6 +156,7 @@ class Guidance:
         self._held: tuple[np.ndarray, float] | None = None
         self._progress_p: np.ndarray | None = None  # where progress along the path was last made
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
+        self._passage: tuple[Passage, float] | None = None  # the last passage a plan found, when
         self.stall.reset(math.inf, 0.0)
 
     # -- the tick --------------------------------------------------------------------------
@@ -375,6 +377,7 @@ class Guidance:
         """After a stall: the way the vehicle was led (toward the sub-goal) counts as blocked for
         ``stall_block_s`` (the NMPC would not take it: its constraint is the last word)."""
         cfg = self.cfg
+        self._passage = None  # a held passage the NMPC would not take is not held any more
         target = self._sub if self._sub is not None else None
         if target is None:
             return
@@ -401,7 +404,7 @@ class Guidance:
         if not self._path:
             self._sub = None
             return None
-        sub = self._lined_up(cam, goal) if cfg.lineup_m > 0 else None
+        sub = self._lined_up(t, cam, goal) if cfg.lineup_m > 0 else None
         if sub is None:
             sub = self._lookahead(t, cam, goal, self._path)
         self._sub = sub
@@ -489,25 +492,53 @@ class Guidance:
         else:
             self._field, self._path = None, None
 
-    def _lined_up(self, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        """A narrow passage on the path ahead (found by the planner, off the tick): the NMPC's
-        network sees an opening as free only from in front of it, and it will not turn into it
-        from alongside; so first a point lineup_m in front of its centre on its axis, and once
-        there (within lineup_tol_m of the axis), through it. None if there is no passage, or
-        the vehicle is in it or through (then the path)."""
-        cfg, plan = self.cfg, self._plan
-        if plan is None or plan.passage is None or plan.plan is None:
+    def _held_passage(self, t: float, cam: np.ndarray) -> Passage | None:
+        """The newest plan's narrow passage; without one, the last passage a plan found, for
+        ``passage_hold_s`` after it was last found and while the vehicle is within
+        ``gap_ahead_m`` of it. (Close in front of a slot the network sees its far edges at a
+        slant: the map's one-cell channel through it closed for a view and opened again at
+        the next, and each closed view sent the plan round the wall's other end: window
+        1004.) A stall or a refused way forgets it (:meth:`_block_ahead`)."""
+        plan = self._plan
+        if plan is not None and plan.passage is not None:
+            self._passage = (plan.passage, t)
+            return plan.passage
+        if self._passage is None:
             return None
-        centre, axis = plan.passage.centre, plan.passage.axis
+        passage, seen = self._passage
+        if (t - seen > self.cfg.passage_hold_s
+                or float(np.hypot(*(cam[:2] - passage.centre))) > self.cfg.gap_ahead_m):
+            self._passage = None
+            return None
+        return passage
+
+    def _lined_up(self, t: float, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """A narrow passage on the path ahead (found by the planner, off the tick; held a while,
+        see :meth:`_held_passage`): the NMPC's network sees an opening as free only from in
+        front of it, and it will not turn into it from alongside; so first a point lineup_m in
+        front of its centre on its axis, and once there (within lineup_tol_m of the axis, or
+        that point reached: the NMPC brings the vehicle no nearer to a point within
+        ``REACHED_M``, it hovered 0.28 m from it for 6 s, window 1014), through it. None if
+        there is no passage, or the vehicle is in it or through (then the path)."""
+        cfg, plan = self.cfg, self._plan
+        if plan is None or plan.plan is None:
+            return None
+        passage = self._held_passage(t, cam)
+        if passage is None:
+            return None
+        centre, axis = passage.centre, passage.axis
         rel = cam[:2] - centre
         along = float(rel @ axis)  # < 0: in front of the passage
         lateral = abs(float(rel[0] * axis[1] - rel[1] * axis[0]))
         if along > -0.2:
             return None  # in it or through: follow the path
-        if lateral <= cfg.lineup_tol_m or along > -cfg.lineup_m + 0.4 and lateral <= 2 * cfg.lineup_tol_m:
+        lineup = centre - axis * cfg.lineup_m
+        if (lateral <= cfg.lineup_tol_m
+                or along > -cfg.lineup_m + 0.4 and lateral <= 2 * cfg.lineup_tol_m
+                or float(np.hypot(*(lineup - cam[:2]))) <= REACHED_M):
             target = centre + axis * cfg.path_lookahead_m  # lined up: through it
         else:
-            target = centre - axis * cfg.lineup_m
+            target = lineup
             if plan.plan.clearance(target) <= 0.0:
                 return None
         return np.array([target[0], target[1], goal[2]])
