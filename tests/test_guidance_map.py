@@ -198,24 +198,27 @@ def test_the_lineup_point_reached_off_the_axis_leads_through():
 
 def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     # the map's channel through a slot closes for a view: a plan without the passage keeps the
-    # vehicle lined up with it for passage_hold_s, not sent round the wall's other end
-    g, goal = _slot_layer(GuidanceConfig(passage_hold_s=3.0))
-    ps = g._plan.passage
+    # vehicle lined up with it for passage_hold_s after the last plan that found it, not sent
+    # round the wall's other end
+    g, goal = _slot_layer(GuidanceConfig(passage_hold_s=1.5))
+    found, ps = g._plan, g._plan.passage
+    t0 = found.t  # the instant of the plan that found it
     cam = np.array([0.4, 0.0, Z])
-    first = g._lined_up(1.0, cam, goal)
+    first = g._lined_up(t0 + 0.1, cam, goal)
     assert first is not None
-    g._plan = replace(g._plan, passage=None)  # a newer plan that found no passage
-    assert np.allclose(g._lined_up(3.5, cam, goal), first)  # held (2.5 s since last found)
-    assert g._lined_up(4.1, cam, goal) is None  # 3.1 s: let go, the path instead
+    g._plan = replace(found, t=t0 + 0.2, passage=None)  # a newer plan that found none
+    assert np.allclose(g._lined_up(t0 + 1.4, cam, goal), first)  # held
+    assert g._lined_up(t0 + 1.6, cam, goal) is None  # let go: the path instead
     # a stall or a refused way drops a held passage at once
-    g._plan = replace(g._plan, passage=ps)
-    g._lined_up(5.0, cam, goal)
-    g._plan = replace(g._plan, passage=None)
+    g._plan = found
+    g._lined_up(t0 + 0.1, cam, goal)
+    g._plan = replace(found, passage=None)
     g._sub = first
-    g._block_ahead(cam, 5.1)
-    assert g._lined_up(5.2, cam, goal) is None
+    g._block_ahead(cam, t0 + 0.2)
+    assert g._lined_up(t0 + 0.3, cam, goal) is None
     # off (0 s): only the newest plan's passage counts
     g0, goal = _slot_layer(GuidanceConfig(passage_hold_s=0.0))
-    g0._lined_up(1.0, cam, goal)
-    g0._plan = replace(g0._plan, passage=None)
-    assert g0._lined_up(1.1, cam, goal) is None
+    found0 = g0._plan
+    g0._lined_up(found0.t, cam, goal)
+    g0._plan = replace(found0, passage=None)
+    assert g0._lined_up(found0.t + 0.1, cam, goal) is None

@@ -494,14 +494,16 @@ class Guidance:
 
     def _held_passage(self, t: float, cam: np.ndarray) -> Passage | None:
         """The newest plan's narrow passage; without one, the last passage a plan found, for
-        ``passage_hold_s`` after it was last found and while the vehicle is within
-        ``gap_ahead_m`` of it. (Close in front of a slot the network sees its far edges at a
+        ``passage_hold_s`` after the instant of the last plan that found it, while the vehicle
+        is within ``gap_ahead_m`` of it. (Close in front of a slot the network sees its far edges at a
         slant: the map's one-cell channel through it closed for a view and opened again at
         the next, and each closed view sent the plan round the wall's other end: window
-        1004.) A stall or a refused way forgets it (:meth:`_block_ahead`)."""
+        1004. Held 3 s, a hole in a wall band seen at a grazing angle, closed by the next
+        look from in front, kept the vehicle pushing at the wall: window 1009.) A stall or a
+        refused way forgets it (:meth:`_block_ahead`)."""
         plan = self._plan
         if plan is not None and plan.passage is not None:
-            self._passage = (plan.passage, t)
+            self._passage = (plan.passage, plan.t)
             return plan.passage
         if self._passage is None:
             return None
