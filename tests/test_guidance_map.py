@@ -198,27 +198,41 @@ def test_the_lineup_point_reached_off_the_axis_leads_through():
 
 def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     # the map's channel through a slot closes for a view: a plan without the passage keeps the
-    # vehicle lined up with it for passage_hold_s after the last plan that found it, not sent
-    # round the wall's other end
-    g, goal = _slot_layer(GuidanceConfig(passage_hold_s=1.5))
+    # vehicle lined up with it for passage_hold_s after it was last found, not sent round the
+    # wall's other end
+    g, goal = _slot_layer(GuidanceConfig(passage_hold_s=3.0))
     found, ps = g._plan, g._plan.passage
-    t0 = found.t  # the instant of the plan that found it
     cam = np.array([0.4, 0.0, Z])
-    first = g._lined_up(t0 + 0.1, cam, goal)
+    first = g._lined_up(1.0, cam, goal)  # last found at 1.0
     assert first is not None
-    g._plan = replace(found, t=t0 + 0.2, passage=None)  # a newer plan that found none
-    assert np.allclose(g._lined_up(t0 + 1.4, cam, goal), first)  # held
-    assert g._lined_up(t0 + 1.6, cam, goal) is None  # let go: the path instead
+    g._plan = replace(found, passage=None)  # a newer plan that found none
+    assert np.allclose(g._lined_up(3.9, cam, goal), first)  # held
+    assert g._lined_up(4.1, cam, goal) is None  # let go: the path instead
     # a stall or a refused way drops a held passage at once
     g._plan = found
-    g._lined_up(t0 + 0.1, cam, goal)
+    g._lined_up(5.0, cam, goal)
     g._plan = replace(found, passage=None)
     g._sub = first
-    g._block_ahead(cam, t0 + 0.2)
-    assert g._lined_up(t0 + 0.3, cam, goal) is None
+    g._block_ahead(cam, 5.1)
+    assert g._lined_up(5.2, cam, goal) is None
     # off (0 s): only the newest plan's passage counts
     g0, goal = _slot_layer(GuidanceConfig(passage_hold_s=0.0))
     found0 = g0._plan
-    g0._lined_up(found0.t, cam, goal)
+    g0._lined_up(1.0, cam, goal)
     g0._plan = replace(found0, passage=None)
-    assert g0._lined_up(found0.t + 0.1, cam, goal) is None
+    assert g0._lined_up(1.1, cam, goal) is None
+
+
+def test_a_passage_found_during_a_turn_beats_the_turns_held_aim():
+    # after a turn in place its aim is held hold_s against newer sub-goals far off the heading;
+    # a narrow passage's sub-goal is taken at once (the held aim led round the wall's other end)
+    from colpred_daemon.control.guidance import Reference
+    aim = np.array([0.0, 3.0, Z])  # the turn's aim, ahead-left after the turn (yaw pi/2)
+    new = np.array([0.0, -3.0, Z])  # a newer sub-goal behind
+    for at_passage, expect in ((False, aim), (True, new)):
+        g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
+        g._held = (aim, 2.0)
+        g._at_passage = at_passage
+        ref = g._align(1.0, Reference(new, 1.5, DETOUR), np.zeros(3), math.pi / 2, 1.0, 1.5)
+        assert np.allclose(ref.goal, expect)
+        assert (g._held is None) == at_passage

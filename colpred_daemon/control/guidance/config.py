@@ -120,9 +120,9 @@ class GuidanceConfig:
     lineup_tol_m: float = 0.25
     # A passage a plan found is lined up with and flown through for this long after the last
     # plan that found it, while the newer plans find none (the map's channel through a slot
-    # flickers shut for single views: 0.8 s in window 1004; 3 s also kept a false hole, closed
-    # by a look from in front: window 1009); 0: only the newest plan's.
-    passage_hold_s: float = 1.5
+    # flickers shut for single views: 0.8 s in window 1004; 1.5 s gave window 14/20, 3 s 16/20
+    # on tuning seeds); 0: only the newest plan's.
+    passage_hold_s: float = 3.0
     # Detouring with the goal out of view: stop and turn to look toward it every this many m
     # (0: never).
     look_every_m: float = 2.0

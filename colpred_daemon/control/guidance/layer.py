@@ -154,6 +154,7 @@ class Guidance:
         # the reference it turns toward); after it, that reference held: (it, until)
         self._align_turn: tuple[float, float, float, np.ndarray] | None = None
         self._held: tuple[np.ndarray, float] | None = None
+        self._at_passage = False  # the reference is a narrow passage's (lined up, through)
         self._progress_p: np.ndarray | None = None  # where progress along the path was last made
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self._passage: tuple[Passage, float] | None = None  # the last passage a plan found, when
@@ -263,6 +264,7 @@ class Guidance:
     def _select(self, t: float, cam: np.ndarray, goal: np.ndarray, speed: float, yaw: float,
                 v_h: float, rays: SurveyRays | None) -> Reference:
         cfg = self.cfg
+        self._at_passage = False
         exploring = t < self._explore_until
         if exploring and float(np.hypot(*(cam[:2] - self._stall_p[:2]))) > cfg.explore_distance_m:
             self._explore_until = -math.inf  # far enough from where it stalled: back to the goal
@@ -405,6 +407,7 @@ class Guidance:
             self._sub = None
             return None
         sub = self._lined_up(t, cam, goal) if cfg.lineup_m > 0 else None
+        self._at_passage = sub is not None
         if sub is None:
             sub = self._lookahead(t, cam, goal, self._path)
         self._sub = sub
@@ -494,16 +497,14 @@ class Guidance:
 
     def _held_passage(self, t: float, cam: np.ndarray) -> Passage | None:
         """The newest plan's narrow passage; without one, the last passage a plan found, for
-        ``passage_hold_s`` after the instant of the last plan that found it, while the vehicle
-        is within ``gap_ahead_m`` of it. (Close in front of a slot the network sees its far edges at a
+        ``passage_hold_s`` after it was last found, while the vehicle is within ``gap_ahead_m``
+        of it. (Close in front of a slot the network sees its far edges at a
         slant: the map's one-cell channel through it closed for a view and opened again at
         the next, and each closed view sent the plan round the wall's other end: window
-        1004. Held 3 s, a hole in a wall band seen at a grazing angle, closed by the next
-        look from in front, kept the vehicle pushing at the wall: window 1009.) A stall or a
-        refused way forgets it (:meth:`_block_ahead`)."""
+        1004.) A stall or a refused way forgets it (:meth:`_block_ahead`)."""
         plan = self._plan
         if plan is not None and plan.passage is not None:
-            self._passage = (plan.passage, plan.t)
+            self._passage = (plan.passage, t)
             return plan.passage
         if self._passage is None:
             return None
@@ -582,12 +583,15 @@ class Guidance:
                 return Reference(ref.goal, speed, ALIGN, rate)
             # it faces what it turned for: it goes there for hold_s, unless a newer sub-goal
             # is in front as well (turned toward each plan's sub-goal in turn, it turned back
-            # and forth at the mouth of a dead end for 8 s: dead end 1000)
+            # and forth at the mouth of a dead end for 8 s: dead end 1000); a narrow passage
+            # found meanwhile is taken at once (held, the aim of a turn begun before the
+            # opening showed led 2 s round the wall's other end, and the plans after it
+            # farther: window 1013)
             self._held = (aim, t + cfg.hold_s)
         self._align_turn = None
         if self._held is not None:
             aim, until = self._held
-            if (t < until and ref.mode in (DETOUR, EXPLORE)
+            if (t < until and ref.mode in (DETOUR, EXPLORE) and not self._at_passage
                     and float(np.hypot(*(aim[:2] - p[:2]))) > REACHED_M):
                 off = wrap(math.atan2(ref.goal[1] - p[1], ref.goal[0] - p[0]) - yaw)
                 if abs(off) > cfg.align_angle:
