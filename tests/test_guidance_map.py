@@ -222,17 +222,3 @@ def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     g0._plan = replace(found0, passage=None)
     assert g0._lined_up(1.1, cam, goal) is None
 
-
-def test_a_passage_found_during_a_turn_beats_the_turns_held_aim():
-    # after a turn in place its aim is held hold_s against newer sub-goals far off the heading;
-    # a narrow passage's sub-goal is taken at once (the held aim led round the wall's other end)
-    from colpred_daemon.control.guidance import Reference
-    aim = np.array([0.0, 3.0, Z])  # the turn's aim, ahead-left after the turn (yaw pi/2)
-    new = np.array([0.0, -3.0, Z])  # a newer sub-goal behind
-    for at_passage, expect in ((False, aim), (True, new)):
-        g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
-        g._held = (aim, 2.0)
-        g._at_passage = at_passage
-        ref = g._align(1.0, Reference(new, 1.5, DETOUR), np.zeros(3), math.pi / 2, 1.0, 1.5)
-        assert np.allclose(ref.goal, expect)
-        assert (g._held is None) == at_passage

@@ -314,3 +314,44 @@ def test_the_leash_widens_to_its_cap_and_no_further_when_plans_keep_failing():
 def test_the_leash_cap_is_validated():
     with pytest.raises(ValueError, match="leash_max_m"):
         GuidanceConfig(leash_m=4.5, leash_max_m=4.0).validate()
+
+
+def _wall_map(y_right: float, y_left: float):
+    """A seen wall across x 2.0-2.6 from y_right to y_left, the space in front of it free, the
+    rest unknown (optimistic)."""
+    from colpred_daemon.control.guidance.occupancy import OccupancyMap
+    m = OccupancyMap(0.2, 40.0, 60.0)
+    xs, ys = np.meshgrid(np.arange(0.0, 1.95, 0.1), np.arange(-3.0, 3.01, 0.1))
+    m.mark_free(np.stack([xs.ravel(), ys.ravel()], axis=1), 0.0)
+    xs, ys = np.meshgrid(np.arange(2.0, 2.61, 0.1), np.arange(y_right, y_left + 1e-9, 0.1))
+    m.mark_blocked(np.stack([xs.ravel(), ys.ravel()], axis=1), 0.0)
+    return m.snapshot(0.0)
+
+
+def test_a_path_round_the_other_side_must_be_side_margin_cheaper():
+    from colpred_daemon.control.guidance.planner import PlanRequest, path_side
+    cam, goal = np.array([1.0, 0.0, Z]), np.array([6.0, 0.0, Z])
+    leash = (cam[:2].copy(), 4.5)
+
+    def side(snap, held, margin=3.0):
+        req = PlanRequest(1, 0.0, cam, goal, leash, None, snap, held)
+        res = make_plan(GuidanceConfig(side_margin_m=margin), req)
+        assert res.path and res.side == path_side(leash[0], goal, res.path)
+        return res.side
+
+    near_right = _wall_map(-1.0, 1.6)  # the right end 0.6 m nearer: right is cheaper
+    assert side(near_right, 0.0) == -1.0  # nothing held: the cheaper side
+    assert side(near_right, 1.0) == 1.0  # left held, left at most 3 m dearer: kept
+    assert side(near_right, 1.0, margin=0.0) == -1.0  # the rule off
+    far_left = _wall_map(-1.0, 4.0)  # left 3 m farther round: much dearer
+    assert side(far_left, 1.0) == -1.0
+
+
+def test_the_layer_holds_the_side_its_plans_went_round_for_this_goal():
+    f = BoxField(WALL)  # its near end 0.6 m left of the line: the plans go left
+    g = Guidance(GuidanceConfig(), f, MOUNT)
+    for k in range(5):
+        _tick(g, f, 0.1 * k)
+    assert g._side == 1.0 and g.requests.latest().value.side == 1.0
+    g.reset()  # a new goal: no side held
+    assert g._side == 0.0

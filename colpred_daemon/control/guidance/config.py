@@ -129,6 +129,9 @@ class GuidanceConfig:
     look_max_angle: float = 2.0  # ... only with the goal at most this far off the heading (rad)
     # A new path that turns back on the last sub-goal must be this much cheaper (m).
     switch_margin_m: float = 2.0
+    # A path round the other side of the line to the goal than the one the plans went round
+    # so far must be this much cheaper than the best way round that side (m; 0: off).
+    side_margin_m: float = 3.0
     stall_block_s: float = 15.0  # after a stall, the cells ahead count as blocked this long
     # The way refused: following a path's sub-goal (not braking, not turning in place) slower
     # than refuse_speed for refuse_s is a stall at once (the NMPC's constraint will not take
@@ -149,7 +152,7 @@ class GuidanceConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
-                     "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s"):
+                     "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s", "side_margin_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

@@ -154,10 +154,10 @@ class Guidance:
         # the reference it turns toward); after it, that reference held: (it, until)
         self._align_turn: tuple[float, float, float, np.ndarray] | None = None
         self._held: tuple[np.ndarray, float] | None = None
-        self._at_passage = False  # the reference is a narrow passage's (lined up, through)
         self._progress_p: np.ndarray | None = None  # where progress along the path was last made
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self._passage: tuple[Passage, float] | None = None  # the last passage a plan found, when
+        self._side = 0.0  # the side of the line to the goal the plans go round (planner.py)
         self.stall.reset(math.inf, 0.0)
 
     # -- the tick --------------------------------------------------------------------------
@@ -187,6 +187,7 @@ class Guidance:
             self._explore_until = t + cfg.explore_s
             self._stall_p = p.copy()
             self._progress_p = None
+            self._side = 0.0  # the way round that side stalled: either side again
             self._refused_since = None  # the way it was led is blocked below: a new window
             # what led here is blocked from this cell: the goal's heading and the current one
             gy = math.atan2(goal[1] - p[1], goal[0] - p[0])
@@ -264,7 +265,6 @@ class Guidance:
     def _select(self, t: float, cam: np.ndarray, goal: np.ndarray, speed: float, yaw: float,
                 v_h: float, rays: SurveyRays | None) -> Reference:
         cfg = self.cfg
-        self._at_passage = False
         exploring = t < self._explore_until
         if exploring and float(np.hypot(*(cam[:2] - self._stall_p[:2]))) > cfg.explore_distance_m:
             self._explore_until = -math.inf  # far enough from where it stalled: back to the goal
@@ -407,7 +407,6 @@ class Guidance:
             self._sub = None
             return None
         sub = self._lined_up(t, cam, goal) if cfg.lineup_m > 0 else None
-        self._at_passage = sub is not None
         if sub is None:
             sub = self._lookahead(t, cam, goal, self._path)
         self._sub = sub
@@ -472,7 +471,7 @@ class Guidance:
             self._first_request_t = t
         prev = None if self._sub is None else self._sub.copy()
         self.requests.put(PlanRequest(self._epoch, t, cam.copy(), np.asarray(goal, float).copy(),
-                                      self._leash, prev, snap), t)
+                                      self._leash, prev, snap, self._side), t)
 
     def _take_plan(self, t: float) -> None:
         """Take up the newest plan for this goal, if it is fresh enough; else drop the path."""
@@ -483,6 +482,8 @@ class Guidance:
             self.status.plans += 1
             if self._leash is None or res.leash[1] > self._leash[1]:
                 self._leash = res.leash  # widened by the planner: it only grows per goal
+            if res.side:
+                self._side = res.side
         age = plan_age(self._plan, t)
         self.status.plan_age_s = None if self._plan is None else round(age, 3)
         fresh = self._plan is not None and age <= self.cfg.plan_max_age_s
@@ -583,15 +584,12 @@ class Guidance:
                 return Reference(ref.goal, speed, ALIGN, rate)
             # it faces what it turned for: it goes there for hold_s, unless a newer sub-goal
             # is in front as well (turned toward each plan's sub-goal in turn, it turned back
-            # and forth at the mouth of a dead end for 8 s: dead end 1000); a narrow passage
-            # found meanwhile is taken at once (held, the aim of a turn begun before the
-            # opening showed led 2 s round the wall's other end, and the plans after it
-            # farther: window 1013)
+            # and forth at the mouth of a dead end for 8 s: dead end 1000)
             self._held = (aim, t + cfg.hold_s)
         self._align_turn = None
         if self._held is not None:
             aim, until = self._held
-            if (t < until and ref.mode in (DETOUR, EXPLORE) and not self._at_passage
+            if (t < until and ref.mode in (DETOUR, EXPLORE)
                     and float(np.hypot(*(aim[:2] - p[:2]))) > REACHED_M):
                 off = wrap(math.atan2(ref.goal[1] - p[1], ref.goal[0] - p[0]) - yaw)
                 if abs(off) > cfg.align_angle:

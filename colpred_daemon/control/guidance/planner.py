@@ -29,12 +29,16 @@ from typing import Generic, Protocol, TypeVar
 import numpy as np
 
 from .config import GuidanceConfig
-from .occupancy import MapSnapshot, Plan, cost_to_go
+from .occupancy import BLOCKED, MapSnapshot, Plan, cost_to_go
 from .sampling import FieldQuery, FieldSample, sample_field
 
 T = TypeVar("T")
 # A sub-goal this close to the camera is reached (m): no turn-back hysteresis on it, no refusal.
 REACHED_M = 0.5
+# A path whose end lies this far (m) to one side of the line from the leash's anchor to the goal
+# goes round that side; with a side held, the other side's cells beyond it are shut for the
+# search that keeps to the side held.
+SIDE_MIN_M = 0.5
 
 
 class StampedLike(Protocol[T]):  # runtime.slots.Stamped
@@ -60,6 +64,7 @@ class PlanRequest:
     leash: tuple[np.ndarray, float]  # (anchor W xy, radius m)
     previous_subgoal: np.ndarray | None  # the last sub-goal (turn-back hysteresis)
     snapshot: MapSnapshot
+    side: float = 0.0  # the side held (+1 left of anchor -> goal, -1 right, 0 none)
 
 
 @dataclass(frozen=True)
@@ -80,6 +85,7 @@ class PlanResult:
     leash: tuple[np.ndarray, float]  # the leash after widening (it only grows per goal)
     compute_ms: float  # wall time of make_plan
     passage: Passage | None = None  # the first narrow passage on the path ahead, if any
+    side: float = 0.0  # the side the path goes round (see path_side)
 
 
 def lookahead_point(cfg: GuidanceConfig, snapshot: MapSnapshot, cam: np.ndarray, goal: np.ndarray,
@@ -108,7 +114,9 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
     other side comes first; the leash returned is the widest one searched). A path that
     turns back on the last sub-goal is replaced by the way via that sub-goal unless it is
     ``switch_margin_m`` cheaper (what the camera shows as it turns must not flip the vehicle
-    from side to side), while no blocked cell lies between the camera and that sub-goal."""
+    from side to side), while no blocked cell lies between the camera and that sub-goal. A path
+    round the other side of the line to the goal than the side held (``req.side``) is taken
+    only if the best way round the side held is ``side_margin_m`` dearer."""
     t0 = time.perf_counter()
     cam, goal, leash = req.cam, req.goal, req.leash
     cells = int(3 * cfg.path_lookahead_m / cfg.map_cell_m) + 10
@@ -121,6 +129,17 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
             break
         leash = (leash[0], wider)
     path: list[np.ndarray] = [] if field is None else field.path_from(cam, cells)
+    side = path_side(leash[0], goal, path)
+    if field is not None and cfg.side_margin_m > 0 and req.side and side == -req.side:
+        # The new path goes round the other side. With both ends of a long wall out of view
+        # the unknown beyond each looks alike and the cheaper one changed with each view: the
+        # plans flipped from end to end every few seconds (window 1004, 1013). The side held
+        # is kept while its own best way is at most side_margin_m dearer.
+        kept = cost_to_go(_shut_side(req.snapshot, leash[0], goal, -req.side), cam, goal,
+                          req.t, cfg.plan_radius_m, cfg.unknown_cost, cfg.near_cost,
+                          cfg.near_band_m, leash)
+        if kept is not None and kept.cost_from(cam) <= field.cost_from(cam) + cfg.side_margin_m:
+            field, path, side = kept, kept.path_from(cam, cells), req.side
     old = req.previous_subgoal
     if (field is not None and old is not None and path
             and float(np.hypot(*(old[:2] - cam[:2]))) > REACHED_M
@@ -137,7 +156,39 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
                 path = [old[:2].copy()] + field.path_from(old, cells)
     passage = find_passage(cfg, field, path, cam) if field is not None and path else None
     return PlanResult(req.epoch, req.t, field, tuple(path), leash,
-                      (time.perf_counter() - t0) * 1e3, passage)
+                      (time.perf_counter() - t0) * 1e3, passage, side)
+
+
+def _lateral(anchor: np.ndarray, goal: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Signed distance (m) of W xy points (..., 2) left of the line anchor -> goal."""
+    d = np.asarray(goal, float)[:2] - np.asarray(anchor, float)[:2]
+    u = d / max(float(np.hypot(*d)), 1e-9)
+    rel = np.asarray(pts, float)[..., :2] - np.asarray(anchor, float)[:2]
+    return u[0] * rel[..., 1] - u[1] * rel[..., 0]
+
+
+def path_side(anchor: np.ndarray, goal: np.ndarray,
+              path: list[np.ndarray] | tuple[np.ndarray, ...], skip: int = 5) -> float:
+    """+1 / -1: the path's point farthest off the line from the leash's anchor (where the detour
+    began) to the goal lies more than SIDE_MIN_M left / right of it; 0 otherwise (no path, or
+    along the line). The first ``skip`` waypoints do not count (they say where the vehicle
+    is, not where the path goes round; the path ends at the goal, on the line)."""
+    pts = np.asarray(path, float)[skip:] if len(path) > skip else np.asarray(path, float)
+    if not len(pts):
+        return 0.0
+    lat = _lateral(anchor, goal, pts)
+    far = float(lat[int(np.argmax(np.abs(lat)))])
+    return 0.0 if abs(far) < SIDE_MIN_M else math.copysign(1.0, far)
+
+
+def _shut_side(snap: MapSnapshot, anchor: np.ndarray, goal: np.ndarray,
+               side: float) -> MapSnapshot:
+    """The snapshot with the cells more than SIDE_MIN_M to ``side`` of the line blocked."""
+    idx = (np.arange(snap.n) + 0.5) * snap.cell_m
+    centres = np.stack(np.meshgrid(snap.origin[0] + idx, snap.origin[1] + idx), axis=-1)
+    shut = side * _lateral(anchor, goal, centres) > SIDE_MIN_M  # (row = y, col = x)
+    return MapSnapshot(snap.origin, snap.cell_m, snap.n,
+                       np.where(shut, np.int8(BLOCKED), snap.frozen).astype(np.int8))
 
 
 def find_passage(cfg: GuidanceConfig, field: Plan, path: list[np.ndarray],
