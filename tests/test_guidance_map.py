@@ -222,3 +222,16 @@ def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     g0._plan = replace(found0, passage=None)
     assert g0._lined_up(1.1, cam, goal) is None
 
+
+
+def test_nearer_than_the_lineup_point_it_joins_the_axis_ahead_not_back():
+    # 0.7 m in front of the opening and 0.6 m off its axis: the lineup point (1.2 m in front)
+    # lies behind; the sub-goal is on the axis ahead of the vehicle instead (no turn about)
+    g, goal = _slot_layer()
+    ps = g._plan.passage
+    side = np.array([-ps.axis[1], ps.axis[0]])
+    cam = ps.centre - 0.7 * ps.axis + 0.6 * side
+    sub = g._lined_up(1.0, np.r_[cam, Z], goal)[:2]
+    assert abs(float((sub - ps.centre) @ side)) < 1e-6  # on the axis
+    assert float((sub - cam) @ ps.axis) > 0.0  # ahead of the vehicle
+    assert float((sub - ps.centre) @ ps.axis) <= -0.4 + 1e-6  # still in front of the opening

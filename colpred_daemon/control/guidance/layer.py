@@ -537,6 +537,10 @@ class Guidance:
         if along > -0.2:
             return None  # in it or through: follow the path
         lineup = centre - axis * cfg.lineup_m
+        if along > -cfg.lineup_m:
+            # nearer than the lineup point: onto the axis ahead (at 45 deg), not back to it (a
+            # turn about to it and one back: 5 s, window 1004); abeam if there is no room
+            lineup = centre + axis * min(along + lateral, max(along, -0.4))
         if (lateral <= cfg.lineup_tol_m
                 or along > -cfg.lineup_m + 0.4 and lateral <= 2 * cfg.lineup_tol_m
                 or float(np.hypot(*(lineup - cam[:2]))) <= REACHED_M):
