@@ -235,3 +235,14 @@ def test_nearer_than_the_lineup_point_it_joins_the_axis_ahead_not_back():
     assert abs(float((sub - ps.centre) @ side)) < 1e-6  # on the axis
     assert float((sub - cam) @ ps.axis) > 0.0  # ahead of the vehicle
     assert float((sub - ps.centre) @ ps.axis) <= -0.4 + 1e-6  # still in front of the opening
+
+
+def test_a_passage_whose_way_through_leads_away_from_the_goal_is_not_lined_up_with():
+    # blocked cells on either side of a wall's end make a "passage" whose axis runs along the
+    # wall; through it, away from the goal, is no way to it: the path instead
+    g, goal = _slot_layer()
+    ps = g._plan.passage
+    assert g._lined_up(1.0, np.array([0.4, 0.0, Z]), goal) is not None
+    g._plan = replace(g._plan, passage=replace(ps, axis=-ps.axis))
+    g._passage = None
+    assert g._lined_up(1.0, np.r_[ps.centre + 0.8 * ps.axis, Z], goal) is None

@@ -523,12 +523,16 @@ class Guidance:
         front of its centre on its axis, and once there (within lineup_tol_m of the axis, or
         that point reached: the NMPC brings the vehicle no nearer to a point within
         ``REACHED_M``, it hovered 0.28 m from it for 6 s, window 1014), through it. None if
-        there is no passage, or the vehicle is in it or through (then the path)."""
+        there is no passage, its way through leads away from the goal, or the vehicle is in it
+        or through (then the path)."""
         cfg, plan = self.cfg, self._plan
         if plan is None or plan.plan is None:
             return None
         passage = self._held_passage(t, cam)
-        if passage is None:
+        if passage is None or float((goal[:2] - passage.centre) @ passage.axis) <= 0.0:
+            # (through it away from the goal: not an opening toward it but blocked cells on
+            # either side of a wall's end, the axis along the wall; with the vehicle at it,
+            # "lined up" sent it 2 m back along the wall: behind_wall 1006)
             return None
         centre, axis = passage.centre, passage.axis
         rel = cam[:2] - centre
