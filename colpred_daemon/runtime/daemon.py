@@ -679,7 +679,9 @@ class Daemon:
         ``goal.tolerance_m``; from there the NMPC flies on toward the goal itself (its reference
         ramps down toward it) until the vehicle is at the goal (``ARRIVAL_SETTLE_M``) or is
         flying away after passing through its inner part (``ARRIVAL_THROUGH_SHARE`` of the
-        tolerance); after a pass farther out it turns back. Aiming at the goal, not at the
+        tolerance); after a pass farther out the NMPC goes on toward it (it turns back while
+        moving; come to rest with the goal behind, it stays, as it stopped before: docs/
+        benchmarks.md "detour worlds", the KKT point at rest). Aiming at the goal, not at the
         tolerance's edge, keeps the true error to the odometry's own: stopped at the edge, the
         vehicle was left that far from the goal on an estimate off by the drift (simulated d455
         at 1 m/s: 7 of 60 runs hovered 0.5 m short until the time limit). Turning back after a
