@@ -66,7 +66,7 @@ PREPARE_GUARD_S = 0.004
 # Arrival (Daemon._arrival): inside goal.tolerance_m the NMPC flies on toward the goal; the
 # daemon holds (zero setpoints) once within ARRIVAL_SETTLE_M of it, or once it has passed its
 # closest approach (by ARRIVAL_PASSED_M, above the odometry's centimetre noise) after coming
-# within ARRIVAL_THROUGH_SHARE of the tolerance; a pass farther out turns back to the goal.
+# within ARRIVAL_THROUGH_SHARE of the tolerance; after a pass farther out the NMPC goes on.
 ARRIVAL_SETTLE_M = 0.05
 ARRIVAL_PASSED_M = 0.05
 ARRIVAL_THROUGH_SHARE = 0.5
@@ -145,9 +145,7 @@ class Daemon:
         self.goal_rel = np.array(mission.goal.position, float)
         self.goal_world: np.ndarray | None = None
         self.start_pose: PoseSample | None = None
-        self.goal_reached = False
-        self._holding_goal = False
-        self._closest_to_goal = math.inf
+        self._reset_arrival()
         self.avoidance = True
         self.guidance: Guidance | None = None  # built with the controller (guidance.enabled)
         self._image_stamp: float | None = None  # capture time of the image the NMPC holds
@@ -210,9 +208,7 @@ class Daemon:
 
     def set_goal_relative(self, xyz: Any) -> None:
         self.goal_rel = np.array(xyz, float)
-        self.goal_reached = False
-        self._holding_goal = False
-        self._closest_to_goal = math.inf
+        self._reset_arrival()
         if self.start_pose is not None:
             self._apply_goal()
 
@@ -673,6 +669,12 @@ class Daemon:
             guidance.samples.put(res, res.t)
             self.stats.field_ms.append(res.compute_ms)
 
+    def _reset_arrival(self) -> None:
+        """A new goal (or none yet): not reached, not holding (see :meth:`_arrival`)."""
+        self.goal_reached = False
+        self._holding_goal = False
+        self._closest_to_goal = math.inf
+
     def _arrival(self, p: np.ndarray, on_latent: bool) -> bool | None:
         """Whether the vehicle holds at the goal (zero setpoints); None: a solve on a latent's
         arrival leaves the decision to the tick. ``goal_reached`` is reported on entering
@@ -826,9 +828,7 @@ class Daemon:
             r = self.goal_rel
             g = self.start_pose.p + np.array([c * r[0] - s * r[1], s * r[0] + c * r[1], r[2]])
         self.goal_world = g
-        self.goal_reached = False
-        self._holding_goal = False
-        self._closest_to_goal = math.inf
+        self._reset_arrival()
         if self.guidance is not None:
             self.guidance.reset()
         assert self.controller is not None
