@@ -96,3 +96,26 @@ def test_demo_tiny_oracle_with_d455_sensing(tmp_path, capsys):
     assert main(["--tiny", "--sensing", "d435", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert "unknown sensing preset 'd435'" in err and len(err.splitlines()) == 1
+
+
+def test_fast_flights_use_the_fast_profile_and_a_stereo_camera_its_preprocessing():
+    from tools.demo import FAST_NMPC, flight_settings
+
+    assert flight_settings(1.5, "d455") == {}  # the defaults, as the 1.5 m/s benchmark rows
+    fast = flight_settings(3.0, "d455")
+    assert fast["nmpc_file"] == str(FAST_NMPC) and fast["hole_rule"] == "open"
+    assert fast["stereo_baseline_m"] == pytest.approx(0.095)
+    assert flight_settings(3.0, "ideal") == {"nmpc_file": str(FAST_NMPC)}  # no holes to treat
+
+
+def test_the_fast_profile_is_the_defaults_with_its_four_documented_changes():
+    from dataclasses import asdict
+
+    from colpred_daemon.control.config import NMPCConfig
+    from tools.sim.controllers import _default_nmpc_config
+
+    base = asdict(_default_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc.yaml")))
+    fast = asdict(_default_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc_fast.yaml")))
+    changed = {k: (base[k], fast[k]) for k in base if base[k] != fast[k]}
+    assert changed == {"accel_max": (2.5, 3.5), "collision_bound": (0.1, 0.13),
+                       "stopping_tail_weight": (1.0, 0.1), "stopping_margin_m": (0.5, 0.0)}

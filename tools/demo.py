@@ -11,7 +11,10 @@ model (cached afterwards).
 
 By default it flies at 3 m/s with the ``d455`` simulated-sensing preset (stereo noise, holes,
 drops, 40 ms camera latency, odometry noise and drift; tools.sim.sensing); ``--sensing ideal``
-is the noise-free camera, ``--speed 1.5`` the paper's cruise.
+is the noise-free camera, ``--speed 1.5`` the paper's cruise. From ``FAST_PROFILE_SPEED`` on it
+flies the NMPC's fast profile (``config/nmpc_fast.yaml``), and a simulated stereo camera gets
+the D455 preprocessing (stereo holes, the ``open`` rule for no-return regions), as a mission for
+that flight would set them; below it, the defaults (``config/nmpc.yaml``, IP-Basic alone).
 
 ``--tiny`` flies a 3 s slice of the episode (for tests of the wiring). Exit code 0 when the
 episode ran (whatever its outcome), 2 on bad input or a missing model.
@@ -25,6 +28,22 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST_PROFILE_SPEED = 2.5  # m/s: config/nmpc_fast.yaml's range
+FAST_NMPC = ROOT / "config" / "nmpc_fast.yaml"
+STEREO_BASELINE_M = 0.095  # the D455's, as the d455 and harsh presets simulate it
+
+
+def flight_settings(speed: float, sensing: str) -> dict[str, object]:
+    """EpisodeSpec fields of a mission flown at ``speed`` with the ``sensing`` preset's camera."""
+    if speed < FAST_PROFILE_SPEED:
+        return {}
+    fields: dict[str, object] = {"nmpc_file": str(FAST_NMPC)}
+    if sensing != "ideal":
+        fields.update(hole_rule="open", stereo_baseline_m=STEREO_BASELINE_M)
+    return fields
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         spec = EpisodeSpec(scenario="corridor", seed=a.seed, controller=a.controller, speed=a.speed,
-                           model_dir=a.model, max_time=3.0 if a.tiny else None)
+                           model_dir=a.model, max_time=3.0 if a.tiny else None,
+                           **flight_settings(a.speed, a.sensing))
         spec = spec.with_sensing(preset(a.sensing))
         spec.validate()
         scene = build_scene(spec.scenario, spec.seed)
@@ -62,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"demo: corridor seed {a.seed}, {a.controller} at {a.speed} m/s, sensing {a.sensing}, the real daemon on "
+    profile = Path(spec.nmpc_file).name if spec.nmpc_file else "nmpc.yaml"
+    print(f"demo: corridor seed {a.seed}, {a.controller} at {a.speed} m/s ({profile}, hole rule "
+          f"{spec.hole_rule}), sensing {a.sensing}, the real daemon on "
           f"simulated time (first run builds the NMPC solver; cached afterwards) ...", flush=True)
     t0 = time.perf_counter()
     try:
