@@ -27,6 +27,7 @@ import platform
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,22 @@ def _latent(model) -> np.ndarray:
     except (ImportError, ValueError, OSError) as e:  # no onnx runtime / encoder: still benchmark
         print(f"note: encoder unavailable ({e}); using z ~ N(0, 1)", file=sys.stderr)
         return np.random.default_rng(0).normal(size=model.n_z)
+
+
+def _base_config(cls: type, file: str | None, speed: float | None) -> Any:
+    """The controller's defaults, or an nmpc section read and validated from ``file``; at
+    ``speed`` (v_max raised to fit it, as the simulator does). ValueError/OSError on bad input."""
+    cfg = cls()
+    if file:
+        from colpred_daemon.config import load_section, read_yaml
+
+        data = read_yaml(Path(file))
+        cfg = load_section(cls, data.get("nmpc", data), file=Path(file), prefix="nmpc")
+    if speed is not None:
+        if not 0.0 < speed <= 20.0:
+            raise ValueError(f"--speed must be in (0, 20] m/s, got {speed}")
+        cfg = replace(cfg, speed=speed, v_max=max(cfg.v_max, speed * 1.2))  # as tools.sim: the same solver
+    return cfg
 
 
 def _build(cfg, head_or_model, mount, cache: str):
@@ -150,6 +167,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="pace the steps at this period (the daemon's is 10 ms), sleeping between; "
                    "0 = back to back (default). Paced, a step meets the caches and the core as a "
                    "100 Hz loop leaves them")
+    p.add_argument("--nmpc", default=None, metavar="FILE",
+                   help="an nmpc section (YAML, e.g. config/nmpc_fast.yaml) instead of the "
+                   "controller's defaults")
+    p.add_argument("--speed", type=float, default=None,
+                   help="reference speed (m/s; v_max raised to 1.2x if below, as in tools.sim)")
     p.add_argument("--json", dest="json_path", default=None)
     args = p.parse_args(argv)
     if args.steps < 200 or args.warmup < 1 or (args.casadi_steps is not None and args.casadi_steps < 100):
@@ -166,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
 
     mount = CameraMount()
     try:
+        base = _base_config(NMPCConfig, args.nmpc, args.speed)
         if args.head == "sphere":
             head, z, source = SphereHead(), np.zeros(4), "analytic sphere head"
         else:
@@ -182,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         if "acados" in args.backends and not args.no_split:
             variants.insert(1, ("acados", args.symbolics[0], True))
         for backend, symbolics, split in variants:
-            cfg = NMPCConfig(backend=backend, symbolics=symbolics)
+            cfg = replace(base, backend=backend, symbolics=symbolics)
             try:
                 ctrl, first_s = _build(cfg, head, mount, cache)
                 _, second_s = _build(cfg, head, mount, cache)
@@ -228,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
                  if r.get("split") else ""))
     print(f"targets (acados): p50 <= 1 ms (aim 0.5), p99 <= 2 ms; load average {load_before:.2f} "
           f"before, {load_after:.2f} after")
-    out = {"benchmark": "nmpc", "head": source, "machine": f"{platform.machine()}, "
+    out = {"benchmark": "nmpc", "nmpc_file": args.nmpc, "speed": base.speed, "head": source,
+           "machine": f"{platform.machine()}, "
            f"{os.cpu_count()} cores, no GPU", "loadavg_before": load_before,
            "loadavg_after": load_after, "rows": rows,
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
