@@ -202,7 +202,6 @@ def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     # wall's other end
     g, goal = _slot_layer(GuidanceConfig(passage_hold_s=3.0))
     found, ps = g._plan, g._plan.passage
-    _look(g.map, g.field, (0.6, 1.4, Z), [0.0], t=1.0)  # seen open from in front: believed
     cam = np.array([0.4, 0.0, Z])
     first = g._lined_up(1.0, cam, goal)  # last found at 1.0
     assert first is not None
@@ -247,57 +246,6 @@ def test_a_passage_whose_way_through_leads_away_from_the_goal_is_not_lined_up_wi
     g._plan = replace(g._plan, passage=replace(ps, axis=-ps.axis))
     g._passage = None
     assert g._lined_up(1.0, np.r_[ps.centre + 0.8 * ps.axis, Z], goal) is None
-
-
-def test_a_cell_remembers_the_directions_that_saw_it_free_until_it_is_blocked():
-    # an opening y in [0.9, 1.9] in a wall at x = 2.0-2.8: seen from the side (rays 0.6-0.8 rad
-    # off its axis) it is not seen along its axis; from in front it is; blocked, it forgets
-    field = BoxField([(2.0, 2.8, -9.0, 0.9), (2.0, 2.8, 1.9, 9.0)])
-    m = OccupancyMap(0.2, 40.0, 60.0)
-    centre, axis = np.array([2.4, 1.4]), np.array([1.0, 0.0])
-    _look(m, field, (0.5, -0.2, Z), [0.75])
-    assert not m.seen_along(centre, axis, 0.0, 0.5, 0.2)
-    assert m.seen_along(centre, axis, 0.0, 0.9, 0.2)  # a wider angle accepts that view
-    _look(m, field, (0.6, 1.4, Z), [0.0], t=1.0)
-    assert m.seen_along(centre, axis, 1.0, 0.5, 0.2)
-    assert not m.seen_along(centre, -axis, 1.0, 0.5, 0.2)  # from behind it was not seen
-    m.mark_blocked(np.array([[x, y] for x in np.arange(2.2, 2.61, 0.1)
-                             for y in np.arange(1.1, 1.71, 0.1)]), 2.0)
-    assert not m.seen_along(centre, axis, 2.0, 0.5, 0.2)
-    assert not m.seen_along(centre, axis, 70.0, 0.5, 0.2)  # faded with the label
-
-
-def test_lined_up_with_a_passage_seen_only_at_an_angle_it_faces_it_before_going_through():
-    # the slot layer saw the opening from 0.6-0.7 rad off its axis: at the lineup point the
-    # vehicle turns in place to face along the axis (not yet through); a view from there that
-    # shows it open lets it through; one that never does shuts it after passage_look_s
-    g, goal = _slot_layer()
-    ps = g._plan.passage
-    assert not g._believed(1.0, ps)
-    lineup = np.r_[ps.centre - ps.axis * g.cfg.lineup_m, Z]
-    g._plan_subgoal(1.0, lineup, goal)
-    assert g._look_axis is not None and np.allclose(g._look_axis, ps.axis)
-    ref = g._look_through(1.0, lineup, -0.8, goal, 1.5)  # facing 0.8 rad off the axis: turn
-    assert ref.mode == "align" and ref.yaw_rate is not None and ref.yaw_rate > 0
-    g._turn_to = None
-    ref = g._look_through(1.1, lineup, 0.1, goal, 1.5)  # facing it: hover, the views decide
-    assert ref.yaw_rate == 0.0
-    _look(g.map, g.field, tuple(lineup), [0.0], t=1.2)  # the view from in front shows it open
-    assert g._believed(1.2, ps)
-    g._plan_subgoal(1.2, lineup, goal)
-    assert g._look_axis is None  # believed: through it
-    # never shown open: after passage_look_s facing it, it is shut (blocked for stall_block_s)
-    g2, goal = _slot_layer()
-    ps2 = g2._plan.passage
-    g2._plan_subgoal(1.0, lineup, goal)
-    assert g2._look_through(1.0, lineup, 0.0, goal, 1.5).yaw_rate == 0.0
-    assert g2._look_through(1.0 + g2.cfg.passage_look_s, lineup, 0.0, goal, 1.5) is None
-    assert _label(g2.map, *ps2.centre, t=1.5) == BLOCKED
-    assert g2._passage is None and g2._look_axis is None
-    # the rule off: lined up means through at once
-    g3, goal = _slot_layer(GuidanceConfig(passage_view_angle=0.0))
-    g3._plan_subgoal(1.0, lineup, goal)
-    assert g3._look_axis is None
 
 
 def test_a_crawl_through_a_lined_up_passage_is_a_refused_way():

@@ -123,14 +123,6 @@ class GuidanceConfig:
     # flickers shut for single views: 0.8 s in window 1004; 1.5 s gave window 14/20, 3 s 16/20
     # on tuning seeds); 0: only the newest plan's.
     passage_hold_s: float = 3.0
-    # A passage is believed (flown through, held) only once a map ray heading within
-    # passage_view_angle of its axis has seen it open (a cell within 0.2 m of its centre): a
-    # wall seen at a grazing angle has one-cell holes in its band, "passages" the NMPC's
-    # constraint will not take (window 1009 crawled at one for 2.5 s). Lined up with one not yet
-    # believed, the vehicle turns in place to face along its axis; facing it for
-    # passage_look_s without such a view, the passage is shut for stall_block_s. 0: off.
-    passage_view_angle: float = 0.5
-    passage_look_s: float = 1.0
     # Detouring with the goal out of view: stop and turn to look toward it every this many m
     # (0: never).
     look_every_m: float = 2.0
@@ -160,15 +152,14 @@ class GuidanceConfig:
                     "stall_progress_m", "stall_travel_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
                     "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "leash_max_m", "switch_margin_m", "stall_block_s",
-                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed", "refuse_speed", "refuse_s", "look_max_angle",
-                    "passage_look_s")
+                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed", "refuse_speed", "refuse_s", "look_max_angle")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
                      "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s", "side_margin_m",
-                     "passage_view_angle", "refuse_through_speed", "look_known_angle"):
+                     "refuse_through_speed", "look_known_angle"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -189,7 +180,5 @@ class GuidanceConfig:
         if self.leash_max_m < self.leash_m:
             raise ValueError(f"leash_max_m must be >= leash_m, got {self.leash_max_m} < "
                              f"{self.leash_m}")
-        if self.passage_view_angle > math.pi:
-            raise ValueError(f"passage_view_angle must be <= pi, got {self.passage_view_angle}")
         if self.align_angle > math.pi:
             raise ValueError(f"align_angle must be <= pi, got {self.align_angle}")

@@ -158,10 +158,6 @@ class Guidance:
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self._passage: tuple[Passage, float] | None = None  # the last passage a plan found, when
         self._side = 0.0  # the side of the line to the goal the plans go round (planner.py)
-        # lined up with a passage not seen open from in front yet: the axis to face, and since
-        # when the vehicle has faced it (see _lined_up)
-        self._look_axis: np.ndarray | None = None
-        self._facing_since: float | None = None
         self._through: np.ndarray | None = None  # the through sub-goal of a lined-up passage
         self._closing: tuple[float, float, np.ndarray] | None = None  # (since, distance, it)
         self.stall.reset(math.inf, 0.0)
@@ -345,12 +341,6 @@ class Guidance:
                 return self._turn(t, goal_yaw, yaw, goal, speed)
         if cfg.planner:
             sub = self._plan_subgoal(t, cam, goal)
-            if self._look_axis is None:
-                self._facing_since = None
-            if sub is not None and self._look_axis is not None:
-                look = self._look_through(t, cam, yaw, goal, speed)
-                if look is not None:
-                    return look
             if sub is not None:
                 self._turn_to = None
                 return Reference(sub, speed, EXPLORE if exploring else DETOUR)
@@ -420,7 +410,6 @@ class Guidance:
         cfg = self.cfg
         self._ask_plan(t, cam, goal)
         self._take_plan(t)
-        self._look_axis = None
         self._through = None
         if not self._path:
             self._sub = None
@@ -538,42 +527,6 @@ class Guidance:
         else:
             self._field, self._path = None, None
 
-    def _believed(self, t: float, passage: Passage) -> bool:
-        """Has a map ray from in front (within ``passage_view_angle`` of its axis) seen the
-        passage open, in the strip between its two sides (its centre, between blocked cells
-        of a ragged band, can lie 0.5 m off the free channel: window 1015)? (Always, with the
-        rule off.)"""
-        a = self.cfg.passage_view_angle
-        return a <= 0 or self.map.seen_along(passage.centre, passage.axis, t, a,
-                                              max(0.2, 0.5 * passage.width_m - 0.1))
-
-    def _look_through(self, t: float, cam: np.ndarray, yaw: float, goal: np.ndarray,
-                      speed: float) -> Reference | None:
-        """Lined up with a passage not believed yet: turn in place to face along its axis, then
-        hover facing it; after ``passage_look_s`` of that without a view showing it open, shut
-        it (as a refused way: for ``stall_block_s``) and plan again. None once believed."""
-        cfg, axis = self.cfg, self._look_axis
-        assert axis is not None
-        target = math.atan2(float(axis[1]), float(axis[0]))
-        if abs(wrap(target - yaw)) > 0.3:
-            self._facing_since = None
-            return self._turn(t, target, yaw, goal, speed)
-        if self._facing_since is None:
-            self._facing_since = t
-        if t - self._facing_since < cfg.passage_look_s:
-            return Reference(goal, speed, ALIGN, 0.0)  # hover facing it: the next views decide
-        held = self._passage
-        self._facing_since = None
-        self._look_axis = None
-        self._passage = None
-        if held is not None:
-            span = np.arange(-0.3, 0.31, 0.1)
-            line = np.array([-axis[1], axis[0]])
-            pts = held[0].centre[None, :] + span[:, None] * line[None, :]
-            self.map.mark_blocked(pts, t - cfg.map_forget_s + cfg.stall_block_s)
-        self._next_plan = -math.inf
-        return None
-
     def _held_passage(self, t: float, cam: np.ndarray) -> Passage | None:
         """The newest plan's narrow passage; without one, the last passage a plan found, for
         ``passage_hold_s`` after it was last found, while the vehicle is within ``gap_ahead_m``
@@ -604,7 +557,6 @@ class Guidance:
         there is no passage, its way through leads away from the goal, or the vehicle is in it
         or through (then the path)."""
         cfg, plan = self.cfg, self._plan
-        self._look_axis = None
         if plan is None or plan.plan is None:
             return None
         passage = self._held_passage(t, cam)
@@ -629,8 +581,6 @@ class Guidance:
                 or float(np.hypot(*(lineup - cam[:2]))) <= REACHED_M):
             target = centre + axis * cfg.path_lookahead_m  # lined up: through it
             self._through = target.copy()
-            if not self._believed(t, passage):
-                self._look_axis = axis.copy()  # ... once a view from in front shows it open
         else:
             target = lineup
             if plan.plan.clearance(target) <= 0.0:

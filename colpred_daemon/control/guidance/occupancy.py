@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 UNKNOWN, FREE, BLOCKED = 0, 1, 2
-# Free sightings are remembered per cell by the direction of the ray that saw them (a bit per
-# sector of world heading): whether a narrow opening was seen open from in front of it.
+# Blocked cells remember the headings of the rays that hit them head on (a bit per sector of
+# world heading): whether a look along a bearing would show more than the map holds.
 VIEW_SECTORS = 32
 # (row, col) steps of the 8-neighbourhood and their lengths in cells
 _STEPS = ((0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -37,8 +37,6 @@ class OccupancyMap:
         self.forget_s = float(forget_s)
         self.state = np.zeros((self.n, self.n), np.int8)
         self.stamp = np.full((self.n, self.n), -np.inf)
-        # bit k: a ray heading into sector k saw the cell free since it was last blocked
-        self.views = np.zeros((self.n, self.n), np.uint32)
         # bit k: a ray heading into sector k had its first blocked sample in the cell (hit it
         # head on along that heading) since it was last free
         self.hits = np.zeros((self.n, self.n), np.uint32)
@@ -47,7 +45,6 @@ class OccupancyMap:
     def clear(self) -> None:
         self.state[:] = UNKNOWN
         self.stamp[:] = -np.inf
-        self.views[:] = 0
         self.hits[:] = 0
         self.origin = None
 
@@ -75,9 +72,7 @@ class OccupancyMap:
         if keep is not None:  # cells this image saw free stay free (see observe)
             sel = ~keep[r, c]
             r, c = r[sel], c[sel]
-        if label == BLOCKED:
-            self.views[r, c] = 0
-        else:
+        if label != BLOCKED:
             self.hits[r, c] = 0
         self.state[r, c] = label
         self.stamp[r, c] = t
@@ -116,11 +111,7 @@ class OccupancyMap:
             run = np.where(ok[:, j], 0, run + 1)
             if j + 1 < n:
                 followed[:, j + 1] = followed[:, j] & (run < run_max)
-        free = followed & ok
-        # seen open: free with nothing blocked before it on the ray (not past a grazed edge)
-        clear = np.cumprod(ok, axis=1).astype(bool)
-        self._note_views(pts[clear], np.broadcast_to(yaws[:, None], ok.shape)[clear], t)
-        self._set(np.vstack([pts[free], origin[None, :2]]), FREE, t)
+        self._set(np.vstack([pts[followed & ok], origin[None, :2]]), FREE, t)
         hit = ~ok.all(axis=1)
         first = np.argmin(ok, axis=1)
         hits = pts[np.arange(h), first]  # (H, 2)
@@ -130,18 +121,6 @@ class OccupancyMap:
             blocked.append(hits[:-1][pair] * (1 - f) + hits[1:][pair] * f)
         self._set(np.vstack(blocked), BLOCKED, t)
         self._note_hits(hits[hit], yaws[hit], t)
-
-    def _note_views(self, pts: np.ndarray, yaws: np.ndarray, t: float) -> None:
-        """Add the sectors of the rays (world ``yaws``) that saw ``pts`` open (free, with a clear
-        line of sight) to their cells' views (a cell that was blocked, or whose label has
-        faded, starts afresh)."""
-        if len(pts) == 0:
-            return
-        r, c, ok = self.index(pts)
-        r, c, yaws = r[ok], c[ok], np.asarray(yaws, float)[ok]
-        stale = (self.state[r, c] != FREE) | (t - self.stamp[r, c] > self.forget_s)
-        self.views[r[stale], c[stale]] = 0
-        np.bitwise_or.at(self.views, (r, c), _sector_bits(yaws))
 
     def _note_hits(self, pts: np.ndarray, yaws: np.ndarray, t: float) -> None:
         """Add the sectors of the rays (world ``yaws``) whose first blocked sample is in
@@ -172,27 +151,6 @@ class OccupancyMap:
             return False
         k = int(np.argmax(blocked))
         return bool(self.hits[r[k], c[k]] & _sector_mask(math.atan2(d[1], d[0]), angle))
-
-    def seen_along(self, centre: np.ndarray, axis: np.ndarray, t: float, angle: float,
-                   across_m: float, along_m: float = 0.2) -> bool:
-        """Has a ray heading within ``angle`` of ``axis`` (W xy unit; to the sectors' 11.25 deg)
-        seen a cell of the strip around ``centre`` (``across_m`` to either side of the axis,
-        ``along_m`` along it) open, with a clear line of sight, and is that cell still free
-        now? A narrow opening seen from in front of it, not only at a grazing angle or past a
-        grazed edge."""
-        if self.origin is None:
-            return False
-        ax = math.atan2(float(axis[1]), float(axis[0]))
-        want = _sector_mask(ax, angle)
-        u = np.array([math.cos(ax), math.sin(ax)])
-        side = np.array([-u[1], u[0]])
-        h = 0.5 * self.cell_m
-        a, b = np.meshgrid(np.arange(-along_m, along_m + 1e-9, h), np.arange(-across_m, across_m + 1e-9, h))
-        pts = np.asarray(centre, float)[:2] + a.reshape(-1, 1) * u + b.reshape(-1, 1) * side
-        r, c, inside = self.index(pts)
-        r, c = r[inside], c[inside]
-        fresh = (self.state[r, c] == FREE) & (t - self.stamp[r, c] <= self.forget_s)
-        return bool(((self.views[r, c] & want) != 0)[fresh].any())
 
     def labels(self, t: float) -> np.ndarray:
         """The grid's labels now (observations older than forget_s are unknown again)."""
