@@ -249,21 +249,21 @@ def test_a_passage_whose_way_through_leads_away_from_the_goal_is_not_lined_up_wi
 
 
 def test_a_crawl_through_a_lined_up_passage_is_a_refused_way():
-    # led through a passage, the vehicle edges along at 0.2 m/s (above refuse_speed) but comes
-    # less than refuse_through_speed x refuse_s nearer in refuse_s: refused; at 1 m/s not
-    from colpred_daemon.control.guidance import Reference
+    # led through a passage (axis +x), the vehicle edges along at 0.1 m/s or slides sideways at
+    # 1 m/s (above refuse_speed): less than refuse_through_speed x refuse_s
+    # along the axis in refuse_s, refused; 1 m/s along it, not; not led through, never
     cfg = GuidanceConfig()
-    for closing, refused in ((0.1, True), (1.0, False)):
+    for vel, refused in (((0.1, 0.0), True), ((0.0, 1.0), True), ((1.0, 0.0), False)):
         g = Guidance(cfg, BoxField([]), MOUNT)
-        g._through = np.array([3.0, 0.0])
-        ref = Reference(np.array([3.0, 0.0, Z]), 1.5, DETOUR)
-        hits = [g._crawls_through(0.1 * k, np.array([0.1 * k * closing - 1.0, 0.0, Z]), ref, True)
+        g._through = np.array([1.0, 0.0])
+        hits = [g._crawls_through(0.1 * k, np.array([0.1 * k * vel[0], 0.1 * k * vel[1], Z]), True)
                 for k in range(int(cfg.refuse_s / 0.1) + 2)]
         assert any(hits) is refused
-        g._closing = None  # not led through (another sub-goal): never
-        assert not g._crawls_through(0.0, np.zeros(3), Reference(np.array([1.0, 1.0, Z]), 1.5, DETOUR), True)
-    assert Guidance(replace(cfg, refuse_through_speed=0.0), BoxField([]), MOUNT)._crawls_through(
-        0.0, np.zeros(3), Reference(np.array([3.0, 0.0, Z]), 1.5, DETOUR), True) is False
+    g._through = None
+    assert not any(g._crawls_through(0.1 * k, np.zeros(3), True) for k in range(40))
+    g0 = Guidance(replace(cfg, refuse_through_speed=0.0), BoxField([]), MOUNT)
+    g0._through = np.array([1.0, 0.0])
+    assert not any(g0._crawls_through(0.1 * k, np.zeros(3), True) for k in range(40))
 
 
 def test_a_blocked_cell_hit_head_on_is_known_along_that_bearing_only():

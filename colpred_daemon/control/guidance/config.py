@@ -142,8 +142,8 @@ class GuidanceConfig:
     # the sub-goal are blocked as after a stall and the path is planned again.
     refuse_speed: float = 0.15
     refuse_s: float = 2.5
-    # ... and led through a lined-up passage, coming less than refuse_through_speed x refuse_s
-    # nearer to its through sub-goal in refuse_s (0: off).
+    # ... and led through a lined-up passage, moving less than refuse_through_speed x refuse_s
+    # along its axis in refuse_s (0: off).
     refuse_through_speed: float = 0.3
 
     def validate(self) -> None:

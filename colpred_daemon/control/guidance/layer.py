@@ -158,8 +158,8 @@ class Guidance:
         self._refused_since: float | None = None  # slow on a path's sub-goal since then
         self._passage: tuple[Passage, float] | None = None  # the last passage a plan found, when
         self._side = 0.0  # the side of the line to the goal the plans go round (planner.py)
-        self._through: np.ndarray | None = None  # the through sub-goal of a lined-up passage
-        self._closing: tuple[float, float, np.ndarray] | None = None  # (since, distance, it)
+        self._through: np.ndarray | None = None  # the axis of the passage led through now
+        self._closing: tuple[float, np.ndarray, np.ndarray] | None = None  # (since, where, axis)
         self.stall.reset(math.inf, 0.0)
 
     # -- the tick --------------------------------------------------------------------------
@@ -458,7 +458,7 @@ class Guidance:
                      and ref.speed > cfg.brake_speed and self._sub is not None
                      and self._fresh_field() is not None
                      and float(np.hypot(*(ref.goal[:2] - p[:2]))) > REACHED_M)
-        if self._crawls_through(t, p, ref, following):
+        if self._crawls_through(t, p, following):
             self._refused_since = None
             return True
         if not following or v_h >= cfg.refuse_speed:
@@ -471,25 +471,25 @@ class Guidance:
             return True
         return False
 
-    def _crawls_through(self, t: float, p: np.ndarray, ref: Reference, following: bool) -> bool:
-        """True once the vehicle, led through a lined-up passage, has come less than
-        ``refuse_through_speed`` x ``refuse_s`` nearer to the through sub-goal in ``refuse_s``
-        (moving, yet not through: the NMPC's constraint edges along a "passage" it will not
-        take at 0.2-0.45 m/s, above ``refuse_speed``; dead end 1003 for 4 s)."""
-        cfg, target = self.cfg, self._through
-        if (not following or cfg.refuse_through_speed <= 0 or target is None
-                or float(np.hypot(*(ref.goal[:2] - target))) > 1e-6):
+    def _crawls_through(self, t: float, p: np.ndarray, following: bool) -> bool:
+        """True once the vehicle, led through a lined-up passage, has moved less than
+        ``refuse_through_speed`` x ``refuse_s`` along its axis in ``refuse_s`` (moving, yet
+        not through: the NMPC's constraint edges toward a "passage" it will not take at
+        0.2-0.45 m/s, above ``refuse_speed``; dead end 1003 for 4 s, 1014 for 3 s). Along the
+        axis, not toward the through sub-goal: the passage's centre, and the sub-goal with it,
+        moves by 0.2 m from plan to plan (and a held aim may stand in for it)."""
+        cfg, axis = self.cfg, self._through
+        if not following or cfg.refuse_through_speed <= 0 or axis is None:
             self._closing = None
             return False
-        d = float(np.hypot(*(target - p[:2])))
-        if self._closing is None or float(np.hypot(*(self._closing[2] - target))) > 0.1:
-            self._closing = (t, d, target.copy())
+        if self._closing is None or float(axis @ self._closing[2]) < math.cos(math.pi / 4):
+            self._closing = (t, p[:2].copy(), axis.copy())  # (another passage: a new window)
             return False
-        since, d0, _ = self._closing
+        since, p0, _ = self._closing
         if t - since < cfg.refuse_s:
             return False
         self._closing = None
-        return d0 - d < cfg.refuse_through_speed * cfg.refuse_s
+        return float((p[:2] - p0) @ axis) < cfg.refuse_through_speed * cfg.refuse_s
 
     def _request(self, t: float, cam: np.ndarray, goal: np.ndarray) -> None:
         """Put a plan request (the map frozen now) in the request slot."""
@@ -580,7 +580,7 @@ class Guidance:
                 or along > -cfg.lineup_m + 0.4 and lateral <= 2 * cfg.lineup_tol_m
                 or float(np.hypot(*(lineup - cam[:2]))) <= REACHED_M):
             target = centre + axis * cfg.path_lookahead_m  # lined up: through it
-            self._through = target.copy()
+            self._through = axis.copy()
         else:
             target = lineup
             if plan.plan.clearance(target) <= 0.0:
