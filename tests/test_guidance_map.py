@@ -246,3 +246,38 @@ def test_a_passage_whose_way_through_leads_away_from_the_goal_is_not_lined_up_wi
     g._plan = replace(g._plan, passage=replace(ps, axis=-ps.axis))
     g._passage = None
     assert g._lined_up(1.0, np.r_[ps.centre + 0.8 * ps.axis, Z], goal) is None
+
+
+def test_a_crawl_through_a_lined_up_passage_is_a_refused_way():
+    # led through a passage (axis +x), the vehicle edges along at 0.1 m/s or slides sideways at
+    # 1 m/s (above refuse_speed): less than refuse_through_speed x refuse_s
+    # along the axis in refuse_s, refused; 1 m/s along it, not; not led through, never
+    cfg = GuidanceConfig()
+    for vel, refused in (((0.1, 0.0), True), ((0.0, 1.0), True), ((1.0, 0.0), False)):
+        g = Guidance(cfg, BoxField([]), MOUNT)
+        g._through = np.array([1.0, 0.0])
+        hits = [g._crawls_through(0.1 * k, np.array([0.1 * k * vel[0], 0.1 * k * vel[1], Z]), True)
+                for k in range(int(cfg.refuse_s / 0.1) + 2)]
+        assert any(hits) is refused
+    g._through = None
+    assert not any(g._crawls_through(0.1 * k, np.zeros(3), True) for k in range(40))
+    g0 = Guidance(replace(cfg, refuse_through_speed=0.0), BoxField([]), MOUNT)
+    g0._through = np.array([1.0, 0.0])
+    assert not any(g0._crawls_through(0.1 * k, np.zeros(3), True) for k in range(40))
+
+
+def test_a_blocked_cell_hit_head_on_is_known_along_that_bearing_only():
+    # a wall across x = 2 seen from (0, 0) facing it: toward (5, 0) the first blocked cell was
+    # hit along that bearing (a look that way would show nothing new); from (0, 1.4) along +x
+    # its first blocked cell was hit only by a ray 0.6 rad off (a look may show more); no
+    # blocked cell on the line, or none seen: nothing known; seen free again, the hit is gone
+    wall = BoxField([(2.0, 2.8, -6.0, 6.0)])
+    m = OccupancyMap(0.2, 40.0, 60.0)
+    _look(m, wall, (0.0, 0.0, Z), [0.0])
+    assert m.first_hit_along(np.zeros(2), np.array([5.0, 0.0]), 0.0, 0.2)
+    assert not m.first_hit_along(np.array([0.0, 1.4]), np.array([5.0, 1.4]), 0.0, 0.2)
+    assert m.first_hit_along(np.array([0.0, 1.4]), np.array([5.0, 1.4]), 0.0, 0.7)
+    assert not m.first_hit_along(np.array([0.0, -3.0]), np.array([5.0, -3.0]), 0.0, 0.2)
+    assert not m.first_hit_along(np.array([1.0, 0.0]), np.array([1.0, 5.0]), 0.0, 0.2)
+    m.mark_free(np.array([[x, y] for x in np.arange(1.9, 2.9, 0.1) for y in (-0.1, 0.0, 0.1)]), 1.0)
+    assert not m.first_hit_along(np.zeros(2), np.array([5.0, 0.0]), 1.0, 0.2)

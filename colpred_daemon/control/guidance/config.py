@@ -13,7 +13,7 @@ from dataclasses import dataclass
 class GuidanceConfig:
     # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
     # default until every family holds on tuning seeds and the benchmark is flown: corridor,
-    # forest and behind_wall do now, window (17/20) and dead_end (16/20) do not
+    # forest and behind_wall do now, window (17/20) and dead_end (17/20) do not
     # (docs/benchmarks.md, detour worlds).
     enabled: bool = False
     # Re-selection rate of the sub-goal (the field is queried at most this often, and only with
@@ -127,6 +127,9 @@ class GuidanceConfig:
     # (0: never).
     look_every_m: float = 2.0
     look_max_angle: float = 2.0  # ... only with the goal at most this far off the heading (rad)
+    # ... and not when the map's first blocked cell on the line to the goal was hit head on by
+    # a ray heading within look_known_angle of the goal's bearing (0: always look).
+    look_known_angle: float = 0.4
     # A new path that turns back on the last sub-goal must be this much cheaper (m).
     switch_margin_m: float = 2.0
     # A path round the other side of the line to the goal than the one the plans went round
@@ -139,6 +142,9 @@ class GuidanceConfig:
     # the sub-goal are blocked as after a stall and the path is planned again.
     refuse_speed: float = 0.15
     refuse_s: float = 2.5
+    # ... and led through a lined-up passage, moving less than refuse_through_speed x refuse_s
+    # along its axis in refuse_s (0: off).
+    refuse_through_speed: float = 0.3
 
     def validate(self) -> None:
         positive = ("rate_hz", "fov_fraction", "ray_step_m", "look_ahead_m", "min_free_m",
@@ -152,7 +158,8 @@ class GuidanceConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
-                     "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s", "side_margin_m"):
+                     "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s", "side_margin_m",
+                     "refuse_through_speed", "look_known_angle"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
