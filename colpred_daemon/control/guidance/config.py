@@ -13,7 +13,8 @@ from dataclasses import dataclass
 class GuidanceConfig:
     # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
     # default until every family holds on tuning seeds and the benchmark is flown: corridor,
-    # forest and behind_wall do now, window (17/20) and dead_end (17/20) do not
+    # forest and behind_wall do now, window (17/20) and dead_end (17/20) do not (seeds 0-99:
+    # window 87 %, dead_end 88 %)
     # (docs/benchmarks.md, detour worlds).
     enabled: bool = False
     # Re-selection rate of the sub-goal (the field is queried at most this often, and only with
