@@ -100,12 +100,13 @@ def test_demo_tiny_oracle_with_d455_sensing(tmp_path, capsys):
 
 def test_fast_flights_use_the_fast_profile_and_a_stereo_camera_its_preprocessing():
     from tools.demo import FAST_NMPC, flight_settings
+    from tools.sim.sensing import preset
 
-    assert flight_settings(1.5, "d455") == {}  # the defaults, as the 1.5 m/s benchmark rows
-    fast = flight_settings(3.0, "d455")
+    assert flight_settings(1.5, preset("d455")) == {}  # the defaults, as the 1.5 m/s benchmark rows
+    fast = flight_settings(3.0, preset("d455"))
     assert fast["nmpc_file"] == str(FAST_NMPC) and fast["hole_rule"] == "open"
-    assert fast["stereo_baseline_m"] == pytest.approx(0.095)
-    assert flight_settings(3.0, "ideal") == {"nmpc_file": str(FAST_NMPC)}  # no holes to treat
+    assert fast["stereo_baseline_m"] == pytest.approx(0.095)  # the simulated D455's baseline
+    assert flight_settings(3.0, preset("ideal")) == {"nmpc_file": str(FAST_NMPC)}  # no holes
 
 
 def test_the_fast_profile_is_the_defaults_with_its_four_documented_changes():

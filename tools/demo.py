@@ -28,21 +28,26 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST_PROFILE_SPEED = 2.5  # m/s: config/nmpc_fast.yaml's range
 FAST_NMPC = ROOT / "config" / "nmpc_fast.yaml"
-STEREO_BASELINE_M = 0.095  # the D455's, as the d455 and harsh presets simulate it
 
 
-def flight_settings(speed: float, sensing: str) -> dict[str, object]:
-    """EpisodeSpec fields of a mission flown at ``speed`` with the ``sensing`` preset's camera."""
+def flight_settings(speed: float, sensing: Any) -> dict[str, object]:
+    """EpisodeSpec fields of a mission flown at ``speed`` with the camera of ``sensing`` (a
+    tools.sim.sensing preset): the fast profile from FAST_PROFILE_SPEED on, and for a stereo
+    camera (a StereoShadow part) the D455 preprocessing with that camera's baseline."""
+    from tools.sim.sensing import StereoShadow
+
     if speed < FAST_PROFILE_SPEED:
         return {}
     fields: dict[str, object] = {"nmpc_file": str(FAST_NMPC)}
-    if sensing != "ideal":
-        fields.update(hole_rule="open", stereo_baseline_m=STEREO_BASELINE_M)
+    stereo = [part for part in sensing.camera if isinstance(part, StereoShadow)]
+    if stereo:
+        fields.update(hole_rule="open", stereo_baseline_m=stereo[0].baseline_m)
     return fields
 
 
@@ -64,10 +69,11 @@ def main(argv: list[str] | None = None) -> int:
     from tools.sim.sensing import preset
 
     try:
+        sensing = preset(a.sensing)
         spec = EpisodeSpec(scenario="corridor", seed=a.seed, controller=a.controller, speed=a.speed,
                            model_dir=a.model, max_time=3.0 if a.tiny else None,
-                           **flight_settings(a.speed, a.sensing))
-        spec = spec.with_sensing(preset(a.sensing))
+                           **flight_settings(a.speed, sensing))
+        spec = spec.with_sensing(sensing)
         spec.validate()
         scene = build_scene(spec.scenario, spec.seed)
         if a.controller == "nmpc":

@@ -76,19 +76,16 @@ def _latent(model) -> np.ndarray:
 
 
 def _base_config(cls: type, file: str | None, speed: float | None) -> Any:
-    """The controller's defaults, or an nmpc section read and validated from ``file``; at
-    ``speed`` (v_max raised to fit it, as the simulator does). ValueError/OSError on bad input."""
-    cfg = cls()
-    if file:
-        from colpred_daemon.config import load_section, read_yaml
+    """The controller's defaults, or the nmpc section of ``file`` read and validated as the
+    simulator reads it; at ``speed`` as the simulator flies it. ValueError/OSError on bad input."""
+    from tools.sim.controllers import _default_nmpc_config, at_speed
 
-        data = read_yaml(Path(file))
-        cfg = load_section(cls, data.get("nmpc", data), file=Path(file), prefix="nmpc")
-    if speed is not None:
-        if not 0.0 < speed <= 20.0:
-            raise ValueError(f"--speed must be in (0, 20] m/s, got {speed}")
-        cfg = replace(cfg, speed=speed, v_max=max(cfg.v_max, speed * 1.2))  # as tools.sim: the same solver
-    return cfg
+    cfg = _default_nmpc_config(cls, file) if file else cls()
+    if speed is None:
+        return cfg
+    if not 0.0 < speed <= 20.0:
+        raise ValueError(f"--speed must be in (0, 20] m/s, got {speed}")
+    return at_speed(cfg, speed)
 
 
 def _build(cfg, head_or_model, mount, cache: str):

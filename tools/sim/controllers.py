@@ -222,13 +222,17 @@ ORACLE_SLOTS = 8
 def nmpc_config(spec: Any) -> Any:
     """The NMPC config of an episode: ``spec.nmpc_file`` or the daemon's defaults
     (config/nmpc.yaml if present), at the episode's speed (v_max raised to fit it)."""
-    from dataclasses import replace
-
     from colpred_daemon.control.config import NMPCConfig
 
-    cfg = _default_nmpc_config(NMPCConfig, getattr(spec, "nmpc_file", None))
-    v_max = max(cfg.v_max, spec.speed * 1.2)
-    return replace(cfg, speed=spec.speed, v_max=v_max)
+    return at_speed(_default_nmpc_config(NMPCConfig, getattr(spec, "nmpc_file", None)), spec.speed)
+
+
+def at_speed(cfg: Any, speed: float) -> Any:
+    """``cfg`` flown at ``speed``: v_max raised to 1.2 x speed if below (the solver the
+    simulator and ``tools.bench nmpc --speed`` build for it)."""
+    from dataclasses import replace
+
+    return replace(cfg, speed=speed, v_max=max(cfg.v_max, speed * 1.2))
 
 
 def _default_nmpc_config(cls: type, file: str | None = None) -> Any:
