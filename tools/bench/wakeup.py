@@ -22,16 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from .pipeline import WARMUP_S, _pct, _policy  # the pipeline's warm-up and statistics
+
 ROOT = Path(__file__).resolve().parents[2]
-WARMUP_S = 1.0  # as tools.bench pipeline: the first second is left out
 LATE_MS = 1.0  # a wake-up this late counts as a stall
-
-
-def _pct(a: np.ndarray) -> dict[str, Any]:
-    if a.size == 0:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
-            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 async def _ticks(clock: Any, period: float, n: int) -> np.ndarray:
@@ -93,7 +87,6 @@ def main(argv: list[str] | None = None) -> int:
     from colpred_daemon.runtime.pm_qos import hold_cpu_latency
 
     from .busy import busy_core
-    from .pipeline import _policy
 
     load0 = os.getloadavg()
     runs = []
