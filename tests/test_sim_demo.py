@@ -113,10 +113,10 @@ def test_the_fast_profile_is_the_defaults_with_its_four_documented_changes():
     from dataclasses import asdict
 
     from colpred_daemon.control.config import NMPCConfig
-    from tools.sim.controllers import _default_nmpc_config
+    from tools.sim.controllers import load_nmpc_config
 
-    base = asdict(_default_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc.yaml")))
-    fast = asdict(_default_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc_fast.yaml")))
+    base = asdict(load_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc.yaml")))
+    fast = asdict(load_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc_fast.yaml")))
     changed = {k: (base[k], fast[k]) for k in base if base[k] != fast[k]}
     assert changed == {"accel_max": (2.5, 3.5), "collision_bound": (0.1, 0.13),
                        "stopping_tail_weight": (1.0, 0.1), "stopping_margin_m": (0.5, 0.0)}

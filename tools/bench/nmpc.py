@@ -78,9 +78,9 @@ def _latent(model) -> np.ndarray:
 def _base_config(cls: type, file: str | None, speed: float | None) -> Any:
     """The controller's defaults, or the nmpc section of ``file`` read and validated as the
     simulator reads it; at ``speed`` as the simulator flies it. ValueError/OSError on bad input."""
-    from tools.sim.controllers import _default_nmpc_config, at_speed
+    from tools.sim.controllers import load_nmpc_config, at_speed
 
-    cfg = _default_nmpc_config(cls, file) if file else cls()
+    cfg = load_nmpc_config(cls, file) if file else cls()
     if speed is None:
         return cfg
     if not 0.0 < speed <= 20.0:

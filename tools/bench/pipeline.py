@@ -51,7 +51,8 @@ ROOT = Path(__file__).resolve().parents[2]
 WARMUP_S = 1.0
 
 
-def _pct(x: Any) -> dict[str, float | int | None]:
+def percentiles(x: Any) -> dict[str, float | int | None]:
+    """n, p50, p99 and max of ``x`` (None for an empty sample): every benchmark row's figures."""
     a = np.asarray(list(x), float)
     if a.size == 0:
         return {"n": 0, "p50": None, "p99": None, "max": None}
@@ -100,11 +101,11 @@ def bench_fill(recording: Path, camera: Any, samples: int, perception: Any = Non
         return wall, cpu
 
     ts, _ = timed(0.0)
-    res = {"fill_ms": _pct(ts), "frames": len(frames), "hole_fraction": holes,
+    res = {"fill_ms": percentiles(ts), "frames": len(frames), "hole_fraction": holes,
            "shape": list(frames[0][0].shape), "fill_pace_ms": pace_ms}
     if pace_ms > 0:
         wall, cpu = timed(pace_ms * 1e-3)
-        res["fill_paced_ms"], res["fill_paced_cpu_ms"] = _pct(wall), _pct(cpu)
+        res["fill_paced_ms"], res["fill_paced_cpu_ms"] = percentiles(wall), percentiles(cpu)
     return res
 
 
@@ -150,18 +151,18 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
     solve = list(st.solve_ms)[20:]
     return {
         "exit_code": code, "wall_s": wall, "ticks": s["ticks"], "loop_rate_hz": s["loop_rate_hz"],
-        "overruns": s["overruns"], "jitter_ms": _pct(jit), "late_ms": _pct(late),
-        "frame_to_setpoint_ms": _pct(lat), "encode_ms": _pct(list(st.encode_ms)[3:]),
-        "fill_in_pipeline_ms": _pct(list(st.fill_ms)[3:]), "solve_ms": _pct(solve),
-        "solve_cpu_ms": _pct(list(st.solve_cpu_ms)[20:]),
-        "latent_solve_ms": _pct(list(st.latent_solve_ms)[3:]),
-        "prepare_ms": _pct(list(st.prepare_ms)[20:]),
-        "prepare_cpu_ms": _pct(list(st.prepare_cpu_ms)[20:]),
-        "capture_to_slot_ms": _pct(list(st.capture_to_slot_ms)[3:]),
-        "latent_to_setpoint_ms": _pct(list(st.latent_to_setpoint_ms)[3:]),
+        "overruns": s["overruns"], "jitter_ms": percentiles(jit), "late_ms": percentiles(late),
+        "frame_to_setpoint_ms": percentiles(lat), "encode_ms": percentiles(list(st.encode_ms)[3:]),
+        "fill_in_pipeline_ms": percentiles(list(st.fill_ms)[3:]), "solve_ms": percentiles(solve),
+        "solve_cpu_ms": percentiles(list(st.solve_cpu_ms)[20:]),
+        "latent_solve_ms": percentiles(list(st.latent_solve_ms)[3:]),
+        "prepare_ms": percentiles(list(st.prepare_ms)[20:]),
+        "prepare_cpu_ms": percentiles(list(st.prepare_cpu_ms)[20:]),
+        "capture_to_slot_ms": percentiles(list(st.capture_to_slot_ms)[3:]),
+        "latent_to_setpoint_ms": percentiles(list(st.latent_to_setpoint_ms)[3:]),
         "latent_solves": s["latent_solves"],
-        "perception_start_ms": _pct(list(st.perception_start_ms)[3:]),
-        "latent_ready_ms": _pct(list(st.latent_ready_ms)[3:]),
+        "perception_start_ms": percentiles(list(st.perception_start_ms)[3:]),
+        "latent_ready_ms": percentiles(list(st.latent_ready_ms)[3:]),
         "frames": s["frames"], "frames_rejected": s["frames_rejected"],
         "motion_setpoints": s["motion_setpoints"], "setpoints": s["setpoints_sent"],
         "zero_setpoint_reasons": s["zero_setpoint_reasons"],
@@ -173,7 +174,8 @@ def bench_dry_run(cfg: Any, recording: Path, out: Path) -> dict[str, Any]:
     }
 
 
-def _policy() -> str:
+def sched_policy() -> str:
+    """This thread's scheduling policy and priority, as a benchmark header names it."""
     pol = os.sched_getscheduler(0)
     name = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO",
             os.SCHED_RR: "SCHED_RR"}.get(pol, str(pol))
@@ -247,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     res = {
         "benchmark": "pipeline", "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
         "machine": {"cpus": os.cpu_count(), "affinity": len(os.sched_getaffinity(0)),
-                    "sched_policy": _policy(), "spin_s": cfg.runtime.spin_s,
+                    "sched_policy": sched_policy(), "spin_s": cfg.runtime.spin_s,
                     "cpu_latency_request_us": runs[0]["cpu_latency_request_us"],
                     "recording_writer": cfg.recording.writer,
                     "busy_core": a.busy_core,
@@ -263,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     d = worst
     print(f"pipeline benchmark: {a.recording.name}, {d['ticks']} ticks at "
           f"{d['loop_rate_hz'] or 0:.2f} Hz, encoder {d['encoder_backend']}, NMPC "
-          f"{d['nmpc_backend']}, {res['machine']['affinity']} CPUs, {_policy()}, spin "
+          f"{d['nmpc_backend']}, {res['machine']['affinity']} CPUs, {sched_policy()}, spin "
           f"{cfg.runtime.spin_s * 1e3:g} ms, cpu latency request "
           f"{'none' if res['machine']['cpu_latency_request_us'] is None else str(res['machine']['cpu_latency_request_us']) + ' us'}, "
           f"busy core {a.busy_core}, load "

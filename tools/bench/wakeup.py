@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .pipeline import WARMUP_S, _pct, _policy  # the pipeline's warm-up and statistics
+from .pipeline import WARMUP_S, percentiles, sched_policy  # the pipeline's warm-up and statistics
 
 ROOT = Path(__file__).resolve().parents[2]
 LATE_MS = 1.0  # a wake-up this late counts as a stall
@@ -51,7 +51,7 @@ def measure(ticks: int, rate_hz: float, spin_s: float = 0.0) -> dict[str, Any]:
     sched = (np.arange(ticks) + 1) * period
     late = (woke - sched)[skip:] * 1e3
     jitter = np.abs(np.diff(woke[skip:]) * 1e3 - period * 1e3)
-    return {"jitter_ms": _pct(jitter), "late_ms": _pct(late),
+    return {"jitter_ms": percentiles(jitter), "late_ms": percentiles(late),
             "late_over_1ms": int((late > LATE_MS).sum()), "ticks": ticks}
 
 
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(a.repeat):
             runs.append(measure(a.ticks, rate, cfg.runtime.spin_s))
     load1 = os.getloadavg()
-    print(f"wake-up floor: {a.repeat} x {a.ticks} ticks at {rate:g} Hz, {_policy()}, busy core "
+    print(f"wake-up floor: {a.repeat} x {a.ticks} ticks at {rate:g} Hz, {sched_policy()}, busy core "
           f"{a.busy_core}, load {load0[0]:.1f} -> {load1[0]:.1f}")
     print("| run | jitter p50 / p99 / max ms | late p50 / p99 / max ms | wake-ups > 1 ms late |")
     print("|---|---|---|---|")
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps({
             "benchmark": "wakeup", "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-            "machine": {"cpus": os.cpu_count(), "sched_policy": _policy(),
+            "machine": {"cpus": os.cpu_count(), "sched_policy": sched_policy(),
                         "busy_core": a.busy_core, "loadavg_before": load0,
                         "loadavg_after": load1},
             "rate_hz": rate, "runs": runs}, indent=1))

@@ -224,7 +224,7 @@ def nmpc_config(spec: Any) -> Any:
     (config/nmpc.yaml if present), at the episode's speed (v_max raised to fit it)."""
     from colpred_daemon.control.config import NMPCConfig
 
-    return at_speed(_default_nmpc_config(NMPCConfig, getattr(spec, "nmpc_file", None)), spec.speed)
+    return at_speed(load_nmpc_config(NMPCConfig, getattr(spec, "nmpc_file", None)), spec.speed)
 
 
 def at_speed(cfg: Any, speed: float) -> Any:
@@ -235,7 +235,9 @@ def at_speed(cfg: Any, speed: float) -> Any:
     return replace(cfg, speed=speed, v_max=max(cfg.v_max, speed * 1.2))
 
 
-def _default_nmpc_config(cls: type, file: str | None = None) -> Any:
+def load_nmpc_config(cls: type, file: str | None = None) -> Any:
+    """The ``nmpc:`` section of ``file`` (a mission YAML or a bare section; default
+    config/nmpc.yaml) as ``cls``, validated; ``cls()`` where there is no such file."""
     from pathlib import Path
 
     from colpred_daemon.config import load_section, read_yaml
