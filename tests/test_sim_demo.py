@@ -99,7 +99,7 @@ def test_demo_tiny_oracle_with_d455_sensing(tmp_path, capsys):
 
 
 def test_fast_flights_use_the_fast_profile_and_a_stereo_camera_its_preprocessing():
-    from tools.demo import FAST_NMPC, flight_settings
+    from tools.sim.profile import FAST_NMPC, flight_settings
     from tools.sim.sensing import preset
 
     assert flight_settings(1.5, preset("d455")) == {}  # the defaults, as the 1.5 m/s benchmark rows

@@ -12,7 +12,7 @@ model (cached afterwards).
 By default it flies at 3 m/s with the ``d455`` simulated-sensing preset (stereo noise, holes,
 drops, 40 ms camera latency, odometry noise and drift; tools.sim.sensing); ``--sensing ideal``
 is the noise-free camera, ``--speed 1.5`` the paper's cruise. From ``FAST_PROFILE_SPEED`` on it
-flies the NMPC's fast profile (``config/nmpc_fast.yaml``), and a simulated stereo camera gets
+flies the NMPC's fast profile (tools.sim.profile) (``config/nmpc_fast.yaml``), and a simulated stereo camera gets
 the D455 preprocessing (stereo holes, the ``open`` rule for no-return regions), as a mission for
 that flight would set them; below it, the defaults (``config/nmpc.yaml``, IP-Basic alone).
 
@@ -28,27 +28,8 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
-
-ROOT = Path(__file__).resolve().parents[1]
-FAST_PROFILE_SPEED = 2.5  # m/s: config/nmpc_fast.yaml's range
-FAST_NMPC = ROOT / "config" / "nmpc_fast.yaml"
-
-
-def flight_settings(speed: float, sensing: Any) -> dict[str, object]:
-    """EpisodeSpec fields of a mission flown at ``speed`` with the camera of ``sensing`` (a
-    tools.sim.sensing preset): the fast profile from FAST_PROFILE_SPEED on, and for a stereo
-    camera (a StereoShadow part) the D455 preprocessing with that camera's baseline."""
-    from tools.sim.sensing import StereoShadow
-
-    if speed < FAST_PROFILE_SPEED:
-        return {}
-    fields: dict[str, object] = {"nmpc_file": str(FAST_NMPC)}
-    stereo = [part for part in sensing.camera if isinstance(part, StereoShadow)]
-    if stereo:
-        fields.update(hole_rule="open", stereo_baseline_m=stereo[0].baseline_m)
-    return fields
+from tools.sim.profile import flight_settings
 
 
 def main(argv: list[str] | None = None) -> int:

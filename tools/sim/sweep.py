@@ -34,7 +34,7 @@ from typing import Any
 
 from .outcome import SUCCESS
 from .scenarios import SCENARIOS
-from .sensing import FLAGS, PRESETS, add_sensing_arguments
+from .sensing import FLAGS, PRESETS, add_sensing_arguments, sensing_from_args
 from .spec import CONTROLLERS, EpisodeSpec
 
 
@@ -74,6 +74,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="write each flown cell here as its own batch JSON; cells already there are not flown again")
     ap.add_argument("--reuse", nargs="+", default=[], metavar="JSON",
                     help="batch JSONs whose episodes stand in for the cells they cover")
+    ap.add_argument("--flight-profile", action="store_true",
+                    help="fly each speed as a mission for it would (tools.sim.profile, as make demo): the "
+                         "fast NMPC profile from 2.5 m/s, with a stereo preset the D455 preprocessing; "
+                         "the plot marks where it starts")
     ap.add_argument("--no-fly", action="store_true",
                     help="fly nothing: tabulate and plot the cells in --cells-dir and --reuse, list the missing")
     return ap.parse_args(argv)
@@ -115,8 +119,18 @@ def reusable_cells(paths: list[str], seeds: range) -> dict[CellKey, dict[str, An
 
 def sweep_specs(a: argparse.Namespace) -> tuple[list[EpisodeSpec], dict[str, list]]:
     """All episode specs of the sweep (validated), and its axes."""
+    from dataclasses import replace
+
+    from colpred_daemon.config.perception import PerceptionConfig
+
     from .__main__ import build_base_spec, preflight
     from .batch import episode_specs
+    from .profile import flight_settings
+
+    if a.flight_profile and (a.nmpc or a.hole_rule != PerceptionConfig().large_hole
+                             or a.stereo_baseline is not None):
+        raise ValueError("--flight-profile sets the NMPC file, the hole rule and the stereo baseline per "
+                         "speed: give it without --nmpc, --hole-rule, --stereo-baseline")
 
     axes = {"speeds": _floats(a.speeds, "--speeds"),
             "sensing": _names(a.sensing, list(PRESETS), "sensing preset"),
@@ -130,6 +144,9 @@ def sweep_specs(a: argparse.Namespace) -> tuple[list[EpisodeSpec], dict[str, lis
                 ns.scenario, ns.speed, ns.scene = scen, v, None
                 ns.realtime, ns.plots = False, None  # a sweep is lockstep/direct batches only
                 base = build_base_spec(ns, sensing)
+                if a.flight_profile:
+                    base = replace(base, **flight_settings(v, sensing_from_args(a, sensing)))
+                    base.validate()
                 if sensing == axes["sensing"][0] and v == axes["speeds"][0]:
                     preflight(base, axes["controllers"], a.seed)
                 specs += episode_specs(base, axes["controllers"], a.episodes, a.seed)
@@ -152,10 +169,11 @@ def _series(groups: list[dict[str, Any]], sen: str, scen: str, ctrl: str) -> lis
                   key=lambda g: g["speed"])
 
 
-def plot(groups: list[dict[str, Any]], path: str | Path) -> Path:
+def plot(groups: list[dict[str, Any]], path: str | Path, profile_from: float | None = None) -> Path:
     """Per sensing, two rows of panels (one per world): success rate against reference speed with
     the 95 % Wilson interval as error bars, and the successes' flight speed against it (the line
-    y = x is the reference: below it the vehicle creeps). One line per controller."""
+    y = x is the reference: below it the vehicle creeps). One line per controller.
+    ``profile_from``: a dotted line at the speed where the fast profile starts."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -187,6 +205,10 @@ def plot(groups: list[dict[str, Any]], path: str | Path) -> Path:
                 fv = [(x, g.get("flight_speed_mps")) for x, g in zip(v, gs) if g.get("flight_speed_mps")]
                 if fv:
                     axv.plot([x for x, _ in fv], [y for _, y in fv], marker="o", label=c)
+            if profile_from is not None:
+                for a_ in (ax, axv):
+                    a_.axvline(profile_from - 0.12, color="0.4", ls=":", lw=1,
+                               label=f"fast profile from {profile_from:g} m/s" if a_ is ax else None)
             ax.set_title(f"{scen}, sensing {sen}: success")
             ax.set_ylim(y0, 102)
             axv.plot([vmin, vmax], [vmin, vmax], color="0.6", ls="--", lw=1, label="reference")
@@ -290,7 +312,9 @@ def main(argv: list[str] | None = None) -> int:
                          cells={"/".join(map(str, k)): v for k, v in sources.items()},
                          **({"interrupted": True} if interrupted else {}))
     if a.plot:
-        print(f"plot: {plot(groups, a.plot)}")
+        from .profile import FAST_PROFILE_SPEED
+
+        print(f"plot: {plot(groups, a.plot, FAST_PROFILE_SPEED if a.flight_profile else None)}")
     return 130 if interrupted else 0
 
 
