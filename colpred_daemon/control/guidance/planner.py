@@ -123,7 +123,7 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
     field: Plan | None = None
     for _ in range(3):
         field = cost_to_go(req.snapshot, cam, goal, req.t, cfg.plan_radius_m, cfg.unknown_cost,
-                           cfg.near_cost, cfg.near_band_m, leash, _slanted_cost(cfg))
+                           cfg.near_cost, cfg.near_band_m, leash)
         wider = min(2.0 * leash[1], cfg.leash_max_m)
         if field is not None or wider <= leash[1]:
             break
@@ -137,7 +137,7 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
         # is kept while its own best way is at most side_margin_m dearer.
         kept = cost_to_go(_shut_side(req.snapshot, leash[0], goal, -req.side), cam, goal,
                           req.t, cfg.plan_radius_m, cfg.unknown_cost, cfg.near_cost,
-                          cfg.near_band_m, leash, _slanted_cost(cfg))
+                          cfg.near_band_m, leash)
         if kept is not None and kept.cost_from(cam) <= field.cost_from(cam) + cfg.side_margin_m:
             field, path, side = kept, kept.path_from(cam, cells), req.side
     old = req.previous_subgoal
@@ -157,11 +157,6 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
     passage = find_passage(cfg, field, path, cam) if field is not None and path else None
     return PlanResult(req.epoch, req.t, field, tuple(path), leash,
                       (time.perf_counter() - t0) * 1e3, passage, side)
-
-
-def _slanted_cost(cfg: GuidanceConfig) -> float:
-    """Extra cost per m of a SLANTED cell (inf, as blocked, with the rule off)."""
-    return cfg.slanted_cost if cfg.slant_angle > 0 else math.inf
 
 
 def _lateral(anchor: np.ndarray, goal: np.ndarray, pts: np.ndarray) -> np.ndarray:
