@@ -7,7 +7,7 @@ import pytest
 
 from colpred_daemon.control.guidance import DETOUR, Guidance, GuidanceConfig
 from colpred_daemon.control.guidance.field import ray_samples
-from colpred_daemon.control.guidance.occupancy import BLOCKED, FREE, SLANTED, UNKNOWN, OccupancyMap, plan
+from colpred_daemon.control.guidance.occupancy import BLOCKED, FREE, UNKNOWN, OccupancyMap, plan
 from colpred_daemon.geometry import quat_from_euler
 
 from test_guidance import MOUNT, BoxField
@@ -281,62 +281,3 @@ def test_a_blocked_cell_hit_head_on_is_known_along_that_bearing_only():
     assert not m.first_hit_along(np.array([1.0, 0.0]), np.array([1.0, 5.0]), 0.0, 0.2)
     m.mark_free(np.array([[x, y] for x in np.arange(1.9, 2.9, 0.1) for y in (-0.1, 0.0, 0.1)]), 1.0)
     assert not m.first_hit_along(np.zeros(2), np.array([5.0, 0.0]), 1.0, 0.2)
-
-
-def _look_slant(m, field, cam, yaw, angle, t=0.0):
-    field.set_view(yaw, cam)
-    half = 0.85 * field.half_fov
-    yaws = field_yaw(field) + np.linspace(-half, half, 49)
-    ok, ds = ray_samples(field, np.asarray(cam, float), yaws, 0.4, 0.1, 3.0)
-    m.observe(np.asarray(cam, float), yaws, ds, ok, t, 0.25, slant_angle=angle)
-
-
-def _band(m, y, t=0.0):
-    """The labels of the cells in front of the wall across x = 2 at y (its blocked band)."""
-    r, c, _ = m.index(np.array([[x, y] for x in (1.65, 1.75, 1.85, 1.95, 2.05)]))
-    lab = m.labels(t)[r, c]
-    return BLOCKED if (lab == BLOCKED).any() else SLANTED if (lab == SLANTED).any() else FREE
-
-
-def test_a_band_hit_only_at_a_slant_is_slanted_and_a_view_from_in_front_blocks_it():
-    # a wall across x = 2 seen from (0, 0) turned 0.8 rad left: straight ahead of the camera
-    # the rays meet it at 0.8 rad off its normal (slanted), near the line at < 0.6 (blocked);
-    # rule off: all blocked, as before; a slanted view never softens a cell blocked now
-    wall = BoxField([(2.0, 2.8, -6.0, 6.0)])
-    m = OccupancyMap(0.2, 40.0, 60.0)
-    _look_slant(m, wall, (0.0, 0.0, Z), 0.8, 0.6)
-    assert _band(m, 0.4) == BLOCKED and _band(m, 2.4) == SLANTED
-    off = OccupancyMap(0.2, 40.0, 60.0)
-    _look_slant(off, wall, (0.0, 0.0, Z), 0.8, 0.0)
-    assert _band(off, 2.4) == BLOCKED and not (off.state == SLANTED).any()
-    _look_slant(m, wall, (0.0, 2.4, Z), 0.0, 0.6, t=1.0)  # from in front of it
-    assert _band(m, 2.4, 1.0) == BLOCKED
-    _look_slant(m, wall, (0.0, 0.0, Z), 0.8, 0.6, t=2.0)  # at a slant again: it stays blocked
-    assert _band(m, 2.4, 2.0) == BLOCKED
-
-
-def test_the_plan_may_cross_a_slanted_band_at_its_cost_never_a_blocked_one():
-    # a long wall across x = 2 known only as a slanted band at y in [1, 3] (e.g. an opening
-    # seen at 45 deg), blocked elsewhere: with a finite cost the path crosses the slanted part;
-    # with it inf (the rule off) there is no way within the window; a cost dearer than the way
-    # round (a short wall here) goes round
-    m = OccupancyMap(0.2, 40.0, 60.0)
-    m.mark_free(np.array([[0.0, 0.0]]), 0.0)
-    ys = np.arange(-12.0, 12.0, 0.05)
-    wall = np.array([[x, y] for x in (1.9, 2.0, 2.1) for y in ys])
-    m.mark_blocked(wall, 0.0)
-    soft = np.array([[x, y] for x in (1.9, 2.0, 2.1) for y in np.arange(1.0, 3.0, 0.05)])
-    m._set(soft, SLANTED, 0.0)
-    start, goal = np.zeros(2), np.array([5.0, 0.0, Z])
-    path = plan(m, start, goal, 0.0, 8.0, 0.3, 1.0, max_cells=200, slanted_cost=8.0)
-    assert path is not None
-    crossing = [w for w in path if 1.9 <= w[0] <= 2.1]
-    assert crossing and all(1.0 <= w[1] <= 3.0 for w in crossing)
-    assert plan(m, start, goal, 0.0, 8.0, 0.3, 1.0, max_cells=200) is None
-    short = OccupancyMap(0.2, 40.0, 60.0)
-    short.mark_free(np.array([[0.0, 0.0]]), 0.0)
-    short.mark_blocked(np.array([[x, y] for x in (1.9, 2.0, 2.1) for y in np.arange(-1.0, 1.0, 0.05)]), 0.0)
-    short._set(np.array([[x, y] for x in (1.9, 2.0, 2.1) for y in np.arange(-0.2, 0.2, 0.05)]),
-               SLANTED, 0.0)
-    path = plan(short, start, goal, 0.0, 8.0, 0.3, 1.0, max_cells=200, slanted_cost=50.0)
-    assert path is not None and not [w for w in path if 1.9 <= w[0] <= 2.1 and abs(w[1]) < 1.0]

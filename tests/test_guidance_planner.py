@@ -355,37 +355,3 @@ def test_the_layer_holds_the_side_its_plans_went_round_for_this_goal():
     assert g._side == 1.0 and g.requests.latest().value.side == 1.0
     g.reset()  # a new goal: no side held
     assert g._side == 0.0
-
-
-def test_a_slanted_band_is_crossed_only_when_no_way_round_lies_within_the_first_leash():
-    # a wall across x 2.0-2.6, y -12..12 (its ends beyond the first leash, 4.5 m), with a stretch
-    # y 1..2 seen only at a slant: the plan crosses there (at its cost) instead of the long way;
-    # the rule off (slant_angle 0), the slanted cells are blocked and the leash widens; a short
-    # wall (ends within the first leash): the way round, never across
-    from colpred_daemon.control.guidance.occupancy import SLANTED, OccupancyMap
-    from colpred_daemon.control.guidance.planner import PlanRequest
-
-    def snap(half):
-        m = OccupancyMap(0.2, 40.0, 60.0)
-        xs, ys = np.meshgrid(np.arange(0.0, 1.95, 0.1), np.arange(-3.0, 3.01, 0.1))
-        m.mark_free(np.stack([xs.ravel(), ys.ravel()], axis=1), 0.0)
-        xs, ys = np.meshgrid(np.arange(2.0, 2.61, 0.1), np.arange(-half, half + 1e-9, 0.1))
-        m.mark_blocked(np.stack([xs.ravel(), ys.ravel()], axis=1), 0.0)
-        xs, ys = np.meshgrid(np.arange(2.0, 2.61, 0.1), np.arange(1.0, 2.01, 0.1))
-        m._set(np.stack([xs.ravel(), ys.ravel()], axis=1), SLANTED, 0.0)
-        return m.snapshot(0.0)
-
-    cam, goal = np.array([1.0, 0.0, Z]), np.array([6.0, 0.0, Z])
-    leash = (cam[:2].copy(), 4.5)
-    on = GuidanceConfig(slant_angle=0.6)
-
-    def crossing(cfg, s):
-        res = make_plan(cfg, PlanRequest(1, 0.0, cam, goal, leash, None, s, 0.0))
-        return res, [w for w in res.path if 2.0 <= w[0] <= 2.6]
-
-    res, across = crossing(on, snap(12.0))
-    assert across and all(0.9 <= w[1] <= 2.1 for w in across) and res.leash[1] == 4.5
-    res, across = crossing(GuidanceConfig(), snap(12.0))
-    assert not [w for w in across if abs(w[1]) < 12.0] and res.leash[1] > 4.5
-    res, across = crossing(on, snap(2.5))
-    assert res.path and not [w for w in across if abs(w[1]) <= 2.5]

@@ -147,17 +147,6 @@ class GuidanceConfig:
     # along its axis in refuse_s (0: off).
     refuse_through_speed: float = 0.3
 
-    # Slanted bands: a ray whose first blocked sample meets the surface (the line of its
-    # neighbours' hits) more than slant_angle off its normal marks its cells SLANTED (never over
-    # a cell blocked now). They count as blocked everywhere but in one search: with no way
-    # round within the first leash (leash_m), the path may cross them at slanted_cost extra per
-    # m before the leash widens (the network calls an opening free only from in front: seen at
-    # ~45 deg, the real opening of window 1009 stayed blocked and the plans went round the
-    # 28 m wall's far end). Crossing them at any time cost dead_end 1000 and 1002 (the U's arms
-    # and corners, seen at a slant from inside). 0: off.
-    slant_angle: float = 0.0
-    slanted_cost: float = 8.0
-
     def validate(self) -> None:
         positive = ("rate_hz", "fov_fraction", "ray_step_m", "look_ahead_m", "min_free_m",
                     "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "hold_s", "look_at_goal_m", "look_interval_s", "stall_window_s",
@@ -171,7 +160,7 @@ class GuidanceConfig:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
                      "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s", "side_margin_m",
-                     "refuse_through_speed", "look_known_angle", "slant_angle", "slanted_cost"):
+                     "refuse_through_speed", "look_known_angle"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

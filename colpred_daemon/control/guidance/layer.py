@@ -222,8 +222,7 @@ class Guidance:
         if self._ref is None or sample is not None:
             if cfg.planner and sample is not None and sample.survey is not None:
                 self.map.observe(sample.survey.origin, sample.map_yaws, sample.map_ds,
-                                 sample.map_ok, sample.t, cfg.map_fill_m,
-                                 slant_angle=cfg.slant_angle)
+                                 sample.map_ok, sample.t, cfg.map_fill_m)
             rays = None if sample is None else sample.survey
             cam = (p + quat_to_rot(q) @ np.asarray(self.mount.position, float)) if rays is None \
                 else rays.origin

@@ -22,13 +22,6 @@ import cv2
 import numpy as np
 
 UNKNOWN, FREE, BLOCKED = 0, 1, 2
-# Blocked, but only by rays that met the surface at a slant (far off its normal): the network
-# calls an opening free only from in front, so such a band may hide one. Blocked for every
-# check but one: a plan that finds no way round within the first leash may cross it at a cost
-# (planner.py); a view from in front makes it BLOCKED or FREE.
-SLANTED = 3
-# Rays either side of a hit whose hits (within tangent_m of it) give the surface's direction
-SLANT_RAYS = 6
 # Blocked cells remember the headings of the rays that hit them head on (a bit per sector of
 # world heading): whether a look along a bearing would show more than the map holds.
 VIEW_SECTORS = 32
@@ -76,7 +69,7 @@ class OccupancyMap:
             return
         r, c, ok = self.index(pts)
         r, c = r[ok], c[ok]
-        if keep is not None:  # cells that keep their label (see observe)
+        if keep is not None:  # cells this image saw free stay free (see observe)
             sel = ~keep[r, c]
             r, c = r[sel], c[sel]
         if label != BLOCKED:
@@ -93,8 +86,7 @@ class OccupancyMap:
         self._set(pts, BLOCKED, t)
 
     def observe(self, origin: np.ndarray, yaws: np.ndarray, ds: np.ndarray, ok: np.ndarray,
-                t: float, fill_m: float, occlude_m: float = 0.4, slant_angle: float = 0.0,
-                tangent_m: float = 0.5) -> None:
+                t: float, fill_m: float, occlude_m: float = 0.4) -> None:
         """One image's rays from ``origin`` at world ``yaws`` (H,), samples at depths ``ds`` (S,),
         ``ok`` (H, S) free. A ray is followed until it has run through ``occlude_m`` of blocked
         samples in a row (inside an obstacle: beyond it is hidden); a shorter blocked run is the
@@ -105,13 +97,7 @@ class OccupancyMap:
         wholly in blocked space, so another image's ray that passes a border cell free cannot
         open a hole); across images the latest wins. Two neighbouring rays' first hits closer
         than ``fill_m`` are joined (a wall seen at a grazing angle has no holes; never across a
-        gap wider).
-
-        With ``slant_angle`` > 0, a ray whose first hit meets the surface (the line through
-        the neighbouring rays' hits within ``tangent_m``) more than ``slant_angle`` off its
-        normal marks its blocked samples SLANTED instead (a join between two such rays too),
-        never over a cell BLOCKED now: a view from in front is what the network can be
-        believed from."""
+        gap wider)."""
         origin = np.asarray(origin, float)
         self._anchor(origin)
         h, n = ok.shape
@@ -129,19 +115,11 @@ class OccupancyMap:
         hit = ~ok.all(axis=1)
         first = np.argmin(ok, axis=1)
         hits = pts[np.arange(h), first]  # (H, 2)
-        slant = (_slanted(hits, hit, u, slant_angle, tangent_m) if slant_angle > 0
-                 else np.zeros(h, bool))
+        blocked = [pts[followed & ~ok]]
         pair = hit[:-1] & hit[1:] & (np.linalg.norm(hits[1:] - hits[:-1], axis=1) <= fill_m)
-        soft_pair = pair & slant[:-1] & slant[1:]
-        marks = {}
-        for label, rays, pairs in ((SLANTED, slant, soft_pair), (BLOCKED, ~slant, pair & ~soft_pair)):
-            pts_l = [pts[followed & ~ok & rays[:, None]]]
-            for f in (0.25, 0.5, 0.75):
-                pts_l.append(hits[:-1][pairs] * (1 - f) + hits[1:][pairs] * f)
-            marks[label] = np.vstack(pts_l)
-        if len(marks[SLANTED]):
-            self._set(marks[SLANTED], SLANTED, t, keep=self.labels(t) == BLOCKED)
-        self._set(marks[BLOCKED], BLOCKED, t)
+        for f in (0.25, 0.5, 0.75):
+            blocked.append(hits[:-1][pair] * (1 - f) + hits[1:][pair] * f)
+        self._set(np.vstack(blocked), BLOCKED, t)
         self._note_hits(hits[hit], yaws[hit], t)
 
     def _note_hits(self, pts: np.ndarray, yaws: np.ndarray, t: float) -> None:
@@ -151,7 +129,7 @@ class OccupancyMap:
             return
         r, c, ok = self.index(pts)
         r, c, yaws = r[ok], c[ok], np.asarray(yaws, float)[ok]
-        sel = self.state[r, c] >= BLOCKED  # SLANTED too (the look rule reads them)
+        sel = self.state[r, c] == BLOCKED
         r, c, yaws = r[sel], c[sel], yaws[sel]
         np.bitwise_or.at(self.hits, (r, c), _sector_bits(yaws))
 
@@ -168,7 +146,7 @@ class OccupancyMap:
         s = np.arange(0.0, n, 0.5 * self.cell_m)
         r, c, inside = self.index(np.asarray(a, float)[None, :2] + (s / n)[:, None] * d[None, :])
         r, c = r[inside], c[inside]
-        blocked = (self.state[r, c] >= BLOCKED) & (t - self.stamp[r, c] <= self.forget_s)
+        blocked = (self.state[r, c] == BLOCKED) & (t - self.stamp[r, c] <= self.forget_s)
         if not blocked.any():
             return False
         k = int(np.argmax(blocked))
@@ -193,37 +171,7 @@ class OccupancyMap:
         s = np.arange(skip_m, n, 0.5 * self.cell_m)
         r, c, inside = self.index(a[None, :2] + (s / n)[:, None] * d[None, :])
         r, c = r[inside], c[inside]
-        return bool(((self.state[r, c] >= BLOCKED) & (t - self.stamp[r, c] <= self.forget_s)).any())
-
-
-def _slanted(hits: np.ndarray, hit: np.ndarray, u: np.ndarray, angle: float,
-             tangent_m: float) -> np.ndarray:
-    """(H,) True where ray i's first hit meets the surface more than ``angle`` off its normal:
-    the surface's direction is the principal line of the hits of the rays within SLANT_RAYS of
-    it that lie within ``tangent_m`` of its hit (at least 3 of them; fewer: not slanted, an
-    edge or a post, believed)."""
-    h = len(hits)
-    n = np.zeros(h)
-    sx, sy, sxx, sxy, syy = (np.zeros(h) for _ in range(5))
-    for k in range(-SLANT_RAYS, SLANT_RAYS + 1):
-        j = np.arange(h) + k
-        valid = (j >= 0) & (j < h)
-        jj = np.clip(j, 0, h - 1)
-        rel = hits[jj] - hits
-        use = valid & hit & hit[jj] & (np.hypot(rel[:, 0], rel[:, 1]) <= tangent_m)
-        x, y = rel[:, 0] * use, rel[:, 1] * use
-        n += use
-        sx += x
-        sy += y
-        sxx += x * x
-        sxy += x * y
-        syy += y * y
-    m = np.maximum(n, 1)
-    cxx, cxy, cyy = sxx / m - (sx / m) ** 2, sxy / m - (sx / m) * (sy / m), syy / m - (sy / m) ** 2
-    theta = 0.5 * np.arctan2(2 * cxy, cxx - cyy)  # the surface's direction
-    # |cos| of the angle between the ray and the surface's normal = |sin| of ray vs surface
-    cos_inc = np.abs(u[:, 0] * np.sin(theta) - u[:, 1] * np.cos(theta))
-    return hit & (n >= 3) & (cos_inc < math.cos(angle))
+        return bool(((self.state[r, c] == BLOCKED) & (t - self.stamp[r, c] <= self.forget_s)).any())
 
 
 def _sector_bits(yaws: np.ndarray) -> np.ndarray:
@@ -254,7 +202,7 @@ def _blocked_on_segment(index, cell_m: float, a: np.ndarray, b: np.ndarray,
     n = max(2, int(math.ceil(float(np.hypot(*(b[:2] - a[:2]))) / (0.5 * cell_m))) + 1)
     f = np.linspace(0.0, 1.0, n)[:, None]
     r, c, inside = index(a[None, :2] * (1 - f) + b[None, :2] * f)
-    return bool((labels[r[inside], c[inside]] >= BLOCKED).any())  # SLANTED too
+    return bool((labels[r[inside], c[inside]] == BLOCKED).any())
 
 
 @dataclass(frozen=True)
@@ -337,25 +285,23 @@ class Plan:
 
 def plan(m: "OccupancyMap | MapSnapshot", start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
          unknown_cost: float, near_cost: float, band_m: float = 0.8,
-         max_cells: int = 80, leash: tuple[np.ndarray, float] | None = None,
-         slanted_cost: float = math.inf) -> list[np.ndarray] | None:
+         max_cells: int = 80, leash: tuple[np.ndarray, float] | None = None
+         ) -> list[np.ndarray] | None:
     """Cell-centre waypoints (W xy) from the start's cell toward the goal, at most ``max_cells``
     long; None if the goal cannot be reached inside the window (or nothing is mapped yet)."""
-    p = cost_to_go(m, start, goal, t, radius_m, unknown_cost, near_cost, band_m, leash, slanted_cost)
+    p = cost_to_go(m, start, goal, t, radius_m, unknown_cost, near_cost, band_m, leash)
     return None if p is None else p.path_from(start, max_cells)
 
 
 def cost_to_go(m: "OccupancyMap | MapSnapshot", start: np.ndarray, goal: np.ndarray, t: float, radius_m: float,
                unknown_cost: float, near_cost: float, band_m: float = 0.8,
-               leash: tuple[np.ndarray, float] | None = None,
-               slanted_cost: float = math.inf) -> Plan | None:
+               leash: tuple[np.ndarray, float] | None = None) -> Plan | None:
     """The cost-to-go field toward the goal over the cells within radius_m of the start; None
     if the start's cell cannot reach the goal inside the window (or nothing is mapped yet).
     ``leash`` = (anchor W xy, radius): cells farther than radius from the segment anchor -> goal
     count as blocked (the caller widens it when that leaves no path: along a long wall the
     optimistic unknown beyond the end in view looks as good on either side, so without it the
-    vehicle follows the wall it started along for ever). SLANTED cells cost ``slanted_cost``
-    more per m (inf: as BLOCKED); they do not narrow the clearance."""
+    vehicle follows the wall it started along for ever)."""
     if m.origin is None:
         return None
     labels = m.labels(t)
@@ -367,8 +313,7 @@ def cost_to_go(m: "OccupancyMap | MapSnapshot", start: np.ndarray, goal: np.ndar
     r0, r1 = max(rs - k, 0), min(rs + k + 1, m.n)
     c0, c1 = max(cs - k, 0), min(cs + k + 1, m.n)
     lab = labels[r0:r1, c0:c1]
-    slanted = lab == SLANTED
-    blocked = (lab == BLOCKED) | (slanted if not math.isfinite(slanted_cost) else False)
+    blocked = lab == BLOCKED
     yy, xx = np.mgrid[r0:r1, c0:c1]
     centres = m.origin + (np.stack([xx, yy], axis=-1) + 0.5) * m.cell_m  # (h, w, 2) as (x, y)
     if leash is not None:
@@ -381,8 +326,6 @@ def cost_to_go(m: "OccupancyMap | MapSnapshot", start: np.ndarray, goal: np.ndar
     clear = cv2.distanceTransform((~blocked).astype(np.uint8), cv2.DIST_L2, 5) * m.cell_m
     near = np.clip(1.0 - clear / band_m, 0.0, 1.0) ** 2
     cost = 1.0 + unknown_cost * (lab == UNKNOWN) + near_cost * near
-    if math.isfinite(slanted_cost):
-        cost = cost + slanted_cost * slanted
     cost[blocked] = np.inf
     h, w = blocked.shape
     dist = np.full((h, w), np.inf)

@@ -121,19 +121,7 @@ def make_plan(cfg: GuidanceConfig, req: PlanRequest) -> PlanResult:
     cam, goal, leash = req.cam, req.goal, req.leash
     cells = int(3 * cfg.path_lookahead_m / cfg.map_cell_m) + 10
     field: Plan | None = None
-    if cfg.slant_angle > 0:
-        # No way round within the first leash (the far end of a long wall): before the long
-        # way, a band seen only at a slant may be crossed at its cost (the path leads to it,
-        # the view from in front tells). Inside a U the way out is within it: no crossing.
-        first = (leash[0], cfg.leash_m)
-        if cost_to_go(req.snapshot, cam, goal, req.t, cfg.plan_radius_m, cfg.unknown_cost,
-                      cfg.near_cost, cfg.near_band_m, first) is None:
-            field = cost_to_go(req.snapshot, cam, goal, req.t, cfg.plan_radius_m,
-                               cfg.unknown_cost, cfg.near_cost, cfg.near_band_m, first,
-                               cfg.slanted_cost)
     for _ in range(3):
-        if field is not None:
-            break
         field = cost_to_go(req.snapshot, cam, goal, req.t, cfg.plan_radius_m, cfg.unknown_cost,
                            cfg.near_cost, cfg.near_band_m, leash)
         wider = min(2.0 * leash[1], cfg.leash_max_m)
