@@ -91,12 +91,14 @@ def test_sweep_resumes_from_its_cells_and_reuses_other_batches(tmp_path, capsys)
     assert "1 of 3 cells missing, left out: corridor/ideal/2/oracle" in err and "0 episodes to fly" in err
     assert plot.stat().st_size > 0 and len(list(cells_dir.glob("*.json"))) == 4
     assert sorted(g["speed"] for g in json.loads(out.read_text())["aggregates"]) == [1.0, 1.5]
-    # seeds 1000-1001 at 1 m/s: no one file has both, the cells of seed 1000 and of 1001 together do
+    # seeds 1000-1001 at 1 m/s: no one file has both, the cells of seed 1000 and of 1001 together
+    # do; every seed the files hold is used (1002's cell too), one row each
     pair = ["--episodes" if a == "--episodes" else ("2" if a == "1" else a) for a in argv]
     assert main([*pair, "--no-fly", "--speeds", "1"]) == 0
     assert "1 cells reused or already flown, 0 episodes to fly" in capsys.readouterr().err
     joined = json.loads(out.read_text())
-    assert joined["aggregates"][0]["episodes"] == 2 and " + " in joined["cells"]["corridor/ideal/1.0/oracle"]["source"]
+    assert joined["aggregates"][0]["episodes"] == 3 and joined["aggregates"][0]["seeds"] == [1000, 1002]
+    assert joined["cells"]["corridor/ideal/1.0/oracle"]["source"].count(" + ") == 2
 
 
 def test_sweep_reuse_of_a_bad_file_is_one_line_exit_2(tmp_path, capsys):

@@ -16,10 +16,10 @@ A full sweep is hours of CPU, so it can be flown in pieces:
   --json``);
   a cell whose file is already there is not flown again (resume after Ctrl-C or across days).
 * ``--reuse FILE...``: batch JSONs of earlier runs (e.g. the 100-episode benchmark cells) whose
-  episodes stand in for the cells they cover. A file covers a cell when it has every seed the
-  sweep asks for; all its episodes are then used (so a cell may have more than ``--episodes``).
-  Files that cover a cell only together (the same cell flown for seeds 0-29, then 30-99) stand
-  in for it with one row per seed.
+  episodes stand in for the cells they cover. Files cover a cell when they have every seed the
+  sweep asks for, one file or several together (the same cell flown for seeds 0-29, then
+  30-99); every seed they hold is then used (so a cell may have more than ``--episodes``), each
+  from the first file that has it.
 
 A reused or resumed cell keeps the code version it was flown with; the JSON lists each cell's
 source and code, and the table says which cells were reused.
@@ -99,12 +99,11 @@ def cell_file(key: CellKey, seeds: range) -> str:
 
 
 def reusable_cells(paths: list[str], seeds: range) -> dict[CellKey, dict[str, Any]]:
-    """Cells covered by batch JSON files: {key: {"rows", "source", "code"}}. A file covers a cell
-    with every seed of ``seeds`` in it (error rows do not count); the first such file wins. A cell
-    no single file covers is covered by several together (a cell flown in seed ranges, e.g. 0-29
-    then 30-99): each seed's row from the first file that has it. ValueError (one line) for a file
-    that is not a batch JSON."""
-    whole: dict[CellKey, dict[str, Any]] = {}
+    """Cells covered by batch JSON files: {key: {"rows", "source", "code"}}. A cell is covered when
+    the files' rows for it have every seed of ``seeds`` together (error rows do not count): one
+    file, or several (a cell flown in seed ranges, e.g. 0-29 then 30-99). Every seed the files
+    hold is used (so a cell may have more than ``--episodes``), each seed's row from the first
+    file that has it. ValueError (one line) for a file that is not a batch JSON."""
     pieces: dict[CellKey, dict[int, tuple[dict[str, Any], str, str]]] = {}
     for p in paths:
         try:
@@ -113,21 +112,16 @@ def reusable_cells(paths: list[str], seeds: range) -> dict[CellKey, dict[str, An
             code = str(data.get("code", "unknown"))
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise ValueError(f"{p}: not a tools.sim batch JSON ({type(e).__name__}: {e})") from None
-        by: dict[CellKey, list[dict[str, Any]]] = {}
         for r in rows:
-            by.setdefault(cell_key(r), []).append(r)
-        for key, rs in by.items():
-            if key not in whole and set(seeds) <= {int(r["seed"]) for r in rs}:
-                whole[key] = {"rows": rs, "source": str(p), "code": code}
-            for r in rs:
-                pieces.setdefault(key, {}).setdefault(int(r["seed"]), (r, str(p), code))
+            pieces.setdefault(cell_key(r), {}).setdefault(int(r["seed"]), (r, str(p), code))
+    out: dict[CellKey, dict[str, Any]] = {}
     for key, by_seed in pieces.items():
-        if key not in whole and set(seeds) <= set(by_seed):
-            used = [by_seed[sd] for sd in seeds]
-            whole[key] = {"rows": [r for r, _, _ in used],
-                          "source": " + ".join(dict.fromkeys(src for _, src, _ in used)),
-                          "code": " + ".join(dict.fromkeys(c for _, _, c in used))}
-    return whole
+        if set(seeds) <= set(by_seed):
+            used = [by_seed[sd] for sd in sorted(by_seed)]
+            out[key] = {"rows": [r for r, _, _ in used],
+                        "source": " + ".join(dict.fromkeys(src for _, src, _ in used)),
+                        "code": " + ".join(dict.fromkeys(c for _, _, c in used))}
+    return out
 
 
 def sweep_specs(a: argparse.Namespace) -> tuple[list[EpisodeSpec], dict[str, list]]:
