@@ -212,7 +212,7 @@ def plot(groups: list[dict[str, Any]], path: str | Path, profile_from: float | N
                 fv = [(x, g.get("flight_speed_mps")) for x, g in zip(v, gs) if g.get("flight_speed_mps")]
                 if fv:
                     axv.plot([x for x, _ in fv], [y for _, y in fv], marker="o", label=c)
-            if profile_from is not None:
+            if profile_from is not None:  # just left of the first profile speed's markers
                 for a_ in (ax, axv):
                     a_.axvline(profile_from - 0.12, color="0.4", ls=":", lw=1,
                                label=f"fast profile from {profile_from:g} m/s" if a_ is ax else None)
