@@ -114,6 +114,8 @@ def test_sweep_reuse_of_a_bad_file_is_one_line_exit_2(tmp_path, capsys):
 def test_flight_profile_flies_each_speed_as_its_mission_would(capsys):
     """--flight-profile: below 2.5 m/s the defaults; from it, under d455, the same specs as the
     explicit flags the 3 m/s benchmark cells were flown with; under ideal, the profile alone."""
+    from dataclasses import replace
+
     from tools.sim.sweep import main, parse_args, sweep_specs
 
     common = ["--scenario", "corridor", "--controller", "oracle", "--episodes", "1", "--seed", "1000"]
@@ -126,7 +128,7 @@ def test_flight_profile_flies_each_speed_as_its_mission_would(capsys):
     fast_d455 = by[("d455", 3.0)]
     assert fast_d455.hole_rule == "open" and fast_d455.stereo_baseline_m == pytest.approx(0.095)
     assert fast_d455.nmpc_file.endswith("config/nmpc_fast.yaml")
-    assert fast_d455 == replace_file(explicit[0], fast_d455.nmpc_file)
+    assert fast_d455 == replace(explicit[0], nmpc_file=fast_d455.nmpc_file)  # the path spelled apart
     plain, _ = sweep_specs(parse_args(["--speeds", "1.5", "--sensing", "d455", *common]))
     assert by[("d455", 1.5)] == plain[0]  # the defaults below 2.5 m/s
     fast_ideal = by[("ideal", 3.0)]
@@ -136,8 +138,3 @@ def test_flight_profile_flies_each_speed_as_its_mission_would(capsys):
     err = capsys.readouterr().err.strip()
     assert "--flight-profile" in err and len(err.splitlines()) == 1
 
-
-def replace_file(spec, path):
-    from dataclasses import replace
-
-    return replace(spec, nmpc_file=path)

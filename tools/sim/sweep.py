@@ -35,6 +35,7 @@ from typing import Any
 
 
 from .outcome import SUCCESS
+from .profile import FAST_PROFILE_SPEED, flight_settings
 from .scenarios import SCENARIOS
 from .sensing import FLAGS, PRESETS, add_sensing_arguments, sensing_from_args
 from .spec import CONTROLLERS, EpisodeSpec
@@ -132,7 +133,6 @@ def sweep_specs(a: argparse.Namespace) -> tuple[list[EpisodeSpec], dict[str, lis
 
     from .__main__ import build_base_spec, preflight
     from .batch import episode_specs
-    from .profile import flight_settings
 
     if a.flight_profile and (a.nmpc or a.hole_rule != PerceptionConfig().large_hole
                              or a.stereo_baseline is not None):
@@ -319,8 +319,6 @@ def main(argv: list[str] | None = None) -> int:
                          cells={"/".join(map(str, k)): v for k, v in sources.items()},
                          **({"interrupted": True} if interrupted else {}))
     if a.plot:
-        from .profile import FAST_PROFILE_SPEED
-
         print(f"plot: {plot(groups, a.plot, FAST_PROFILE_SPEED if a.flight_profile else None)}")
     return 130 if interrupted else 0
 
