@@ -99,7 +99,7 @@ def test_demo_tiny_oracle_with_d455_sensing(tmp_path, capsys):
 
 
 def test_fast_flights_use_the_fast_profile_and_a_stereo_camera_its_preprocessing():
-    from tools.sim.profile import FAST_NMPC, flight_settings
+    from tools.sim.profile import FAST4_NMPC, FAST_NMPC, flight_settings
     from tools.sim.sensing import preset
 
     assert flight_settings(1.5, preset("d455")) == {}  # the defaults, as the 1.5 m/s benchmark rows
@@ -107,6 +107,10 @@ def test_fast_flights_use_the_fast_profile_and_a_stereo_camera_its_preprocessing
     assert fast["nmpc_file"] == str(FAST_NMPC) and fast["hole_rule"] == "open"
     assert fast["stereo_baseline_m"] == pytest.approx(0.095)  # the simulated D455's baseline
     assert flight_settings(3.0, preset("ideal")) == {"nmpc_file": str(FAST_NMPC)}  # no holes
+    assert flight_settings(3.5, preset("ideal")) == {"nmpc_file": str(FAST_NMPC)}
+    fast4 = flight_settings(4.0, preset("d455"))  # the 4 m/s band, with the same preprocessing
+    assert fast4 == {**fast, "nmpc_file": str(FAST4_NMPC)}
+    assert flight_settings(5.0, preset("ideal")) == {"nmpc_file": str(FAST4_NMPC)}
 
 
 def test_the_fast_profile_is_the_defaults_with_its_four_documented_changes():
@@ -120,3 +124,15 @@ def test_the_fast_profile_is_the_defaults_with_its_four_documented_changes():
     changed = {k: (base[k], fast[k]) for k in base if base[k] != fast[k]}
     assert changed == {"accel_max": (2.5, 3.5), "collision_bound": (0.1, 0.13),
                        "stopping_tail_weight": (1.0, 0.1), "stopping_margin_m": (0.5, 0.0)}
+
+
+def test_the_4ms_profile_is_the_fast_profile_with_its_two_documented_changes():
+    from dataclasses import asdict
+
+    from colpred_daemon.control.config import NMPCConfig
+    from tools.sim.controllers import load_nmpc_config
+
+    fast = asdict(load_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc_fast.yaml")))
+    fast4 = asdict(load_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc_fast4.yaml")))
+    changed = {k: (fast[k], fast4[k]) for k in fast if fast[k] != fast4[k]}
+    assert changed == {"horizon_m": (3.5, 4.5), "range_limit": (0.6, 0.8)}

@@ -12,9 +12,9 @@ model (cached afterwards).
 By default it flies at 3 m/s with the ``d455`` simulated-sensing preset (stereo noise, holes,
 drops, 40 ms camera latency, odometry noise and drift; tools.sim.sensing); ``--sensing ideal``
 is the noise-free camera, ``--speed 1.5`` the paper's cruise. From ``FAST_PROFILE_SPEED`` on it
-flies the NMPC's fast profile (tools.sim.profile) (``config/nmpc_fast.yaml``), and a simulated stereo camera gets
-the D455 preprocessing (stereo holes, the ``open`` rule for no-return regions), as a mission for
-that flight would set them; below it, the defaults (``config/nmpc.yaml``, IP-Basic alone).
+flies the NMPC's speed band of tools.sim.profile (``config/nmpc_fast.yaml``, from 4 m/s
+``config/nmpc_fast4.yaml``), and a simulated stereo camera gets the D455 preprocessing (stereo
+holes, the ``open`` rule for no-return regions), as a mission for that flight would set them; below it, the defaults (``config/nmpc.yaml``, IP-Basic alone).
 
 ``--tiny`` flies a 3 s slice of the episode (for tests of the wiring). Exit code 0 when the
 episode ran (whatever its outcome), 2 on bad input or a missing model.

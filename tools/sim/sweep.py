@@ -35,7 +35,7 @@ from typing import Any
 
 
 from .outcome import SUCCESS
-from .profile import FAST_PROFILE_SPEED, flight_settings
+from .profile import BANDS, SpeedBand, flight_settings
 from .scenarios import SCENARIOS
 from .sensing import FLAGS, PRESETS, add_sensing_arguments, sensing_from_args
 from .spec import CONTROLLERS, EpisodeSpec
@@ -79,8 +79,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                     help="batch JSONs whose episodes stand in for the cells they cover")
     ap.add_argument("--flight-profile", action="store_true",
                     help="fly each speed as a mission for it would (tools.sim.profile, as make demo): the "
-                         "fast NMPC profile from 2.5 m/s, with a stereo preset the D455 preprocessing; "
-                         "the plot marks where it starts")
+                         "fast NMPC profile from 2.5 m/s, the 4 m/s profile from 4 m/s, with a stereo "
+                         "preset the D455 preprocessing; the plot marks where each band starts")
     ap.add_argument("--no-fly", action="store_true",
                     help="fly nothing: tabulate and plot the cells in --cells-dir and --reuse, list the missing")
     return ap.parse_args(argv)
@@ -176,11 +176,12 @@ def _series(groups: list[dict[str, Any]], sen: str, scen: str, ctrl: str) -> lis
                   key=lambda g: g["speed"])
 
 
-def plot(groups: list[dict[str, Any]], path: str | Path, profile_from: float | None = None) -> Path:
+def plot(groups: list[dict[str, Any]], path: str | Path,
+         profile_bands: tuple[SpeedBand, ...] = ()) -> Path:
     """Per sensing, two rows of panels (one per world): success rate against reference speed with
     the 95 % Wilson interval as error bars, and the successes' flight speed against it (the line
     y = x is the reference: below it the vehicle creeps). One line per controller.
-    ``profile_from``: a dotted line at the speed where the fast profile starts."""
+    ``profile_bands``: a dotted line at the speed where each band of the flight profile starts."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -212,10 +213,11 @@ def plot(groups: list[dict[str, Any]], path: str | Path, profile_from: float | N
                 fv = [(x, g.get("flight_speed_mps")) for x, g in zip(v, gs) if g.get("flight_speed_mps")]
                 if fv:
                     axv.plot([x for x, _ in fv], [y for _, y in fv], marker="o", label=c)
-            if profile_from is not None:  # just left of the first profile speed's markers
+            for b, band in enumerate(profile_bands):  # just left of the band's first markers
                 for a_ in (ax, axv):
-                    a_.axvline(profile_from - 0.12, color="0.4", ls=":", lw=1,
-                               label=f"fast profile from {profile_from:g} m/s" if a_ is ax else None)
+                    a_.axvline(band.from_speed - 0.12, color="0.4", ls=":" if b == 0 else "-.", lw=1,
+                               label=f"{band.nmpc_file.name} from {band.from_speed:g} m/s"
+                               if a_ is ax else None)
             ax.set_title(f"{scen}, sensing {sen}: success")
             ax.set_ylim(y0, 102)
             axv.plot([vmin, vmax], [vmin, vmax], color="0.6", ls="--", lw=1, label="reference")
@@ -319,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
                          cells={"/".join(map(str, k)): v for k, v in sources.items()},
                          **({"interrupted": True} if interrupted else {}))
     if a.plot:
-        print(f"plot: {plot(groups, a.plot, FAST_PROFILE_SPEED if a.flight_profile else None)}")
+        print(f"plot: {plot(groups, a.plot, BANDS if a.flight_profile else ())}")
     return 130 if interrupted else 0
 
 
