@@ -197,6 +197,27 @@ def test_holds_before_first_image_and_without_state_or_goal():
     assert cmd.scores.shape == (n + 1,) and cmd.forward > 0
 
 
+def test_forget_inputs_holds_a_reused_controller_until_its_new_flight_sets_them(casadi_ctrl):
+    # The simulator reuses one solver over episodes: a new episode must not fly the last image.
+    ctrl = casadi_ctrl
+    ctrl.set_state(level_state())
+    ctrl.set_goal(GOAL, speed=1.0)
+    ctrl.set_avoidance(False)
+    ctrl.set_image(SPHERE, Pose.identity())
+    assert ctrl.step().ok
+    ctrl.reset()
+    ctrl.forget_inputs()
+    assert ctrl.step().status == "no_state"
+    ctrl.set_state(level_state())
+    assert ctrl.step().status == "no_goal"
+    ctrl.set_goal(GOAL)
+    cmd = ctrl.step()
+    assert cmd.status == "no_image_hold" and not cmd.ok
+    assert ctrl.avoidance == ctrl.cfg.avoidance and ctrl.image_field() is None
+    ctrl.set_image(SPHERE, Pose.identity())
+    assert ctrl.step().ok
+
+
 def test_bad_inputs_give_a_safe_zero_command(casadi_ctrl):
     ctrl = casadi_ctrl
     ctrl.set_state(level_state())

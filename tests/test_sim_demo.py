@@ -86,6 +86,28 @@ def test_demo_tiny_nmpc_with_a_model(tmp_path, tiny_model, capsys):
     assert s["n_steps"] > 100 and s["nmpc_p50_ms"] is not None
 
 
+@pytest.mark.slow
+def test_direct_episodes_do_not_depend_on_the_episode_flown_before(tiny_model):
+    # One solver serves a process's episodes: each must start as if it were the first (no
+    # image, state or goal of the last world), so a batch's rows do not depend on their order.
+    from dataclasses import replace
+
+    import numpy as np
+
+    from tools.sim.episode import EpisodeSpec, run_episode
+    from tools.sim.profile import flight_settings
+    from tools.sim.sensing import preset
+
+    sensing = preset("d455")
+    spec = EpisodeSpec(scenario="corridor", seed=1, speed=3.0, model_dir=str(tiny_model), max_time=1.5,
+                       engine="direct", **flight_settings(3.0, sensing)).with_sensing(sensing)
+    first = run_episode(spec)
+    run_episode(replace(spec, seed=2))
+    again = run_episode(spec)
+    assert first.n_steps > 50 and again.n_steps == first.n_steps
+    np.testing.assert_array_equal(np.asarray(again.log.p), np.asarray(first.log.p))
+
+
 def test_demo_tiny_oracle_with_d455_sensing(tmp_path, capsys):
     from tools.demo import main
 

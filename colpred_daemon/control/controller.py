@@ -165,17 +165,9 @@ class NeuralNMPC:
         self.n_nodes = n
         lay = self.ocp.layout
         self._params = np.zeros((n + 1, lay.n))
-        self._x: np.ndarray | None = None
-        self._goal: np.ndarray | None = None
-        self._z_start = 0.0
-        self._speed = cfg.speed
-        self._theta: np.ndarray | None = None
-        self._c0: Pose | None = None
-        self._c0_rot = np.eye(3)
         self._b_p_c = np.asarray(mount.position, dtype=float)
-        self._avoid = cfg.avoidance
         self._z_limit = sensing_range(cfg, head)
-        self._errors: dict[str, str] = {}
+        self.forget_inputs()
         # The last solution that passed, to re-seed the solver after a failed solve (see _step).
         self._last_good: tuple[np.ndarray, np.ndarray] | None = None
         self._failures = 0
@@ -279,6 +271,22 @@ class NeuralNMPC:
         self.backend.reset()
         self._last_good = None
         self._failures = 0
+
+    def forget_inputs(self) -> None:
+        """Forget the image, state, goal and rejected inputs: the controller then holds
+        (``no_state``, ``no_goal``, ``no_image_hold``) until each is set again, as a new one
+        would. For reusing one solver over several flights (the simulator's episodes): without
+        it, a new flight's first steps would fly the last flight's image."""
+        self._params[:] = 0.0
+        self._x: np.ndarray | None = None
+        self._goal: np.ndarray | None = None
+        self._z_start = 0.0
+        self._speed = self.cfg.speed
+        self._theta: np.ndarray | None = None
+        self._c0: Pose | None = None
+        self._c0_rot = np.eye(3)
+        self._avoid = self.cfg.avoidance
+        self._errors: dict[str, str] = {}
 
     def _recover(self, x0: np.ndarray) -> None:
         """After a failed solve: re-seed from the last good solution (first failure), else cold.

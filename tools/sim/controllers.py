@@ -290,8 +290,8 @@ def oracle_head(spec: Any, cfg: Any) -> Any:
 
 def episode_solver(spec: Any) -> tuple[Any, Any, Any]:
     """(NeuralNMPC, nmpc config, encoder or None) for the spec; one cache per process for both
-    engines. A new episode only resets the solver, which is what a daemon restart would cost in
-    generated code anyway."""
+    engines. A new episode resets the solver and forgets the last episode's inputs (its image
+    above all), which is what a daemon restart would give without rebuilding generated code."""
     from colpred_daemon.control.controller import NeuralNMPC
 
     cfg = nmpc_config(spec)
@@ -306,6 +306,7 @@ def episode_solver(spec: Any) -> tuple[Any, Any, Any]:
         _CONTROLLERS[key] = NeuralNMPC.from_config(cfg, head_or_model, spec.mount)
     ctrl = _CONTROLLERS[key]
     ctrl.reset()
+    ctrl.forget_inputs()
     return ctrl, cfg, encoder
 
 
