@@ -181,8 +181,8 @@ def _fly(ctrl: NeuralNMPC, steps: int, avoid: bool, dt: float = 0.05, x0=None):
     return np.array(path), cmds
 
 
-def test_holds_before_first_image_and_without_state_or_goal():
-    ctrl = NeuralNMPC.from_config(NMPCConfig(backend="casadi"), SphereHead(), CameraMount())
+def _holds_until_state_goal_and_image_are_set(ctrl: NeuralNMPC):
+    """Steps a controller that knows nothing: a zero hold per missing input, then a plan."""
     assert ctrl.step().status == "no_state"
     ctrl.set_state(level_state())
     assert ctrl.step().status == "no_goal"
@@ -191,7 +191,12 @@ def test_holds_before_first_image_and_without_state_or_goal():
     assert cmd.status == "no_image_hold" and not cmd.ok
     assert (cmd.forward, cmd.right, cmd.down, cmd.yaw_rate) == (0.0, 0.0, 0.0, 0.0)
     ctrl.set_image(SPHERE, Pose.identity())
-    cmd = ctrl.step()
+    return ctrl.step()
+
+
+def test_holds_before_first_image_and_without_state_or_goal():
+    ctrl = NeuralNMPC.from_config(NMPCConfig(backend="casadi"), SphereHead(), CameraMount())
+    cmd = _holds_until_state_goal_and_image_are_set(ctrl)
     n = ctrl.cfg.nodes
     assert cmd.status == "ok" and cmd.x_horizon.shape == (n + 1, 8) and cmd.u_horizon.shape == (n, 3)
     assert cmd.scores.shape == (n + 1,) and cmd.forward > 0
@@ -207,15 +212,8 @@ def test_forget_inputs_holds_a_reused_controller_until_its_new_flight_sets_them(
     assert ctrl.step().ok
     ctrl.reset()
     ctrl.forget_inputs()
-    assert ctrl.step().status == "no_state"
-    ctrl.set_state(level_state())
-    assert ctrl.step().status == "no_goal"
-    ctrl.set_goal(GOAL)
-    cmd = ctrl.step()
-    assert cmd.status == "no_image_hold" and not cmd.ok
     assert ctrl.avoidance == ctrl.cfg.avoidance and ctrl.image_field() is None
-    ctrl.set_image(SPHERE, Pose.identity())
-    assert ctrl.step().ok
+    assert _holds_until_state_goal_and_image_are_set(ctrl).ok
 
 
 def test_bad_inputs_give_a_safe_zero_command(casadi_ctrl):
