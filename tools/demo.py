@@ -14,7 +14,8 @@ drops, 40 ms camera latency, odometry noise and drift; tools.sim.sensing); ``--s
 is the noise-free camera, ``--speed 1.5`` the paper's cruise. From ``FAST_PROFILE_SPEED`` on it
 flies the NMPC's speed band of tools.sim.profile (``config/nmpc_fast.yaml``, from 4 m/s
 ``config/nmpc_fast4.yaml``), and a simulated stereo camera gets the D455 preprocessing (stereo
-holes, the ``open`` rule for no-return regions), as a mission for that flight would set them; below it, the defaults (``config/nmpc.yaml``, IP-Basic alone).
+holes, the ``open`` rule for no-return regions), as a mission for that flight would set them;
+below it, the defaults (``config/nmpc.yaml``, IP-Basic alone).
 
 ``--tiny`` flies a 3 s slice of the episode (for tests of the wiring). Exit code 0 when the
 episode ran (whatever its outcome), 2 on bad input or a missing model.
