@@ -181,7 +181,8 @@ def plot(groups: list[dict[str, Any]], path: str | Path,
     """Per sensing, two rows of panels (one per world): success rate against reference speed with
     the 95 % Wilson interval as error bars, and the successes' flight speed against it (the line
     y = x is the reference: below it the vehicle creeps). One line per controller.
-    ``profile_bands``: a dotted line at the speed where each band of the flight profile starts."""
+    ``profile_bands``: a vertical line where each band of the flight profile starts (dotted for
+    the first, dash-dotted after it)."""
     import matplotlib
 
     matplotlib.use("Agg")
