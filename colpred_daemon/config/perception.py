@@ -11,6 +11,10 @@ and the open rule") is, for a D455::
       open_spread_px: 3         # rule open: how far a surface still grows into open space (px)
       stereo_baseline_m: 0.095  # the depth camera's stereo baseline (D455); 0 = no shadow fill
       stereo_side: right        # where its second imager sits (D455: right of the depth imager)
+      min_range_m: 0.4          # the camera's minimum range (an assumption for a D455 at 480x270);
+                                # > 0: the near-field guard (perception/near_field.py) reads a
+                                # no-return region inside it as that depth, not as free space
+      near_guard_m: 1.0         # a region's border nearer than this continues into the minimum range
 
 It becomes the default once the benchmark cells with d455 sensing are re-flown with it.
 
@@ -32,6 +36,8 @@ class PerceptionConfig:
     open_spread_px: float = 3.0
     stereo_baseline_m: float = 0.0
     stereo_side: Literal["right", "left"] = "right"
+    min_range_m: float = 0.0
+    near_guard_m: float = 1.0
 
     def validate(self) -> None:
         self.preprocessor(CameraModel())  # DepthPreprocessor names the field in its ValueError

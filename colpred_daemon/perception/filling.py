@@ -11,6 +11,9 @@ Steps (about 0.55 ms per 480x270 frame on one core back to back, 0.9-1 ms one fr
    outside the device image become holes.
 3. **Stereo holes** (``stereo_baseline_m`` > 0, :mod:`.stereo_holes`): occlusion shadows beside
    near objects read the background they hide, the image border's band the surface it continues.
+   Then the **near-field guard** (``min_range_m`` > 0, :mod:`.near_field`): a large no-return
+   region that the surfaces around it say lies inside the camera's minimum range (or a blind
+   frame right after a near one) reads that range, not free.
 4. **Fill holes** the IP-Basic way (Ku et al., "In Defense of Classical Image Processing", 2018),
    which the paper uses: invert depth (near = large) so that dilation spreads the *nearer* surface
    into holes (conservative for collision avoidance), diamond dilation, closing, fill of small
@@ -69,6 +72,7 @@ import numpy as np
 
 from ..geometry import CameraModel
 from ..sources.base import DepthFrame, Intrinsics
+from .near_field import NearFieldGuard
 from .stereo_holes import STEREO_SIDES, fill_stereo_shadows, open_space_holes
 
 _DIAMOND_5 = np.array(
@@ -228,6 +232,11 @@ class DepthPreprocessor:
     # this geometry first; 0 = no stereo step. Side: where the second imager sits (D455: right).
     stereo_baseline_m: float = 0.0
     stereo_side: str = "right"
+    # The camera's minimum range (m; D455 about 0.4): > 0 turns the near-field guard on
+    # (:mod:`.near_field`): a large no-return region bordered by surfaces nearer than
+    # ``near_guard_m``, or a blind frame after a near one, reads this depth instead of free.
+    min_range_m: float = 0.0
+    near_guard_m: float = 1.0
 
     def __post_init__(self) -> None:
         if self.large_hole not in HOLE_RULES:
@@ -241,6 +250,15 @@ class DepthPreprocessor:
         if self.stereo_side not in STEREO_SIDES:
             raise ValueError(f"stereo_side must be one of {', '.join(STEREO_SIDES)}, got {self.stereo_side!r}")
         max_mm(self.camera.d_max)  # the millimetre codes hold d_max
+        if not (0.0 <= self.min_range_m <= 2.0):
+            raise ValueError(f"min_range_m must be in [0, 2] m (0 = no near-field guard), got {self.min_range_m}")
+        self.near_guard = None
+        if self.min_range_m > 0:
+            if not self.min_depth_m < self.min_range_m < self.near_guard_m:
+                raise ValueError(f"near_guard_m must be above min_range_m ({self.min_range_m} m), "
+                                 f"got {self.near_guard_m}")
+            self.near_guard = NearFieldGuard(self.min_range_m, self.camera.d_max, self.near_guard_m,
+                                             self.large_hole_px, self.min_depth_m)
         self._model_intr = Intrinsics.from_camera(self.camera)
         self._maps: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -253,12 +271,20 @@ class DepthPreprocessor:
         return cv2.remap(depth, maps[0], maps[1], cv2.INTER_NEAREST,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
 
+    def forget(self) -> None:
+        """A new stream of frames (a new episode, a camera restart): nothing remembered."""
+        if self.near_guard is not None:
+            self.near_guard.forget()
+
     def process_array(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
+        """One frame of the stream (the near-field guard remembers the frame before)."""
         intr = intr or self._model_intr
         d = self.resample(no_return_as_far(check_depth(depth_m, intr), self.camera.d_max), intr)
         if self.stereo_baseline_m > 0:
             d = fill_stereo_shadows(d, self.camera.fx, self.stereo_baseline_m, self.stereo_side,
                                     self.min_depth_m)
+        if self.near_guard is not None:
+            d = self.near_guard.apply(d)
         d = treat_large_holes(d, self.large_hole, self.large_hole_px, self.camera.d_max, self.min_depth_m,
                               self.open_spread_px)
         if self.fill:

@@ -241,6 +241,9 @@ class Daemon:
                          if self.guidance is not None else {"enabled": False}),
             "ticks": s.ticks, "frames": s.frames,
             "frames_rejected": s.frames_rejected, "solver_failures": self.gate.total_failures,
+            # frames whose no-return region the near-field guard read as the minimum range
+            "frames_near_guarded": (None if self.parts.preprocessor.near_guard is None
+                                    else self.parts.preprocessor.near_guard.guarded_frames),
             "overruns": s.overruns, "zero_setpoint_reasons": dict(s.zero_reasons),
             "recorder": None if self.parts.recorder is None else {
                 "written": self.parts.recorder.written, "dropped": self.parts.recorder.dropped},

@@ -26,8 +26,8 @@ from colpred_daemon.geometry import quat_to_euler
 from .camera import SimDepthCamera
 from .lockstep import run_daemon_episode
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
-from .spec import (CONTROLLERS, ENGINES, EpisodeLog, EpisodeResult, EpisodeSpec, score_bound,
-                   spec_dict)
+from .spec import (CONTROLLERS, ENGINES, EpisodeLog, EpisodeResult, EpisodeSpec, guarded_frames,
+                   score_bound, spec_dict)
 from .vehicle import Odometry, Quadrotor, VelocitySetpoint
 
 __all__ = ["CONTROLLERS", "ENGINES", "EpisodeLog", "EpisodeResult", "EpisodeSpec", "reference_velocity",
@@ -164,6 +164,7 @@ def run_episode(spec: EpisodeSpec, brain: Any | None = None, scene: Any | None =
         mean_speed=path / t_end if t_end > 0 else 0.0,
         solve_times_s=solve_times, n_steps=n_steps, violation_steps=violations,
         max_score=max_score if math.isfinite(max_score) else math.nan, frames=frames,
+        guarded_frames=guarded_frames(getattr(brain, "preprocess", None)),
         wall_s=time.perf_counter() - wall0, start=start.p.tolist(), goal=goal.tolist(),
         log=log if spec.log else None, obstacles=scene, score_bound=bound,
         events=[{"t": round(t, 3), "kind": k, "detail": d, "p": [round(float(c), 3) for c in p]}

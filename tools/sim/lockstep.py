@@ -37,7 +37,7 @@ from colpred_daemon.geometry import Pose, PoseSample, quat_to_euler
 from .camera import SimDepthCamera, SimDepthSource
 from .controllers import (ORACLE_SLOTS, episode_solver, exact_field_clearance, guidance_config,
                           oracle_obstacles)
-from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, score_bound, spec_dict
+from .spec import EpisodeLog, EpisodeResult, EpisodeSpec, guarded_frames, score_bound, spec_dict
 from .outcome import COLLISION, FAILSAFE_STOP, SOLVER_FAILURE, SUCCESS, TIMEOUT, OutcomeMonitor, Verdict
 from .vehicle import Odometry, Quadrotor
 
@@ -322,6 +322,7 @@ async def _run(spec: EpisodeSpec, scene: Any) -> EpisodeResult:
         goal=goal.tolist(), log=log if spec.log else None, obstacles=scene,
         score_bound=probe.score_bound, events=guidance_events(daemon.stats.events, log_t, log_p, t_end),
         t_engaged=t_engaged if t_engaged is not None else 0.0,
+        guarded_frames=guarded_frames(parts.preprocessor),
     )
 
 

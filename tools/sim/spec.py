@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -71,6 +72,9 @@ class EpisodeSpec:
     # the daemon's defaults (colpred_daemon.config.perception).
     open_spread_px: float = _PERCEPTION.open_spread_px
     stereo_baseline_m: float = _PERCEPTION.stereo_baseline_m
+    # The near-field guard's border depth (m; 0 = off). Its minimum range is the camera's
+    # (NoReturn.min_m): what the daemon's mission would say for that camera.
+    near_guard_m: float = _PERCEPTION.near_guard_m
     # The sensing preset's name (with its overrides) the camera and odometry parts came from; a label
     # for result rows, see with_sensing().
     sensing: str = "ideal"
@@ -101,6 +105,8 @@ class EpisodeSpec:
             raise ValueError(f"unknown hole rule {self.hole_rule!r} (choose {', '.join(HOLE_RULES)})")
         if self.hole_rule_px < 1:
             raise ValueError(f"hole_rule_px must be >= 1, got {self.hole_rule_px}")
+        if not (math.isfinite(self.near_guard_m) and 0.0 <= self.near_guard_m <= 5.0):
+            raise ValueError(f"near_guard_m must be in [0, 5] m (0 = off), got {self.near_guard_m}")
 
     def with_sensing(self, sensing: Sensing) -> "EpisodeSpec":
         """This spec with a sensing preset's camera and odometry parts (rates and seeds kept)."""
@@ -114,7 +120,30 @@ class EpisodeSpec:
 
         return DepthPreprocessor(self.camera_model, fill=self.hole_filling, large_hole=self.hole_rule,
                                  large_hole_px=self.hole_rule_px, open_spread_px=self.open_spread_px,
-                                 stereo_baseline_m=self.stereo_baseline_m)
+                                 stereo_baseline_m=self.stereo_baseline_m,
+                                 min_range_m=self.min_range_m if self.near_guard_m > 0 else 0.0,
+                                 near_guard_m=self.near_guard_m or _PERCEPTION.near_guard_m)
+
+    def cell_settings(self) -> dict[str, Any]:
+        """What a sweep cell flew with beyond its key (world, sensing, speed, controller): two rows
+        with different settings are different cells (``tools.sim.sweep`` --reuse checks them)."""
+        nmpc = self.nmpc_file
+        if nmpc is not None:  # repo-relative: the same file of another checkout is the same file
+            root = Path(__file__).resolve().parents[2]
+            path = Path(nmpc).resolve()
+            nmpc = str(path.relative_to(root)) if path.is_relative_to(root) else str(nmpc)
+        return {"engine": self.engine, "nmpc_file": nmpc, "guidance": self.guidance,
+                "hole_filling": self.hole_filling, "hole_rule": self.hole_rule,
+                "hole_rule_px": self.hole_rule_px, "open_spread_px": self.open_spread_px,
+                "stereo_baseline_m": self.stereo_baseline_m,
+                "near_guard_m": self.near_guard_m if self.min_range_m > 0 else 0.0}
+
+    @property
+    def min_range_m(self) -> float:
+        """The simulated camera's minimum range (its NoReturn part's ``min_m``; 0 without one)."""
+        from .sensing import NoReturn
+
+        return max((e.min_m for e in self.camera.effects if isinstance(e, NoReturn)), default=0.0)
 
 
 @dataclass
@@ -173,6 +202,9 @@ class EpisodeResult:
     # mode (daemon engine: after the daemon's setpoint lead-in, failsafe.stream_before_offboard_s);
     # 0 for the direct engine, whose first command is flown at once.
     t_engaged: float = 0.0
+    # Frames the near-field guard read a no-return region as the camera's minimum range
+    # (colpred_daemon.perception.near_field); 0 with the guard off.
+    guarded_frames: int = 0
 
     @property
     def flight_speed(self) -> float:
@@ -197,7 +229,8 @@ class EpisodeResult:
             "nmpc_p99_ms": float(np.percentile(st, 99)) if st.size else None,
             "violation_steps": self.violation_steps,
             "violation_frac": self.violation_steps / self.n_steps if self.n_steps else 0.0,
-            "max_score": self.max_score, "frames": self.frames, "wall_s": round(self.wall_s, 2),
+            "max_score": self.max_score, "frames": self.frames, "guarded_frames": self.guarded_frames,
+            "cell_settings": self.spec.get("cell_settings"), "wall_s": round(self.wall_s, 2),
             "stalls": sum(e["kind"] == "stall" for e in self.events),
             "escapes": sum(e["kind"] == "escape" for e in self.events),
             "scans": sum(e["kind"] == "scan" for e in self.events),
@@ -211,4 +244,11 @@ def spec_dict(spec: EpisodeSpec) -> dict[str, Any]:
     d["mount"] = {"position": list(spec.mount.position), "pitch": spec.mount.pitch}
     d["camera"]["effects"] = describe(spec.camera.effects)
     d["odometry"]["effects"] = describe(spec.odometry.effects)
+    d["cell_settings"] = spec.cell_settings()
     return d
+
+
+def guarded_frames(preprocessor: Any) -> int:
+    """How many frames a preprocessor's near-field guard acted on (0 without one)."""
+    guard = getattr(preprocessor, "near_guard", None)
+    return guard.guarded_frames if guard is not None else 0

@@ -1,0 +1,109 @@
+"""Near-field guard: a no-return region inside the depth camera's minimum range is not open space.
+
+A stereo camera cannot range a surface nearer than its minimum range (a D455: about 0.4 m at
+480x270, an assumption, docs/benchmarks.md "Simulated sensing"). Such a surface reads 0, the
+value a region with no return *beyond* the range also reads. With nothing measured to spread
+from, IP-Basic and every hole rule but ``near`` read it free: a wall the vehicle closes on
+vanishes from the image at the minimum range, and the controller flies on into it (dead_end at
+3 m/s with d455 sensing: 1 of 3 tuning seeds reached the goal, 3 of 3 with the minimum range at
+0; docs/benchmarks.md "3 m/s with `d455`").
+
+The guard tells the two apart by what surrounds the region, before the hole rule:
+
+* a large region of holes (``min_px`` pixels or more) that touches no measured far return (a
+  depth beyond d_max: open space seen past the range's end is the ``open`` rule's) and whose
+  measured border is mostly (``NEAR_BORDER_SHARE``) nearer than ``near_m``: the surface
+  continues into the minimum range there; the region reads ``min_range_m``;
+* a blind frame (under ``BLIND_SHARE`` of its pixels measured) right after a frame that saw a
+  surface nearer than ``near_m`` (``NEAR_PIXELS`` pixels or more, or a guarded region): the
+  vehicle cannot have left that surface's minimum range in one frame; every large region not
+  touching a far return reads ``min_range_m``. A guarded frame counts as near, so a run of blind
+  frames stays guarded until the camera measures something again.
+
+What it does not catch: a near surface whose no-return region merges with open space beyond the
+range (it touches a far return, so the ``open`` rule owns it). The vehicle is then within the
+minimum range of a surface's edge, about 0.15 m from contact with a 0.25 m radius.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+# A region is guarded when at least this share of its measured border is near: the surface
+# that continues into the minimum range is most of what surrounds it.
+NEAR_BORDER_SHARE = 0.5
+# Fewer measured pixels than this share of the frame: a blind frame (a wall fills the view).
+BLIND_SHARE = 0.02
+# A frame "saw a near surface" with this many pixels nearer than near_m (not one speckle).
+NEAR_PIXELS = 50
+
+_FULL_3 = np.ones((3, 3), np.uint8)
+
+
+@dataclass
+class NearFieldGuard:
+    """Per camera stream (it remembers whether the last frame saw a near surface)."""
+
+    min_range_m: float  # the camera's minimum range: what a guarded region reads
+    d_max: float  # the network camera's range: a measured depth beyond it is a far return
+    near_m: float = 1.0  # a border nearer than this continues into the minimum range
+    min_px: int = 2000  # a region of holes this large (pixels) is considered
+    hole_max_m: float = 0.1  # a pixel at most this deep is a hole (the preprocessor's min_depth_m)
+    guarded_frames: int = 0  # frames in which some region was guarded (for status and tests)
+    _near_before: bool = field(default=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.hole_max_m < self.min_range_m < self.near_m:
+            raise ValueError(f"near-field guard needs min_depth_m < min_range_m < near_guard_m, got "
+                             f"{self.hole_max_m} / {self.min_range_m} / {self.near_m} m")
+        # cv2.inRange bounds (inclusive) of a measured pixel nearer than near_m
+        self._near_lo = float(np.nextafter(np.float32(self.hole_max_m), np.float32(np.inf)))
+        self._near_hi = float(np.nextafter(np.float32(self.near_m), np.float32(0.0)))
+
+    def forget(self) -> None:
+        """A new stream (an episode, a camera restart): no near surface remembered."""
+        self._near_before = False
+
+    def apply(self, depth_m: np.ndarray) -> np.ndarray:
+        """``depth_m`` (metres, holes <= hole_max_m) with guarded regions at ``min_range_m``;
+        the input itself when none is guarded."""
+        holes = (depth_m <= self.hole_max_m).view(np.uint8)
+        n_holes = cv2.countNonZero(holes)
+        near_px = cv2.countNonZero(cv2.inRange(depth_m, self._near_lo, self._near_hi))
+        blind = holes.size - n_holes < BLIND_SHARE * holes.size
+        out = depth_m
+        # Nothing near and no blind frame after a near one (most frames): no region can qualify.
+        if n_holes >= self.min_px and (near_px > 0 or (blind and self._near_before)):
+            guarded = self._guarded_labels(depth_m, holes, blind)
+            if guarded is not None:
+                out = depth_m.copy()
+                np.copyto(out, np.float32(self.min_range_m), where=guarded)
+                self.guarded_frames += 1
+                near_px += NEAR_PIXELS
+        self._near_before = near_px >= NEAR_PIXELS
+        return out
+
+    def _guarded_labels(self, depth_m: np.ndarray, holes: np.ndarray, blind: bool) -> np.ndarray | None:
+        """The mask of guarded pixels, None if no region is guarded."""
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=8, ltype=cv2.CV_16U)
+        large = stats[:, cv2.CC_STAT_AREA] >= self.min_px
+        large[0] = False  # label 0 is the measured pixels
+        if not large.any():
+            return None
+        # Each measured pixel next to a hole, with the largest label around it: the region it borders.
+        neighbour = cv2.dilate(labels, _FULL_3)
+        ring = (holes == 0) & (neighbour > 0)
+        region = neighbour[ring]
+        depth = depth_m[ring]
+        border = np.bincount(region, minlength=n)
+        near = np.bincount(region, weights=depth < self.near_m, minlength=n)
+        far = np.bincount(region, weights=depth > self.d_max, minlength=n)
+        closed = large & (far == 0)
+        pick = closed & (border > 0) & (near >= NEAR_BORDER_SHARE * border)
+        if blind and self._near_before:
+            pick = closed
+        if not pick.any():
+            return None
+        return np.take(pick, labels)

@@ -1,0 +1,106 @@
+"""The near-field guard: a no-return region inside the camera's minimum range is not open space."""
+import numpy as np
+import pytest
+
+from colpred_daemon.config.loader import ConfigError
+from colpred_daemon.config.mission import mission_from_mapping
+from colpred_daemon.geometry import CameraModel
+from colpred_daemon.perception.filling import DepthPreprocessor
+from colpred_daemon.perception.near_field import NearFieldGuard
+
+CAM = CameraModel()
+MIN_RANGE = 0.4
+GUARDED = MIN_RANGE / CAM.d_max  # what a guarded pixel reads, normalized
+
+
+def guarded_pre(**kw) -> DepthPreprocessor:
+    return DepthPreprocessor(CAM, min_range_m=MIN_RANGE, **kw)
+
+
+def wall_with_blind_patch(border_m: float) -> np.ndarray:
+    """A surface at ``border_m`` with a 120x160 px region of no return in the middle."""
+    d = np.full(CAM.shape, border_m, np.float32)
+    d[75:195, 160:320] = 0.0
+    return d
+
+
+@pytest.mark.parametrize("rule", ["fill", "open"])
+def test_a_blind_patch_in_a_near_surface_reads_the_minimum_range(rule):
+    d = wall_with_blind_patch(0.6)
+    unguarded = DepthPreprocessor(CAM, large_hole=rule).process_array(d)
+    assert unguarded[135, 240] == 1.0  # the gap: nothing to spread from reads free
+    pre = guarded_pre(large_hole=rule)
+    out = pre.process_array(d)
+    assert out[135, 240] == pytest.approx(GUARDED, abs=1e-3)
+    assert out[75:195, 160:320].max() <= 0.6 / CAM.d_max + 1e-3  # no pixel of it reads free
+    assert pre.near_guard.guarded_frames == 1
+
+
+def test_regions_bordered_by_far_surfaces_or_open_space_are_left_to_the_rule():
+    for border_m, rule in ((3.0, "fill"), (5.5, "open")):  # 5.5 m: a far return (beyond d_max)
+        d = wall_with_blind_patch(border_m)
+        pre = guarded_pre(large_hole=rule)
+        assert np.array_equal(pre.process_array(d), DepthPreprocessor(CAM, large_hole=rule).process_array(d))
+        assert pre.near_guard.guarded_frames == 0
+
+
+def test_a_near_region_touching_a_far_return_is_open_space():
+    d = wall_with_blind_patch(0.6)
+    d[75:195, 320:330] = 5.5  # the patch's right side borders a measured far return
+    pre = guarded_pre(large_hole="open")
+    pre.process_array(d)
+    assert pre.near_guard.guarded_frames == 0
+
+
+def test_small_holes_are_filled_as_before():
+    d = np.full(CAM.shape, 0.6, np.float32)
+    d[100:120, 200:220] = 0.0  # 400 px < large_hole_px
+    assert np.array_equal(guarded_pre().process_array(d), DepthPreprocessor(CAM).process_array(d))
+
+
+def test_a_blind_frame_after_a_near_one_reads_the_minimum_range_until_the_camera_measures_again():
+    blind = np.zeros(CAM.shape, np.float32)
+    near = np.full(CAM.shape, 3.0, np.float32)
+    near[:, 200:280] = 0.5  # a pillar half a metre ahead
+    far = np.full(CAM.shape, 3.0, np.float32)
+    pre = guarded_pre()
+    assert pre.process_array(blind).min() == 1.0  # stream start: nothing known, as before
+    pre.process_array(near)
+    for _ in range(3):  # a run of blind frames stays guarded
+        out = pre.process_array(blind)
+        assert np.allclose(out, GUARDED, atol=1e-3)
+    pre.process_array(far)
+    assert pre.process_array(blind).min() == 1.0  # after a frame with nothing near
+    pre.process_array(near)
+    pre.forget()  # a new stream (an episode, a camera restart) remembers nothing
+    assert pre.process_array(blind).min() == 1.0
+    assert pre.near_guard.guarded_frames == 3
+
+
+def test_guard_off_by_default_and_for_a_camera_without_a_minimum_range():
+    assert DepthPreprocessor(CAM).near_guard is None
+    d = wall_with_blind_patch(0.6)
+    assert np.array_equal(DepthPreprocessor(CAM, min_range_m=0.0).process_array(d),
+                          DepthPreprocessor(CAM).process_array(d))
+
+
+def test_guard_settings_are_validated_against_the_key():
+    cfg = mission_from_mapping({"perception": {"min_range_m": 0.4, "near_guard_m": 0.9}})
+    pre = cfg.perception.preprocessor(CAM)
+    assert (pre.near_guard.min_range_m, pre.near_guard.near_m) == (0.4, 0.9)
+    with pytest.raises(ConfigError, match=r"m\.yaml: perception\.near_guard_m: must be above"):
+        mission_from_mapping({"perception": {"min_range_m": 0.4, "near_guard_m": 0.3}}, "m.yaml")
+    with pytest.raises(ConfigError, match=r"perception\.min_range_m: must be in"):
+        mission_from_mapping({"perception": {"min_range_m": -1}}, "m.yaml")
+    with pytest.raises(ValueError, match="min_range_m"):
+        NearFieldGuard(min_range_m=0.05, d_max=5.0)
+
+
+def test_simulated_camera_gives_the_daemon_its_minimum_range():
+    from tools.sim.__main__ import build_base_spec, parse_args
+
+    assert build_base_spec(parse_args([])).preprocessor().near_guard is None  # ideal: ranges to 0
+    pre = build_base_spec(parse_args(["--sensing", "d455"])).preprocessor()
+    assert pre.near_guard.min_range_m == 0.4 and pre.near_guard.near_m == 1.0
+    off = build_base_spec(parse_args(["--sensing", "d455", "--near-guard", "0"])).preprocessor()
+    assert off.near_guard is None
