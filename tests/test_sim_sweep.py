@@ -101,6 +101,35 @@ def test_sweep_resumes_from_its_cells_and_reuses_other_batches(tmp_path, capsys)
     assert joined["cells"]["corridor/ideal/1.0/oracle"]["source"].count(" + ") == 2
 
 
+def test_reuse_uses_only_rows_flown_with_the_cells_settings(tmp_path):
+    from tools.sim.__main__ import build_base_spec, parse_args
+    from tools.sim.sweep import reusable_cells
+
+    spec = build_base_spec(parse_args(["--sensing", "d455"]))
+    key = ("corridor", "d455", 1.5, "nmpc")
+    row = {"scenario": "corridor", "sensing": "d455", "speed": 1.5, "controller": "nmpc", "seed": 0,
+           "outcome": "success", "cell_settings": spec.cell_settings()}
+    other = {**row, "cell_settings": {**spec.cell_settings(), "nmpc_file": "config/nmpc_fast4.yaml"}}
+    unrecorded = {k: v for k, v in row.items() if k != "cell_settings"}
+    files = []
+    for i, r in enumerate((other, unrecorded, row)):  # the mismatched files come first
+        files.append(tmp_path / f"b{i}.json")
+        files[-1].write_text(json.dumps({"episodes": [r], "code": f"c{i}"}))
+    skipped: dict = {}
+    have = reusable_cells([str(f) for f in files], range(0, 1), {key: spec.cell_settings()}, skipped)
+    assert have[key]["source"] == str(files[2]) and skipped == {key: 2}
+    assert reusable_cells([str(f) for f in files[:2]], range(0, 1), {key: spec.cell_settings()}) == {}
+    # the same NMPC file named from another checkout is the same setting
+    import tools.sim.spec as spec_module
+    from dataclasses import replace
+    from pathlib import Path
+    root = Path(spec_module.__file__).resolve().parents[2]
+    here = replace(spec, nmpc_file=str(root / "config" / "nmpc_fast4.yaml")).cell_settings()
+    assert here["nmpc_file"] == "config/nmpc_fast4.yaml"
+    assert spec.cell_settings()["near_guard_m"] == 1.0  # d455 has a minimum range: the guard is on
+    assert build_base_spec(parse_args([])).cell_settings()["near_guard_m"] == 0.0
+
+
 def test_sweep_reuse_of_a_bad_file_is_one_line_exit_2(tmp_path, capsys):
     from tools.sim.__main__ import main
 

@@ -19,7 +19,9 @@ A full sweep is hours of CPU, so it can be flown in pieces:
   episodes stand in for the cells they cover. Files cover a cell when they have every seed the
   sweep asks for, one file or several together (the same cell flown for seeds 0-29, then
   30-99); every seed they hold is then used (so a cell may have more than ``--episodes``), each
-  from the first file that has it.
+  from the first file that has it. Only rows flown with the settings the sweep asks for
+  (``EpisodeSpec.cell_settings``: NMPC file, preprocessing, engine, guidance) stand in; the
+  others are named on stderr and their cells flown.
 
 A reused or resumed cell keeps the code version it was flown with; the JSON lists each cell's
 source and code, and the table says which cells were reused.
@@ -99,12 +101,17 @@ def cell_file(key: CellKey, seeds: range) -> str:
     return f"{scen}_{speed:g}_{sensing}_{ctrl}_s{seeds.start}-{seeds.stop - 1}.json"
 
 
-def reusable_cells(paths: list[str], seeds: range) -> dict[CellKey, dict[str, Any]]:
+def reusable_cells(paths: list[str], seeds: range, wanted: dict[CellKey, dict[str, Any]] | None = None,
+                   skipped: dict[CellKey, int] | None = None) -> dict[CellKey, dict[str, Any]]:
     """Cells covered by batch JSON files: {key: {"rows", "source", "code"}}. A cell is covered when
     the files' rows for it have every seed of ``seeds`` together (error rows do not count): one
     file, or several (a cell flown in seed ranges, e.g. 0-29 then 30-99). Every seed the files
     hold is used (so a cell may have more than ``--episodes``), each seed's row from the first
-    file that has it. ValueError (one line) for a file that is not a batch JSON."""
+    file that has it. ValueError (one line) for a file that is not a batch JSON.
+
+    ``wanted``: the cell settings (EpisodeSpec.cell_settings) each key must have been flown with;
+    a row with others (another NMPC file, hole rule, stereo baseline, near-field guard, engine;
+    or none recorded: flown before rows carried them) is not used, and counted in ``skipped``."""
     pieces: dict[CellKey, dict[int, tuple[dict[str, Any], str, str]]] = {}
     for p in paths:
         try:
@@ -114,7 +121,12 @@ def reusable_cells(paths: list[str], seeds: range) -> dict[CellKey, dict[str, An
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise ValueError(f"{p}: not a tools.sim batch JSON ({type(e).__name__}: {e})") from None
         for r in rows:
-            pieces.setdefault(cell_key(r), {}).setdefault(int(r["seed"]), (r, str(p), code))
+            key = cell_key(r)
+            if wanted is not None and key in wanted and r.get("cell_settings") != wanted[key]:
+                if skipped is not None:
+                    skipped[key] = skipped.get(key, 0) + 1
+                continue
+            pieces.setdefault(key, {}).setdefault(int(r["seed"]), (r, str(p), code))
     out: dict[CellKey, dict[str, Any]] = {}
     for key, by_seed in pieces.items():
         if set(seeds) <= set(by_seed):
@@ -255,10 +267,16 @@ def main(argv: list[str] | None = None) -> int:
     seeds = range(a.seed, a.seed + a.episodes)
     try:
         done_files = sorted(str(p) for p in Path(a.cells_dir).glob("*.json")) if a.cells_dir else []
-        have = reusable_cells(done_files + list(a.reuse), seeds)
+        wanted = {(sp.scenario, sp.sensing, float(sp.speed), sp.controller): sp.cell_settings() for sp in specs}
+        skipped: dict[CellKey, int] = {}
+        have = reusable_cells(done_files + list(a.reuse), seeds, wanted, skipped)
     except ValueError as e:
         print(f"error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
+    if skipped:  # rows of these cells were flown otherwise: not this sweep's cells
+        print("sweep: rows not reused (flown with other settings, or without a record of them): "
+              + ", ".join(f"{sc}/{se}/{v:g}/{c} {n}" for (sc, se, v, c), n in sorted(skipped.items())),
+              file=sys.stderr)
     todo: dict[tuple, list[EpisodeSpec]] = {}  # one batch per (world, sensing, speed): its controllers
     for sp in specs:
         if (sp.scenario, sp.sensing, float(sp.speed), sp.controller) not in have:
