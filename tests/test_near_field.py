@@ -26,18 +26,20 @@ def wall_with_blind_patch(border_m: float) -> np.ndarray:
 
 @pytest.mark.parametrize("rule", ["fill", "open"])
 def test_a_blind_patch_in_a_near_surface_reads_the_minimum_range(rule):
-    d = wall_with_blind_patch(0.6)
+    d = wall_with_blind_patch(0.5)  # the surface continues into the minimum range
     unguarded = DepthPreprocessor(CAM, large_hole=rule).process_array(d)
     assert unguarded[135, 240] == 1.0  # the gap: nothing to spread from reads free
     pre = guarded_pre(large_hole=rule)
     out = pre.process_array(d)
     assert out[135, 240] == pytest.approx(GUARDED, abs=1e-3)
-    assert out[75:195, 160:320].max() <= 0.6 / CAM.d_max + 1e-3  # no pixel of it reads free
+    assert out[75:195, 160:320].max() <= 0.5 / CAM.d_max + 1e-3  # no pixel of it reads free
     assert pre.near_guard.guarded_frames == 1
 
 
-def test_regions_bordered_by_far_surfaces_or_open_space_are_left_to_the_rule():
-    for border_m, rule in ((3.0, "fill"), (5.5, "open")):  # 5.5 m: a far return (beyond d_max)
+def test_regions_bordered_by_farther_surfaces_or_open_space_are_left_to_the_rule():
+    # 0.8 m: open space seen past a nearby wall's edge, bordered by the wall at its own depth;
+    # 5.5 m: a far return (beyond d_max)
+    for border_m, rule in ((0.8, "fill"), (3.0, "fill"), (5.5, "open")):
         d = wall_with_blind_patch(border_m)
         pre = guarded_pre(large_hole=rule)
         assert np.array_equal(pre.process_array(d), DepthPreprocessor(CAM, large_hole=rule).process_array(d))
@@ -45,7 +47,7 @@ def test_regions_bordered_by_far_surfaces_or_open_space_are_left_to_the_rule():
 
 
 def test_a_near_region_touching_a_far_return_is_open_space():
-    d = wall_with_blind_patch(0.6)
+    d = wall_with_blind_patch(0.5)
     d[75:195, 320:330] = 5.5  # the patch's right side borders a measured far return
     pre = guarded_pre(large_hole="open")
     pre.process_array(d)
@@ -53,7 +55,7 @@ def test_a_near_region_touching_a_far_return_is_open_space():
 
 
 def test_small_holes_are_filled_as_before():
-    d = np.full(CAM.shape, 0.6, np.float32)
+    d = np.full(CAM.shape, 0.5, np.float32)
     d[100:120, 200:220] = 0.0  # 400 px < large_hole_px
     assert np.array_equal(guarded_pre().process_array(d), DepthPreprocessor(CAM).process_array(d))
 
@@ -79,17 +81,19 @@ def test_a_blind_frame_after_a_near_one_reads_the_minimum_range_until_the_camera
 
 def test_guard_off_by_default_and_for_a_camera_without_a_minimum_range():
     assert DepthPreprocessor(CAM).near_guard is None
-    d = wall_with_blind_patch(0.6)
+    d = wall_with_blind_patch(0.5)
     assert np.array_equal(DepthPreprocessor(CAM, min_range_m=0.0).process_array(d),
                           DepthPreprocessor(CAM).process_array(d))
 
 
 def test_guard_settings_are_validated_against_the_key():
-    cfg = mission_from_mapping({"perception": {"min_range_m": 0.4, "near_guard_m": 0.9}})
+    cfg = mission_from_mapping({"perception": {"min_range_m": 0.6, "near_band_m": 0.3}})
     pre = cfg.perception.preprocessor(CAM)
-    assert (pre.near_guard.min_range_m, pre.near_guard.near_m) == (0.4, 0.9)
-    with pytest.raises(ConfigError, match=r"m\.yaml: perception\.near_guard_m: must be above"):
-        mission_from_mapping({"perception": {"min_range_m": 0.4, "near_guard_m": 0.3}}, "m.yaml")
+    assert (pre.near_guard.min_range_m, pre.near_guard.near_m) == (0.6, pytest.approx(0.9))
+    with pytest.raises(ConfigError, match=r"m\.yaml: perception\.near_band_m: must be in"):
+        mission_from_mapping({"perception": {"min_range_m": 0.4, "near_band_m": 0}}, "m.yaml")
+    with pytest.raises(ConfigError, match=r"perception\.min_range_m: must be above"):
+        mission_from_mapping({"perception": {"min_range_m": 0.05}}, "m.yaml")
     with pytest.raises(ConfigError, match=r"perception\.min_range_m: must be in"):
         mission_from_mapping({"perception": {"min_range_m": -1}}, "m.yaml")
     with pytest.raises(ValueError, match="min_range_m"):
@@ -101,6 +105,8 @@ def test_simulated_camera_gives_the_daemon_its_minimum_range():
 
     assert build_base_spec(parse_args([])).preprocessor().near_guard is None  # ideal: ranges to 0
     pre = build_base_spec(parse_args(["--sensing", "d455"])).preprocessor()
-    assert pre.near_guard.min_range_m == 0.4 and pre.near_guard.near_m == 1.0
-    off = build_base_spec(parse_args(["--sensing", "d455", "--near-guard", "0"])).preprocessor()
+    assert pre.near_guard.min_range_m == 0.4 and pre.near_guard.near_m == pytest.approx(0.6)
+    harsh = build_base_spec(parse_args(["--sensing", "harsh"])).preprocessor()
+    assert harsh.near_guard.min_range_m == 0.6
+    off = build_base_spec(parse_args(["--sensing", "d455", "--near-band", "0"])).preprocessor()
     assert off.near_guard is None

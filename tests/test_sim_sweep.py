@@ -126,8 +126,8 @@ def test_reuse_uses_only_rows_flown_with_the_cells_settings(tmp_path):
     root = Path(spec_module.__file__).resolve().parents[2]
     here = replace(spec, nmpc_file=str(root / "config" / "nmpc_fast4.yaml")).cell_settings()
     assert here["nmpc_file"] == "config/nmpc_fast4.yaml"
-    assert spec.cell_settings()["near_guard_m"] == 1.0  # d455 has a minimum range: the guard is on
-    assert build_base_spec(parse_args([])).cell_settings()["near_guard_m"] == 0.0
+    assert spec.cell_settings()["near_band_m"] == 0.2  # d455 has a minimum range: the guard is on
+    assert build_base_spec(parse_args([])).cell_settings()["near_band_m"] == 0.0
 
 
 def test_sweep_reuse_of_a_bad_file_is_one_line_exit_2(tmp_path, capsys):

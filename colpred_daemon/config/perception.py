@@ -14,7 +14,7 @@ and the open rule") is, for a D455::
       min_range_m: 0.4          # the camera's minimum range (an assumption for a D455 at 480x270);
                                 # > 0: the near-field guard (perception/near_field.py) reads a
                                 # no-return region inside it as that depth, not as free space
-      near_guard_m: 1.0         # a region's border nearer than this continues into the minimum range
+      near_band_m: 0.2          # a region's border within this of min_range_m continues into it
 
 It becomes the default once the benchmark cells with d455 sensing are re-flown with it.
 
@@ -37,7 +37,7 @@ class PerceptionConfig:
     stereo_baseline_m: float = 0.0
     stereo_side: Literal["right", "left"] = "right"
     min_range_m: float = 0.0
-    near_guard_m: float = 1.0
+    near_band_m: float = 0.2
 
     def validate(self) -> None:
         self.preprocessor(CameraModel())  # DepthPreprocessor names the field in its ValueError

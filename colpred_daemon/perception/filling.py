@@ -65,6 +65,7 @@ obstacles and ``near`` crept into timeouts ("Hole rule: closed-loop comparison")
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -233,10 +234,10 @@ class DepthPreprocessor:
     stereo_baseline_m: float = 0.0
     stereo_side: str = "right"
     # The camera's minimum range (m; D455 about 0.4): > 0 turns the near-field guard on
-    # (:mod:`.near_field`): a large no-return region bordered by surfaces nearer than
-    # ``near_guard_m``, or a blind frame after a near one, reads this depth instead of free.
+    # (:mod:`.near_field`): a large no-return region bordered by surfaces within ``near_band_m``
+    # of it, or a blind frame after a near one, reads this depth instead of free.
     min_range_m: float = 0.0
-    near_guard_m: float = 1.0
+    near_band_m: float = 0.2
 
     def __post_init__(self) -> None:
         if self.large_hole not in HOLE_RULES:
@@ -254,10 +255,12 @@ class DepthPreprocessor:
             raise ValueError(f"min_range_m must be in [0, 2] m (0 = no near-field guard), got {self.min_range_m}")
         self.near_guard = None
         if self.min_range_m > 0:
-            if not self.min_depth_m < self.min_range_m < self.near_guard_m:
-                raise ValueError(f"near_guard_m must be above min_range_m ({self.min_range_m} m), "
-                                 f"got {self.near_guard_m}")
-            self.near_guard = NearFieldGuard(self.min_range_m, self.camera.d_max, self.near_guard_m,
+            if not self.min_depth_m < self.min_range_m:
+                raise ValueError(f"min_range_m must be above min_depth_m ({self.min_depth_m} m), "
+                                 f"got {self.min_range_m}")
+            if not (math.isfinite(self.near_band_m) and 0.0 < self.near_band_m <= 2.0):
+                raise ValueError(f"near_band_m must be in (0, 2] m, got {self.near_band_m}")
+            self.near_guard = NearFieldGuard(self.min_range_m, self.camera.d_max, self.near_band_m,
                                              self.large_hole_px, self.min_depth_m)
         self._model_intr = Intrinsics.from_camera(self.camera)
         self._maps: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}

@@ -12,10 +12,14 @@ The guard tells the two apart by what surrounds the region, before the hole rule
 
 * a large region of holes (``min_px`` pixels or more) that touches no measured far return (a
   depth beyond d_max: open space seen past the range's end is the ``open`` rule's) and whose
-  measured border is mostly (``NEAR_BORDER_SHARE``) nearer than ``near_m``: the surface
-  continues into the minimum range there; the region reads ``min_range_m``;
+  measured border is mostly (``NEAR_BORDER_SHARE``) within ``band_m`` of the minimum range: the
+  surface continues into the minimum range there (a surface is continuous, so the pixels next to
+  the part it cannot range lie just beyond that range); the region reads ``min_range_m``. Open
+  space seen past the edge of a nearby wall is bordered by that wall at its own depth, so a
+  narrow band keeps it open: with a 1 m limit instead of 0.6 the dead ends at 3 m/s timed out
+  more (docs/benchmarks.md "Near-field guard");
 * a blind frame (under ``BLIND_SHARE`` of its pixels measured) right after a frame that saw a
-  surface nearer than ``near_m`` (``NEAR_PIXELS`` pixels or more, or a guarded region): the
+  surface within the band (``NEAR_PIXELS`` pixels or more, or a guarded region): the
   vehicle cannot have left that surface's minimum range in one frame; every large region not
   touching a far return reads ``min_range_m``. A guarded frame counts as near, so a run of blind
   frames stays guarded until the camera measures something again.
@@ -36,7 +40,7 @@ import numpy as np
 NEAR_BORDER_SHARE = 0.5
 # Fewer measured pixels than this share of the frame: a blind frame (a wall fills the view).
 BLIND_SHARE = 0.02
-# A frame "saw a near surface" with this many pixels nearer than near_m (not one speckle).
+# A frame "saw a near surface" with this many pixels within the band (not one speckle).
 NEAR_PIXELS = 50
 
 _FULL_3 = np.ones((3, 3), np.uint8)
@@ -48,16 +52,17 @@ class NearFieldGuard:
 
     min_range_m: float  # the camera's minimum range: what a guarded region reads
     d_max: float  # the network camera's range: a measured depth beyond it is a far return
-    near_m: float = 1.0  # a border nearer than this continues into the minimum range
+    band_m: float = 0.2  # a border within this of min_range_m continues into the minimum range
     min_px: int = 2000  # a region of holes this large (pixels) is considered
     hole_max_m: float = 0.1  # a pixel at most this deep is a hole (the preprocessor's min_depth_m)
     guarded_frames: int = 0  # frames in which some region was guarded (for status and tests)
     _near_before: bool = field(default=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not self.hole_max_m < self.min_range_m < self.near_m:
-            raise ValueError(f"near-field guard needs min_depth_m < min_range_m < near_guard_m, got "
-                             f"{self.hole_max_m} / {self.min_range_m} / {self.near_m} m")
+        if not (self.hole_max_m < self.min_range_m and self.band_m > 0):
+            raise ValueError(f"min_range_m must be above min_depth_m ({self.hole_max_m} m) and the band "
+                             f"positive, got {self.min_range_m} / {self.band_m} m")
+        self.near_m = self.min_range_m + self.band_m
         # cv2.inRange bounds (inclusive) of a measured pixel nearer than near_m
         self._near_lo = float(np.nextafter(np.float32(self.hole_max_m), np.float32(np.inf)))
         self._near_hi = float(np.nextafter(np.float32(self.near_m), np.float32(0.0)))

@@ -46,9 +46,9 @@ def add_episode_arguments(ap: argparse.ArgumentParser) -> None:
                     help="--hole-rule open: how far a surface grows into open space (pixels)")
     ap.add_argument("--stereo-baseline", type=float, default=None, metavar="M",
                     help="the daemon's stereo-shadow fill for this baseline (m); 0 = off")
-    ap.add_argument("--near-guard", type=float, default=None, metavar="M",
-                    help="the daemon's near-field guard: a no-return region bordered by surfaces nearer "
-                         "than M reads the camera's minimum range (NoReturn min); 0 = off")
+    ap.add_argument("--near-band", type=float, default=None, metavar="M",
+                    help="the daemon's near-field guard: a no-return region bordered by surfaces within M "
+                         "of the camera's minimum range (NoReturn min) reads that range; 0 = off")
     ap.add_argument("--engine", default="daemon", choices=("daemon", "direct"),
                     help="lockstep engine: the real daemon on simulated time (default) or the same "
                          "chain without the daemon's task graph")
@@ -114,7 +114,7 @@ def build_base_spec(a: argparse.Namespace, sensing: str | None = None) -> Episod
         hole_rule=a.hole_rule, hole_rule_px=a.hole_rule_px, guidance=a.guidance,
         **({} if a.open_spread is None else {"open_spread_px": a.open_spread}),
         **({} if a.stereo_baseline is None else {"stereo_baseline_m": a.stereo_baseline}),
-        **({} if a.near_guard is None else {"near_guard_m": a.near_guard}),
+        **({} if a.near_band is None else {"near_band_m": a.near_band}),
     ).with_sensing(sensing_from_args(a, sensing))
     base.validate()
     return base

@@ -72,9 +72,9 @@ class EpisodeSpec:
     # the daemon's defaults (colpred_daemon.config.perception).
     open_spread_px: float = _PERCEPTION.open_spread_px
     stereo_baseline_m: float = _PERCEPTION.stereo_baseline_m
-    # The near-field guard's border depth (m; 0 = off). Its minimum range is the camera's
-    # (NoReturn.min_m): what the daemon's mission would say for that camera.
-    near_guard_m: float = _PERCEPTION.near_guard_m
+    # The near-field guard's band (m above the minimum range; 0 = off). Its minimum range is the
+    # camera's (NoReturn.min_m): what the daemon's mission would say for that camera.
+    near_band_m: float = _PERCEPTION.near_band_m
     # The sensing preset's name (with its overrides) the camera and odometry parts came from; a label
     # for result rows, see with_sensing().
     sensing: str = "ideal"
@@ -105,8 +105,8 @@ class EpisodeSpec:
             raise ValueError(f"unknown hole rule {self.hole_rule!r} (choose {', '.join(HOLE_RULES)})")
         if self.hole_rule_px < 1:
             raise ValueError(f"hole_rule_px must be >= 1, got {self.hole_rule_px}")
-        if not (math.isfinite(self.near_guard_m) and 0.0 <= self.near_guard_m <= 5.0):
-            raise ValueError(f"near_guard_m must be in [0, 5] m (0 = off), got {self.near_guard_m}")
+        if not (math.isfinite(self.near_band_m) and 0.0 <= self.near_band_m <= 2.0):
+            raise ValueError(f"near_band_m must be in [0, 2] m (0 = off), got {self.near_band_m}")
 
     def with_sensing(self, sensing: Sensing) -> "EpisodeSpec":
         """This spec with a sensing preset's camera and odometry parts (rates and seeds kept)."""
@@ -121,8 +121,8 @@ class EpisodeSpec:
         return DepthPreprocessor(self.camera_model, fill=self.hole_filling, large_hole=self.hole_rule,
                                  large_hole_px=self.hole_rule_px, open_spread_px=self.open_spread_px,
                                  stereo_baseline_m=self.stereo_baseline_m,
-                                 min_range_m=self.min_range_m if self.near_guard_m > 0 else 0.0,
-                                 near_guard_m=self.near_guard_m or _PERCEPTION.near_guard_m)
+                                 min_range_m=self.min_range_m if self.near_band_m > 0 else 0.0,
+                                 near_band_m=self.near_band_m or _PERCEPTION.near_band_m)
 
     def cell_settings(self) -> dict[str, Any]:
         """What a sweep cell flew with beyond its key (world, sensing, speed, controller): two rows
@@ -136,7 +136,7 @@ class EpisodeSpec:
                 "hole_filling": self.hole_filling, "hole_rule": self.hole_rule,
                 "hole_rule_px": self.hole_rule_px, "open_spread_px": self.open_spread_px,
                 "stereo_baseline_m": self.stereo_baseline_m,
-                "near_guard_m": self.near_guard_m if self.min_range_m > 0 else 0.0}
+                "near_band_m": self.near_band_m if self.min_range_m > 0 else 0.0}
 
     @property
     def min_range_m(self) -> float:
