@@ -63,10 +63,14 @@ def test_small_holes_are_filled_as_before():
 def test_a_blind_frame_after_a_near_one_reads_the_minimum_range_until_the_camera_measures_again():
     blind = np.zeros(CAM.shape, np.float32)
     near = np.full(CAM.shape, 3.0, np.float32)
-    near[:, 200:280] = 0.5  # a pillar half a metre ahead
+    near[:, 100:380] = 0.5  # a wall half a metre ahead over most of the view
     far = np.full(CAM.shape, 3.0, np.float32)
+    pillar = far.copy()
+    pillar[:, 0:80] = 0.5  # a pillar at the image's edge (17 % of it), passed at speed
     pre = guarded_pre()
     assert pre.process_array(blind).min() == 1.0  # stream start: nothing known, as before
+    pre.process_array(pillar)
+    assert pre.process_array(blind).min() == 1.0  # it can have left the view: open space past the range
     pre.process_array(near)
     for _ in range(3):  # a run of blind frames stays guarded
         out = pre.process_array(blind)

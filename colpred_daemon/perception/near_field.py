@@ -18,11 +18,15 @@ The guard tells the two apart by what surrounds the region, before the hole rule
   space seen past the edge of a nearby wall is bordered by that wall at its own depth, so a
   narrow band keeps it open: with a 1 m limit instead of 0.6 the dead ends at 3 m/s timed out
   more (docs/benchmarks.md "Near-field guard");
-* a blind frame (under ``BLIND_SHARE`` of its pixels measured) right after a frame that saw a
-  surface within the band (``NEAR_PIXELS`` pixels or more, or a guarded region): the
-  vehicle cannot have left that surface's minimum range in one frame; every large region not
-  touching a far return reads ``min_range_m``. A guarded frame counts as near, so a run of blind
-  frames stays guarded until the camera measures something again.
+* a blind frame (under ``BLIND_SHARE`` of its pixels measured) right after a frame in which a
+  surface within the band, or a guarded region, covered ``NEAR_SHARE`` of the image: a surface
+  that large cannot leave the view in one frame (33 ms: 3.4 degrees of yaw at 1.8 rad/s), so it
+  is inside the minimum range now; every large region not touching a far return reads
+  ``min_range_m``. A guarded blind frame counts as near, so a run of blind frames stays guarded
+  until the camera measures something again. A sliver of a pillar at the image's edge does not
+  count: passing one at 3 m/s and then facing open space past the range, the corridor's
+  vehicle was held in front of nothing until its time ran out (10 of 100 benchmark episodes
+  with a 50-pixel trigger, docs/benchmarks.md "Near-field guard").
 
 What it does not catch: a near surface whose no-return region merges with open space beyond the
 range (it touches a far return, so the ``open`` rule owns it). The vehicle is then within the
@@ -40,8 +44,8 @@ import numpy as np
 NEAR_BORDER_SHARE = 0.5
 # Fewer measured pixels than this share of the frame: a blind frame (a wall fills the view).
 BLIND_SHARE = 0.02
-# A frame "saw a near surface" with this many pixels within the band (not one speckle).
-NEAR_PIXELS = 50
+# A frame "saw a near surface" when this share of its pixels lies within the band (or is guarded).
+NEAR_SHARE = 0.25
 
 _FULL_3 = np.ones((3, 3), np.uint8)
 
@@ -86,8 +90,8 @@ class NearFieldGuard:
                 out = depth_m.copy()
                 np.copyto(out, np.float32(self.min_range_m), where=guarded)
                 self.guarded_frames += 1
-                near_px += NEAR_PIXELS
-        self._near_before = near_px >= NEAR_PIXELS
+                near_px += cv2.countNonZero(guarded.view(np.uint8))
+        self._near_before = near_px >= NEAR_SHARE * holes.size
         return out
 
     def _guarded_labels(self, depth_m: np.ndarray, holes: np.ndarray, blind: bool) -> np.ndarray | None:
