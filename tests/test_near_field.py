@@ -71,6 +71,9 @@ def test_a_blind_frame_after_a_near_one_reads_the_minimum_range_until_the_camera
     assert pre.process_array(blind).min() == 1.0  # stream start: nothing known, as before
     pre.process_array(pillar)
     assert pre.process_array(blind).min() == 1.0  # it can have left the view: open space past the range
+    sliver = blind.copy()
+    sliver[:, 0:2] = 0.5  # its last sliver as it leaves: a blind frame's border says little
+    assert pre.process_array(sliver)[135, 240] == 1.0
     pre.process_array(near)
     for _ in range(3):  # a run of blind frames stays guarded
         out = pre.process_array(blind)

@@ -10,7 +10,8 @@ vanishes from the image at the minimum range, and the controller flies on into i
 
 The guard tells the two apart by what surrounds the region, before the hole rule:
 
-* a large region of holes (``min_px`` pixels or more) that touches no measured far return (a
+* in a frame that is not blind, a large region of holes (``min_px`` pixels or more) that
+  touches no measured far return (a
   depth beyond d_max: open space seen past the range's end is the ``open`` rule's) and whose
   measured border is mostly (``NEAR_BORDER_SHARE``) within ``band_m`` of the minimum range: the
   surface continues into the minimum range there (a surface is continuous, so the pixels next to
@@ -23,10 +24,11 @@ The guard tells the two apart by what surrounds the region, before the hole rule
   that large cannot leave the view in one frame (33 ms: 3.4 degrees of yaw at 1.8 rad/s), so it
   is inside the minimum range now; every large region not touching a far return reads
   ``min_range_m``. A guarded blind frame counts as near, so a run of blind frames stays guarded
-  until the camera measures something again. A sliver of a pillar at the image's edge does not
-  count: passing one at 3 m/s and then facing open space past the range, the corridor's
-  vehicle was held in front of nothing until its time ran out (10 of 100 benchmark episodes
-  with a 50-pixel trigger, docs/benchmarks.md "Near-field guard").
+  until the camera measures something again. A sliver of a pillar does not count, neither as the
+  frame before nor as a blind frame's border: passing one at 3 m/s and then facing open space
+  past the range, the corridor's vehicle was held in front of nothing until its time ran out
+  (10 of 100 benchmark episodes with a 50-pixel trigger, 4 with the blind frame's sliver as its
+  border; docs/benchmarks.md "Near-field guard").
 
 What it does not catch: a near surface whose no-return region merges with open space beyond the
 range (it touches a far return, so the ``open`` rule owns it). The vehicle is then within the
@@ -84,7 +86,7 @@ class NearFieldGuard:
         blind = holes.size - n_holes < BLIND_SHARE * holes.size
         out = depth_m
         # Nothing near and no blind frame after a near one (most frames): no region can qualify.
-        if n_holes >= self.min_px and (near_px > 0 or (blind and self._near_before)):
+        if n_holes >= self.min_px and (self._near_before if blind else near_px > 0):
             guarded = self._guarded_labels(depth_m, holes, blind)
             if guarded is not None:
                 out = depth_m.copy()
@@ -110,9 +112,10 @@ class NearFieldGuard:
         near = np.bincount(region, weights=depth < self.near_m, minlength=n)
         far = np.bincount(region, weights=depth > self.d_max, minlength=n)
         closed = large & (far == 0)
-        pick = closed & (border > 0) & (near >= NEAR_BORDER_SHARE * border)
-        if blind and self._near_before:
-            pick = closed
+        if blind:  # the few pixels left say little (a pillar's last sliver as it leaves the view)
+            pick = closed if self._near_before else np.zeros_like(closed)
+        else:
+            pick = closed & (border > 0) & (near >= NEAR_BORDER_SHARE * border)
         if not pick.any():
             return None
         return np.take(pick, labels)
