@@ -46,8 +46,9 @@ perception:
   open_spread_px: 3                # open: a surface still grows this far (px) into open space
   stereo_baseline_m: 0.0           # > 0 (D455: 0.095): fill occlusion shadows from the baseline
   stereo_side: right               # the second imager is right of the depth imager
-  # Near-field guard (perception/near_field.py): a no-return region bordered by surfaces within
-  # near_band_m of min_range_m, or a blind frame right after a near one, reads min_range_m.
+  # Near-field guard (perception/near_field.py): a no-return region bordered by surfaces just
+  # beyond min_range_m, or a blind frame right after one in which a surface within near_band_m
+  # of it filled a quarter of the view, reads min_range_m.
   # min_range_m: the camera's minimum range (0.4 m: an assumption for a D455 at 480x270; check
   # yours at your resolution, min Z grows with it). 0 = off.
   min_range_m: 0.4

@@ -26,20 +26,20 @@ def wall_with_blind_patch(border_m: float) -> np.ndarray:
 
 @pytest.mark.parametrize("rule", ["fill", "open"])
 def test_a_blind_patch_in_a_near_surface_reads_the_minimum_range(rule):
-    d = wall_with_blind_patch(0.5)  # the surface continues into the minimum range
+    d = wall_with_blind_patch(0.42)  # the surface continues into the minimum range
     unguarded = DepthPreprocessor(CAM, large_hole=rule).process_array(d)
     assert unguarded[135, 240] == 1.0  # the gap: nothing to spread from reads free
     pre = guarded_pre(large_hole=rule)
     out = pre.process_array(d)
     assert out[135, 240] == pytest.approx(GUARDED, abs=1e-3)
-    assert out[75:195, 160:320].max() <= 0.5 / CAM.d_max + 1e-3  # no pixel of it reads free
+    assert out[75:195, 160:320].max() <= 0.42 / CAM.d_max + 1e-3  # no pixel of it reads free
     assert pre.near_guard.guarded_frames == 1
 
 
 def test_regions_bordered_by_farther_surfaces_or_open_space_are_left_to_the_rule():
-    # 0.8 m: open space seen past a nearby wall's edge, bordered by the wall at its own depth;
-    # 5.5 m: a far return (beyond d_max)
-    for border_m, rule in ((0.8, "fill"), (3.0, "fill"), (5.5, "open")):
+    # 0.5 / 0.8 m: open space seen past a nearby pillar's or wall's edge, bordered by its
+    # silhouette at its own depth; 5.5 m: a far return (beyond d_max)
+    for border_m, rule in ((0.5, "fill"), (0.8, "fill"), (3.0, "fill"), (5.5, "open")):
         d = wall_with_blind_patch(border_m)
         pre = guarded_pre(large_hole=rule)
         assert np.array_equal(pre.process_array(d), DepthPreprocessor(CAM, large_hole=rule).process_array(d))
@@ -47,7 +47,7 @@ def test_regions_bordered_by_farther_surfaces_or_open_space_are_left_to_the_rule
 
 
 def test_a_near_region_touching_a_far_return_is_open_space():
-    d = wall_with_blind_patch(0.5)
+    d = wall_with_blind_patch(0.42)
     d[75:195, 320:330] = 5.5  # the patch's right side borders a measured far return
     pre = guarded_pre(large_hole="open")
     pre.process_array(d)
@@ -88,7 +88,7 @@ def test_a_blind_frame_after_a_near_one_reads_the_minimum_range_until_the_camera
 
 def test_guard_off_by_default_and_for_a_camera_without_a_minimum_range():
     assert DepthPreprocessor(CAM).near_guard is None
-    d = wall_with_blind_patch(0.5)
+    d = wall_with_blind_patch(0.42)
     assert np.array_equal(DepthPreprocessor(CAM, min_range_m=0.0).process_array(d),
                           DepthPreprocessor(CAM).process_array(d))
 

@@ -14,7 +14,7 @@ and the open rule") is, for a D455::
       min_range_m: 0.4          # the camera's minimum range (an assumption for a D455 at 480x270);
                                 # > 0: the near-field guard (perception/near_field.py) reads a
                                 # no-return region inside it as that depth, not as free space
-      near_band_m: 0.2          # a region's border within this of min_range_m continues into it
+      near_band_m: 0.2          # a surface within this of min_range_m is near (blind-frame memory)
 
 It becomes the default once the benchmark cells with d455 sensing are re-flown with it.
 

@@ -234,8 +234,9 @@ class DepthPreprocessor:
     stereo_baseline_m: float = 0.0
     stereo_side: str = "right"
     # The camera's minimum range (m; D455 about 0.4): > 0 turns the near-field guard on
-    # (:mod:`.near_field`): a large no-return region bordered by surfaces within ``near_band_m``
-    # of it, or a blind frame after a near one, reads this depth instead of free.
+    # (:mod:`.near_field`): a large no-return region bordered by surfaces just beyond it, or a
+    # blind frame after one in which a surface within ``near_band_m`` of it filled a quarter of
+    # the view, reads this depth instead of free.
     min_range_m: float = 0.0
     near_band_m: float = 0.2
 

@@ -13,14 +13,17 @@ The guard tells the two apart by what surrounds the region, before the hole rule
 * in a frame that is not blind, a large region of holes (``min_px`` pixels or more) that
   touches no measured far return (a
   depth beyond d_max: open space seen past the range's end is the ``open`` rule's) and whose
-  measured border is mostly (``NEAR_BORDER_SHARE``) within ``band_m`` of the minimum range: the
-  surface continues into the minimum range there (a surface is continuous, so the pixels next to
-  the part it cannot range lie just beyond that range); the region reads ``min_range_m``. Open
-  space seen past the edge of a nearby wall is bordered by that wall at its own depth, so a
-  narrow band keeps it open: with a 1 m limit instead of 0.6 the dead ends at 3 m/s timed out
-  more (docs/benchmarks.md "Near-field guard");
+  measured border is mostly (``NEAR_BORDER_SHARE``) within ``BORDER_BAND_M`` of the minimum
+  range: the surface continues into the minimum range there (a surface is continuous, so the
+  pixels next to the part it cannot range lie just beyond that range: at 0.4 m one pixel spans
+  1.7 mm, 10-20 mm of depth on a surface seen at 80-85 degrees); the region reads
+  ``min_range_m``. Open space seen past the edge of a nearby pillar or wall is bordered by its
+  silhouette at its own depth, so the band must be narrow: bordered within 1 m, the dead ends at
+  3 m/s timed out more, and within 0.2 m a pillar at 0.46 m against open space past the range
+  held a corridor's vehicle until its time ran out (docs/benchmarks.md "Near-field guard");
 * a blind frame (under ``BLIND_SHARE`` of its pixels measured) right after a frame in which a
-  surface within the band, or a guarded region, covered ``NEAR_SHARE`` of the image: a surface
+  surface within ``band_m`` of the minimum range (what one frame can close at speed: 0.13 m at
+  4 m/s), or a guarded region, covered ``NEAR_SHARE`` of the image: a surface
   that large cannot leave the view in one frame (33 ms: 3.4 degrees of yaw at 1.8 rad/s), so it
   is inside the minimum range now; every large region not touching a far return reads
   ``min_range_m``. A guarded blind frame counts as near, so a run of blind frames stays guarded
@@ -41,9 +44,10 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-# A region is guarded when at least this share of its measured border is near: the surface
-# that continues into the minimum range is most of what surrounds it.
+# A region is guarded when at least this share of its measured border lies within BORDER_BAND_M
+# of the minimum range: the surface that continues into it is most of what surrounds it.
 NEAR_BORDER_SHARE = 0.5
+BORDER_BAND_M = 0.05
 # Fewer measured pixels than this share of the frame: a blind frame (a wall fills the view).
 BLIND_SHARE = 0.02
 # A frame "saw a near surface" when this share of its pixels lies within the band (or is guarded).
@@ -58,7 +62,7 @@ class NearFieldGuard:
 
     min_range_m: float  # the camera's minimum range: what a guarded region reads
     d_max: float  # the network camera's range: a measured depth beyond it is a far return
-    band_m: float = 0.2  # a border within this of min_range_m continues into the minimum range
+    band_m: float = 0.2  # a surface within this of min_range_m is near (for the blind-frame memory)
     min_px: int = 2000  # a region of holes this large (pixels) is considered
     hole_max_m: float = 0.1  # a pixel at most this deep is a hole (the preprocessor's min_depth_m)
     guarded_frames: int = 0  # frames in which some region was guarded (for status and tests)
@@ -69,6 +73,7 @@ class NearFieldGuard:
             raise ValueError(f"min_range_m must be above min_depth_m ({self.hole_max_m} m) and the band "
                              f"positive, got {self.min_range_m} / {self.band_m} m")
         self.near_m = self.min_range_m + self.band_m
+        self.border_m = self.min_range_m + min(BORDER_BAND_M, self.band_m)
         # cv2.inRange bounds (inclusive) of a measured pixel nearer than near_m
         self._near_lo = float(np.nextafter(np.float32(self.hole_max_m), np.float32(np.inf)))
         self._near_hi = float(np.nextafter(np.float32(self.near_m), np.float32(0.0)))
@@ -109,7 +114,7 @@ class NearFieldGuard:
         region = neighbour[ring]
         depth = depth_m[ring]
         border = np.bincount(region, minlength=n)
-        near = np.bincount(region, weights=depth < self.near_m, minlength=n)
+        near = np.bincount(region, weights=depth < self.border_m, minlength=n)
         far = np.bincount(region, weights=depth > self.d_max, minlength=n)
         closed = large & (far == 0)
         if blind:  # the few pixels left say little (a pillar's last sliver as it leaves the view)
