@@ -103,13 +103,18 @@ class NearFieldGuard:
 
     def _guarded_labels(self, depth_m: np.ndarray, holes: np.ndarray, blind: bool) -> np.ndarray | None:
         """The mask of guarded pixels, None if no region is guarded."""
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(holes, connectivity=8, ltype=cv2.CV_16U)
+        # 8-connected regions number at most a quarter of the pixels: 16-bit labels while they fit
+        # (OpenCV dilates 16-bit images, not 32-bit integer ones)
+        wide = holes.size // 4 >= 65535
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            holes, connectivity=8, ltype=cv2.CV_32S if wide else cv2.CV_16U)
         large = stats[:, cv2.CC_STAT_AREA] >= self.min_px
         large[0] = False  # label 0 is the measured pixels
         if not large.any():
             return None
         # Each measured pixel next to a hole, with the largest label around it: the region it borders.
-        neighbour = cv2.dilate(labels, _FULL_3)
+        neighbour = (cv2.dilate(labels.astype(np.float32), _FULL_3).astype(np.int64) if wide
+                     else cv2.dilate(labels, _FULL_3))
         ring = (holes == 0) & (neighbour > 0)
         region = neighbour[ring]
         depth = depth_m[ring]
