@@ -55,3 +55,12 @@ nmpc:
   stopping_tail_weight: 0.1    # fast profile (default 1 = off): the nodes past the stopping point at a tenth
   stopping_margin_m: 0.0
   cache_dir: ""                # "" -> ${XDG_CACHE_HOME:-~/.cache}/colpred-daemon/acados
+# The detour layer at speed (used only when guidance is on, `tools.sim --guidance` or a mission's
+# `guidance: {enabled: true}`; copy this section into such a mission): it steps in once the
+# vehicle is below half the reference speed for 0.3 s (defaults 0.2 and 1 s, tuned at 1.5 m/s).
+# At 3 m/s the NMPC's stop in front of a wall came too late for the defaults; tuning seeds at
+# 3 m/s under d455 with the near-field guard (docs/benchmarks.md "3 m/s with d455: the guard
+# and the layer stepping in sooner"): dead_end 1000-1009 6 -> 8/10, window 1000-1019 7 -> 10/20.
+guidance:
+  intervene_speed: 0.5
+  intervene_s: 0.3

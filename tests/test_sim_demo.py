@@ -158,3 +158,21 @@ def test_the_4ms_profile_is_the_fast_profile_with_its_two_documented_changes():
     fast4 = asdict(load_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc_fast4.yaml")))
     changed = {k: (fast[k], fast4[k]) for k in fast if fast[k] != fast4[k]}
     assert changed == {"horizon_m": (3.5, 4.5), "range_limit": (0.6, 0.8)}
+
+
+def test_the_speed_profiles_step_the_detour_layer_in_sooner_and_only_when_it_is_on():
+    from dataclasses import asdict
+
+    from colpred_daemon.control.guidance import GuidanceConfig
+    from tools.sim.__main__ import build_base_spec, parse_args
+    from tools.sim.controllers import guidance_config
+
+    defaults = asdict(GuidanceConfig())
+    for name in ("nmpc_fast.yaml", "nmpc_fast4.yaml"):
+        nmpc = str(ROOT / "config" / name)
+        on = guidance_config(build_base_spec(parse_args(["--nmpc", nmpc, "--guidance"])))
+        changed = {k: (defaults[k], v) for k, v in asdict(on).items() if defaults[k] != v}
+        assert changed == {"enabled": (defaults["enabled"], True), "intervene_speed": (0.2, 0.5),
+                           "intervene_s": (1.0, 0.3)}, name
+        assert not guidance_config(build_base_spec(parse_args(["--nmpc", nmpc]))).enabled
+    assert guidance_config(build_base_spec(parse_args(["--guidance"]))).intervene_speed == 0.2
