@@ -102,5 +102,7 @@ def test_paced_replay_starts_steps_on_the_grid():
     gaps = np.diff(made[0].starts)
     assert again == log.outputs                      # pacing changes when, not what
     # One step per instant of a 20 ms grid: a late start (sleep overshoot) shortens the next gap
-    # but does not move the grid.
-    assert 0.0195 <= (made[0].starts[-1] - made[0].starts[0]) / 5 < 0.03 and gaps.min() > 0.005
+    # but does not move the grid. So the median gap, not the span: a late *first* start shortens
+    # the span (95 ms for 5 gaps under a 2-worker batch on 2 cores).
+    assert 0.0195 <= float(np.median(gaps)) < 0.03 and gaps.min() > 0.005
+    assert made[0].starts[-1] - made[0].starts[0] < 5 * 0.03
