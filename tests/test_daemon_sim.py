@@ -607,3 +607,21 @@ def test_the_gil_switch_interval_comes_from_the_config(autopilot):
     assert seen["interval"] == pytest.approx(0.0002)
     with pytest.raises(ValueError, match="gil_switch_interval_s"):
         mission_from_mapping(_merge(BASE, {"runtime": {"gil_switch_interval_s": 0.05}}))
+
+
+def test_status_counts_the_frames_the_near_field_guard_acted_on(autopilot):
+    import numpy as np
+
+    h = make(autopilot)
+
+    async def body(h):
+        await h.until(1.0)
+        assert h.daemon.status()["frames_near_guarded"] is None  # no minimum range: no guard
+        guarded = DepthPreprocessor(h.daemon.parts.preprocessor.camera, min_range_m=0.4)
+        wall = np.full(guarded.camera.shape, 0.42, np.float32)
+        wall[75:195, 160:320] = 0.0  # a surface continuing into the minimum range
+        guarded.process_array(wall)
+        h.daemon.parts.preprocessor = guarded
+        assert h.daemon.status()["frames_near_guarded"] == 1
+
+    run(h, body)
