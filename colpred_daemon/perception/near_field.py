@@ -5,8 +5,8 @@ A stereo camera cannot range a surface nearer than its minimum range (a D455: ab
 value a region with no return *beyond* the range also reads. With nothing measured to spread
 from, IP-Basic and every hole rule but ``near`` read it free: a wall the vehicle closes on
 vanishes from the image at the minimum range, and the controller flies on into it (dead_end at
-3 m/s with d455 sensing: 1 of 3 tuning seeds reached the goal, 3 of 3 with the minimum range at
-0; docs/benchmarks.md "3 m/s with `d455`").
+3 m/s with d455 sensing and the detour layer, tuning seeds 1000-1009: 2/10 with 5 collisions
+without the guard, 6/10 with none with it; docs/benchmarks.md "Near-field guard").
 
 The guard tells the two apart by what surrounds the region, before the hole rule:
 

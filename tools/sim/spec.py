@@ -122,7 +122,7 @@ class EpisodeSpec:
                                  large_hole_px=self.hole_rule_px, open_spread_px=self.open_spread_px,
                                  stereo_baseline_m=self.stereo_baseline_m,
                                  min_range_m=self.min_range_m if self.near_band_m > 0 else 0.0,
-                                 near_band_m=self.near_band_m or _PERCEPTION.near_band_m)
+                                 near_band_m=self.near_band_m)  # band 0: no minimum range, no guard
 
     def cell_settings(self) -> dict[str, Any]:
         """What a sweep cell flew with beyond its key (world, sensing, speed, controller): two rows
