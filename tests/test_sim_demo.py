@@ -158,6 +158,33 @@ def test_the_4ms_profile_is_the_fast_profile_with_its_two_documented_changes():
     fast4 = asdict(load_nmpc_config(NMPCConfig, str(ROOT / "config" / "nmpc_fast4.yaml")))
     changed = {k: (fast[k], fast4[k]) for k in fast if fast[k] != fast4[k]}
     assert changed == {"horizon_m": (3.5, 4.5), "range_limit": (0.6, 0.8)}
+    # ... and says only those: everything else, guidance included, is read from the fast profile
+    from colpred_daemon.config import read_yaml
+
+    assert read_yaml(ROOT / "config" / "nmpc_fast4.yaml") == {
+        "extends": "nmpc_fast.yaml", "nmpc": {"horizon_m": 4.5, "range_limit": 0.8}}
+
+
+def test_a_cluster_node_gets_the_4ms_profile_merged_as_one_file(tmp_path):
+    from dataclasses import asdict
+
+    from colpred_daemon.control.config import NMPCConfig
+    from colpred_daemon.control.guidance import GuidanceConfig
+    from tools.cluster.files import FileBundle
+    from tools.sim.__main__ import build_base_spec, parse_args
+    from tools.sim.batch import flat_nmpc_files
+    from tools.sim.controllers import guidance_config, load_nmpc_config
+
+    fast, fast4 = (str(ROOT / "config" / n) for n in ("nmpc_fast.yaml", "nmpc_fast4.yaml"))
+    specs = [build_base_spec(parse_args(["--nmpc", f, "--guidance"])) for f in (fast, fast4)]
+    flat = flat_nmpc_files(specs)
+    assert list(flat) == [fast4]  # the file without extends: travels as it is
+    # unpacked alone in a directory of its own (no nmpc_fast.yaml beside it), it still loads
+    local = FileBundle.of([fast, fast4], contents=flat).local_paths(tmp_path)[fast4]
+    assert Path(local).parent != Path(fast4).parent and Path(local).name == "nmpc_fast4.yaml"
+    assert asdict(load_nmpc_config(NMPCConfig, local)) == asdict(load_nmpc_config(NMPCConfig, fast4))
+    on_node = guidance_config(build_base_spec(parse_args(["--nmpc", local, "--guidance"])))
+    assert on_node == guidance_config(specs[1]) and on_node != GuidanceConfig(enabled=True)
 
 
 def test_the_speed_profiles_step_the_detour_layer_in_sooner_and_only_when_it_is_on():
@@ -176,3 +203,32 @@ def test_the_speed_profiles_step_the_detour_layer_in_sooner_and_only_when_it_is_
                            "intervene_s": (1.0, 0.3)}, name
         assert not guidance_config(build_base_spec(parse_args(["--nmpc", nmpc]))).enabled
     assert guidance_config(build_base_spec(parse_args(["--guidance"]))).intervene_speed == 0.2
+
+
+def test_an_nmpc_file_may_extend_a_profile_bare_or_sectioned(tmp_path):
+    from colpred_daemon.config import ConfigError
+    from colpred_daemon.control.config import NMPCConfig
+    from tools.sim.__main__ import build_base_spec, parse_args
+    from tools.sim.controllers import guidance_config, load_nmpc_config
+
+    fast = ROOT / "config" / "nmpc_fast.yaml"
+    bare = tmp_path / "bare.yaml"  # a bare nmpc section over a sectioned file: its keys are nmpc's
+    bare.write_text(f"extends: {fast}\naccel_max: 3.0\n")
+    cfg = load_nmpc_config(NMPCConfig, str(bare))
+    assert cfg.accel_max == 3.0 and cfg.collision_bound == 0.13 and cfg.stopping_tail_weight == 0.1
+    assert guidance_config(build_base_spec(parse_args(["--nmpc", str(bare)]))).intervene_s == 0.3
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("extends: bare.yaml\nnmpc: {accel_max: -1.0}\n")
+    with pytest.raises(ConfigError) as ei:
+        load_nmpc_config(NMPCConfig, str(bad))
+    assert str(ei.value).startswith(f"{bad}: nmpc.accel_max: ")
+    bad.write_text("extends: bare.yaml\nguidance: {intervene_s: -1.0}\n")
+    with pytest.raises(ConfigError) as ei:
+        guidance_config(build_base_spec(parse_args(["--nmpc", str(bad), "--guidance"])))
+    assert str(ei.value).startswith(f"{bad}: guidance.intervene_s: ")
+    bad.write_text("extends: bare.yaml\nguidance: {intervene_s: 0.5}\n")  # guidance alone
+    assert guidance_config(build_base_spec(parse_args(["--nmpc", str(bad)]))).intervene_s == 0.5
+    assert load_nmpc_config(NMPCConfig, str(bad)) == cfg
+    bad.write_text("extends: bare.yaml\nguidance: {intervene_s: 0.5}\naccel_max: 2.0\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: accel_max: an nmpc key at top level"):
+        load_nmpc_config(NMPCConfig, str(bad))

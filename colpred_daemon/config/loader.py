@@ -7,6 +7,11 @@ with ``file: key: expected ..., got ...`` on the first problem. Unknown keys are
 empty file are errors as well (YAML itself would keep the last value / read "nothing").
 A ``validate()`` message that starts with one of the section's field names is reported against
 that key (``nmpc.rate_hz: must be ...``).
+
+A file may start from another: a top-level ``extends: <path relative to this file>`` reads the
+base first (itself possibly extending a third), then merges this file's sections over it key by
+key (:func:`read_yaml_layers`, :func:`merge_sections`, :func:`load_layered`; the NMPC profile
+files and the simulator's ``--nmpc`` use it).
 """
 from __future__ import annotations
 
@@ -53,6 +58,81 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(p, "", f"expected a mapping at top level, got {type(data).__name__}")
     return data
+
+
+EXTENDS = "extends"
+
+
+def read_yaml_layers(path: str | Path) -> list[tuple[Path, dict[str, Any]]]:
+    """``path`` and the files it ``extends:``, recursively: (file, mapping without ``extends``)
+    with the first base first and ``path`` last. ConfigError naming the file and ``extends`` on
+    a value that is not a path string, a base that does not exist and a cycle."""
+    layers: list[tuple[Path, dict[str, Any]]] = []
+    chain: list[Path] = []  # resolved, to see a file named two ways as the same file
+    p = Path(path)
+    while True:
+        data = read_yaml(p)
+        chain.append(p.resolve())
+        base = data.pop(EXTENDS, None)
+        layers.append((p, data))
+        if base is None:
+            return layers[::-1]
+        if not isinstance(base, str) or not base.strip():
+            raise ConfigError(p, EXTENDS, f"expected the path of a base file (a string, relative to "
+                              f"this file's directory), got {base!r}")
+        nxt = p.parent / base
+        if nxt.resolve() in chain:
+            names = " -> ".join(str(c) for c in (*chain, nxt.resolve()))
+            raise ConfigError(p, EXTENDS, f"expected a base that does not extend this file again, "
+                              f"got a cycle: {names}")
+        if not nxt.is_file():
+            raise ConfigError(p, EXTENDS, f"expected an existing file (relative to {p.parent}), "
+                              f"{nxt} is not one")
+        p = nxt
+
+
+def merge_sections(layers: list[dict[str, Any]]) -> dict[str, Any]:
+    """Later mappings over earlier ones, section by section: a section that is a mapping in both
+    gets the later keys over the earlier ones (one level: a list is replaced whole); anything
+    else (a scalar key, a section that is not a mapping) is replaced."""
+    out: dict[str, Any] = {}
+    for data in layers:
+        for k, v in data.items():
+            old = out.get(k)
+            out[k] = {**old, **v} if isinstance(old, dict) and isinstance(v, dict) else v
+    return out
+
+
+def key_origin(layers: list[tuple[Path, dict[str, Any]]], key: str) -> Path:
+    """The file of ``layers`` whose value of ``key`` (``nmpc.w_input[1]``, ``nmpc``) the merge
+    keeps: the last that gives it; the last file if none does."""
+    parts = re.sub(r"\[\d+\]", "", key).split(".") if key else []
+    for file, data in reversed(layers):
+        node: Any = data
+        for part in parts:
+            if not (isinstance(node, dict) and part in node):
+                break
+            node = node[part]
+        else:
+            return file
+    return layers[-1][0]
+
+
+def load_layered(cls: type[T], layers: list[tuple[Path, dict[str, Any]]], section: str) -> T:
+    """:func:`load_section` of ``section`` of the merged ``layers`` (see :func:`read_yaml_layers`).
+    A ConfigError names the file the offending key came from, so a bad value of a base file is
+    reported against the base, not against each file that extends it."""
+    merged = merge_sections([d for _, d in layers]).get(section)
+    top = layers[-1][0]
+    try:
+        if merged is not None and not isinstance(merged, dict):
+            raise ConfigError(top, section, f"expected a mapping, got {merged!r}")
+        return load_section(cls, merged, file=top, prefix=section)
+    except ConfigError as e:
+        src = key_origin(layers, e.key)
+        if src == top:
+            raise
+        raise ConfigError(src, e.key, f"{e.message} (read through the extends of {top})") from None
 
 
 def _check_duplicates(node: yaml.Node, file: Path, path: str) -> None:

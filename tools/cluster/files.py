@@ -26,12 +26,16 @@ class FileBundle:
     entries: tuple[tuple[str, tuple[tuple[str, bytes], ...]], ...] = ()
 
     @staticmethod
-    def of(paths: list[str]) -> "FileBundle":
+    def of(paths: list[str], contents: dict[str, bytes] | None = None) -> "FileBundle":
+        """``contents``: the bytes to send for some of the files instead of theirs (a file that
+        names others, such as an NMPC file's ``extends:``, sent with them resolved)."""
         entries = []
         total = 0
         for p in dict.fromkeys(paths):  # each path once, in order
             root = Path(p)
-            if root.is_dir():
+            if contents and p in contents:
+                items: tuple[tuple[str, bytes], ...] = (("", contents[p]),)
+            elif root.is_dir():
                 files = sorted(f for f in root.rglob("*") if f.is_file() and "__pycache__" not in f.parts)
                 items = tuple((str(f.relative_to(root)), f.read_bytes()) for f in files)
             elif root.is_file():

@@ -135,6 +135,15 @@ def input_files(specs: list[EpisodeSpec]) -> list[str]:
     return list(dict.fromkeys(paths))
 
 
+def flat_nmpc_files(specs: list[EpisodeSpec]) -> dict[str, bytes]:
+    """The NMPC files that ``extends:`` others, merged: a node gets each input file alone, in a
+    directory of its own, where a relative ``extends:`` would name nothing."""
+    from .controllers import flat_nmpc_file
+
+    flat = {p: flat_nmpc_file(p) for p in dict.fromkeys(s.nmpc_file for s in specs if s.nmpc_file)}
+    return {p: text for p, text in flat.items() if text is not None}
+
+
 class EpisodeTask:
     """A cluster worker's callable: the input files unpacked on its node, then one episode per
     spec on this process's warm solver and renderer (as a pool worker)."""
@@ -157,7 +166,8 @@ def _cluster_results(jobs: list[tuple[EpisodeSpec, str | None]], workers: int | 
     from tools.cluster.files import FileBundle
 
     specs = [s for s, _ in jobs]
-    factory = functools.partial(EpisodeTask, FileBundle.of(input_files(specs)), jobs[0][1] if jobs else None)
+    bundle = FileBundle.of(input_files(specs), contents=flat_nmpc_files(specs))
+    factory = functools.partial(EpisodeTask, bundle, jobs[0][1] if jobs else None)
     with connect(cluster, num_cpus=workers) as ray:
         yield from run_items(ray, factory, specs, workers or cluster_cpus(ray))
 

@@ -237,17 +237,57 @@ def at_speed(cfg: Any, speed: float) -> Any:
 
 def load_nmpc_config(cls: type, file: str | None = None) -> Any:
     """The ``nmpc:`` section of ``file`` (a mission YAML or a bare section; default
-    config/nmpc.yaml) as ``cls``, validated; ``cls()`` where there is no such file."""
+    config/nmpc.yaml; over the files it ``extends:``) as ``cls``, validated; ``cls()`` where
+    there is no such file."""
     from pathlib import Path
 
-    from colpred_daemon.config import load_section, read_yaml
+    from colpred_daemon.config import load_layered
 
     path = Path(file) if file else Path(__file__).resolve().parents[2] / "config" / "nmpc.yaml"
     if file or path.is_file():
-        data = read_yaml(path)
-        data = data.get("nmpc", data)
-        return load_section(cls, data, file=path, prefix="nmpc")
+        return load_layered(cls, nmpc_file_layers(path), "nmpc")
     return cls()
+
+
+NMPC_FILE_SECTIONS = ("nmpc", "guidance")  # what the simulator reads of an --nmpc file
+
+
+def nmpc_file_layers(file: Any) -> list[tuple[Any, dict[str, Any]]]:
+    """An ``--nmpc`` file and the files it ``extends:``, the first base first, each as sections:
+    a file with neither an ``nmpc:`` nor a ``guidance:`` key is a bare nmpc section and reads as
+    ``{"nmpc": it}``, so that a bare file and a sectioned one can extend each other (and a file
+    that changes only the guidance of the one it extends needs no empty ``nmpc:``)."""
+    from dataclasses import fields
+
+    from colpred_daemon.config import ConfigError, read_yaml_layers
+    from colpred_daemon.control.config import NMPCConfig
+
+    nmpc_keys = {f.name for f in fields(NMPCConfig)}
+    layers = []
+    for p, d in read_yaml_layers(file):
+        if not any(k in d for k in NMPC_FILE_SECTIONS):
+            d = {"nmpc": d}
+        for k in d:  # next to sections, a bare key would be read by nothing: say so
+            if k in nmpc_keys:
+                raise ConfigError(p, k, "an nmpc key at top level next to sections (expected it "
+                                  "under nmpc:)")
+        layers.append((p, d))
+    return layers
+
+
+def flat_nmpc_file(file: Any) -> bytes | None:
+    """The merged sections of an ``--nmpc`` file that ``extends:`` another, as one YAML file (for
+    a cluster node, which gets that file alone, not its bases); None for a file without it."""
+    import yaml
+
+    from colpred_daemon.config import merge_sections
+
+    layers = nmpc_file_layers(file)
+    if len(layers) == 1:
+        return None
+    names = " over ".join(str(p) for p, _ in reversed(layers))
+    text = yaml.safe_dump(merge_sections([d for _, d in layers]), sort_keys=False)
+    return f"# {names}, merged (its extends: resolved)\n{text}".encode()
 
 
 _MODELS: dict[str, Any] = {}
@@ -330,15 +370,13 @@ def guidance_config(spec: Any) -> Any:
     from dataclasses import replace
     from pathlib import Path
 
-    from colpred_daemon.config import load_section, read_yaml
+    from colpred_daemon.config import load_layered
     from colpred_daemon.control.guidance import GuidanceConfig
 
     cfg = GuidanceConfig()
     file = getattr(spec, "nmpc_file", None)
-    if file:
-        section = read_yaml(file).get("guidance")
-        if section is not None:
-            cfg = load_section(GuidanceConfig, section, file=Path(file), prefix="guidance")
+    if file:  # over the files it extends, as its nmpc: section
+        cfg = load_layered(GuidanceConfig, nmpc_file_layers(Path(file)), "guidance")
     return replace(cfg, enabled=bool(getattr(spec, "guidance", False))
                    and spec.controller != "no-avoidance")
 
