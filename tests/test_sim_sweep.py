@@ -126,6 +126,15 @@ def test_reuse_uses_only_rows_flown_with_the_cells_settings(tmp_path):
     root = Path(spec_module.__file__).resolve().parents[2]
     here = replace(spec, nmpc_file=str(root / "config" / "nmpc_fast4.yaml")).cell_settings()
     assert here["nmpc_file"] == "config/nmpc_fast4.yaml"
+    # ... and outside the repository, the same file named two ways (relative, via ..) too
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "mine.yaml").write_text("nmpc: {}\n")
+    names = [str(tmp_path / "sub" / ".." / "mine.yaml"), str(tmp_path / "mine.yaml")]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tmp_path / "sub")
+        names.append("../mine.yaml")
+        outside = {replace(spec, nmpc_file=n).cell_settings()["nmpc_file"] for n in names}
+    assert outside == {str((tmp_path / "mine.yaml").resolve())}
     assert spec.cell_settings()["near_band_m"] == 0.2  # d455 has a minimum range: the guard is on
     assert build_base_spec(parse_args([])).cell_settings()["near_band_m"] == 0.0
 

@@ -130,8 +130,8 @@ class EpisodeSpec:
         nmpc = self.nmpc_file
         if nmpc is not None:  # repo-relative: the same file of another checkout is the same file
             root = Path(__file__).resolve().parents[2]
-            path = Path(nmpc).resolve()
-            nmpc = str(path.relative_to(root)) if path.is_relative_to(root) else str(nmpc)
+            path = Path(nmpc).resolve()  # outside: resolved, so one file named two ways is one
+            nmpc = str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
         return {"engine": self.engine, "nmpc_file": nmpc, "guidance": self.guidance,
                 "hole_filling": self.hole_filling, "hole_rule": self.hole_rule,
                 "hole_rule_px": self.hole_rule_px, "open_spread_px": self.open_spread_px,
