@@ -625,3 +625,65 @@ def test_status_counts_the_frames_the_near_field_guard_acted_on(autopilot):
         assert h.daemon.status()["frames_near_guarded"] == 1
 
     run(h, body)
+
+
+class ScriptedDepth:
+    """A depth source that delivers the given (capture time, image) frames, then ends."""
+
+    def __init__(self, camera: CameraModel, items: list[tuple[float, np.ndarray]]) -> None:
+        from colpred_daemon.sources.base import Intrinsics
+
+        self.intr = Intrinsics.from_camera(camera)
+        self.items = items
+
+    def frames(self, clock):
+        return self._gen(clock)
+
+    async def _gen(self, clock):
+        from colpred_daemon.sources.base import DepthFrame
+
+        for seq, (t, depth) in enumerate(self.items, 1):
+            await clock.sleep_until(t)
+            yield DepthFrame(depth, t, seq, self.intr)
+
+
+class MinEncoder(MeanEncoder):
+    """MeanEncoder that keeps the nearest (smallest) normalized depth of every image it encodes."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.mins: list[float] = []
+
+    def encode(self, depth):
+        self.mins.append(float(depth.min()))
+        return super().encode(depth)
+
+
+def test_a_gap_in_the_depth_stream_clears_the_near_field_guards_memory(autopilot):
+    """A blind frame right after a near one reads the minimum range (near_field.py), also after a
+    gap within the depth freshness limit (0.2 s); after a longer gap (a camera that stopped, a
+    reconnect) the near frame before it is the old stream's, and the blind frame reads free."""
+    h = make(autopilot, overrides={"vehicle": {"auto_start": False}})
+    cam = h.daemon.cfg.camera.model()
+    pre = DepthPreprocessor(cam, min_range_m=0.4)
+    near = np.full(cam.shape, 3.0, np.float32)
+    near[:, 100:380] = 0.5  # a wall half a metre ahead over most of the view: within the band
+    blind = np.zeros(cam.shape, np.float32)
+    f = 1.0 / 30.0
+    script = [(0.1, near), (0.1 + f, blind),            # the next frame: guarded
+              (0.2, near), (0.2 + 0.15, blind),         # 0.15 s later (< 0.2 s): guarded
+              (0.5, near), (0.5 + 0.5, blind),          # 0.5 s later: a new stream, not guarded
+              (1.0 + f, blind)]                         # and nothing near before it since
+    h.daemon.parts.depth_source = ScriptedDepth(cam, script)
+    h.daemon.parts.preprocessor = pre
+    h.daemon.parts.encoder = enc = MinEncoder()
+
+    async def body(h):
+        await h.until(1.3, lambda: len(enc.mins) == len(script))
+        assert len(enc.mins) == len(script) == h.daemon.stats.latents
+        blind_mins = [m for m, (_, d) in zip(enc.mins, script) if d is blind]
+        guarded = 0.4 / cam.d_max
+        assert blind_mins == [pytest.approx(guarded, abs=1e-3)] * 2 + [1.0, 1.0]
+        assert pre.near_guard.guarded_frames == 2
+
+    run(h, body)
