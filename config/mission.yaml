@@ -111,7 +111,7 @@ guidance:                          # sub-goals above the NMPC when the straight 
   enabled: false                   # true: on (off by default, see docs/benchmarks.md detour worlds)
   look_ahead_m: 3.0                # candidate rays are checked this deep (the NMPC's range limit)
   planner: true                    # local map of the field + a path over it (false: rays only)
-  scan_yaw_rate: 1.2               # rad/s turn in place (scan, align, look toward the goal)
+  scan_yaw_rate: 1.8               # rad/s turn in place (scan, align, look toward the goal); <= limits.yaw_rate_max
   stall_window_s: 6.0              # no 0.5 m closer to the goal in this long = stall (event)
   explore_s: 8.0                   # after a stall: explore (visited cells avoided) this long
   # all keys and defaults: colpred_daemon/control/guidance/config.py

@@ -66,6 +66,8 @@ def test_check_config_with_model(tmp_path, tiny_model, capsys, monkeypatch):
     ({"connection": {"url": "http://x"}}, "connection.url: scheme 'http' is not one of"),
     ({"nmpc": {"backend": "magic"}}, "nmpc.backend: must be one of"),
     ({"goal": {"speed": 2.5}}, "goal.speed: 2.5 exceeds nmpc.v_max"),
+    ({"guidance": {"enabled": True, "scan_yaw_rate": 2.5}},
+     "guidance.scan_yaw_rate: 2.5 exceeds limits.yaw_rate_max = 2.0"),
     ({"connection": {"system_id": 300}}, "connection.system_id: must be in 0..255"),
     ({"connection": {"signing_key_file": "/etc/colpred/key"}},
      "connection: signing_key_file: MAVLink 2 signing is not supported by the MAVSDK 4 link"),

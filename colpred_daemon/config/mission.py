@@ -290,6 +290,12 @@ def mission_from_mapping(data: dict[str, Any], file: Any = "<mission>") -> Missi
     if cfg.goal.speed > cfg.limits.forward_max:
         raise ConfigError(file, "goal.speed",
                           f"{cfg.goal.speed} exceeds limits.forward_max = {cfg.limits.forward_max}")
+    if cfg.guidance.enabled and cfg.guidance.scan_yaw_rate > cfg.limits.yaw_rate_max:
+        # the setpoint clamp would cut every turn in place, and the layer's turns would
+        # end late against its deadlines
+        raise ConfigError(file, "guidance.scan_yaw_rate",
+                          f"{cfg.guidance.scan_yaw_rate} exceeds limits.yaw_rate_max = "
+                          f"{cfg.limits.yaw_rate_max}")
     return cfg
 
 

@@ -50,7 +50,10 @@ class GuidanceConfig:
     carrot_m: float = 2.5
     # Scan in place (zero translation) at this yaw rate when no ray in view is open; the scan
     # ends at a way whose heuristic length is within scan_accept_m of the straight distance.
-    scan_yaw_rate: float = 1.2
+    # Every turn in place (scan, align, look) runs at this rate. 1.8 = the NMPC's own
+    # yaw_rate_max: the layer's turns are where a detour loses its time (tuning seeds, 1.2 ->
+    # 1.8: dead_end 53 -> 58 of 60 at 1.5 m/s, docs/benchmarks.md "Faster turns in place").
+    scan_yaw_rate: float = 1.8
     scan_accept_m: float = 2.0
     # Turn in place toward the reference when it is this far off the heading and the vehicle
     # is this slow: at v = 0 the NMPC's velocity cost does not depend on the yaw (no gradient).
