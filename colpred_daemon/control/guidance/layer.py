@@ -630,7 +630,12 @@ class Guidance:
         if self._held is not None:
             aim, until = self._held
             if (t < until and ref.mode in (DETOUR, EXPLORE)
-                    and float(np.hypot(*(aim[:2] - p[:2]))) > REACHED_M):
+                    and float(np.hypot(*(aim[:2] - p[:2]))) > REACHED_M
+                    and not (self.cfg.planner and self.map.blocked_between(p, aim, t))):
+                # (not across a wall the map has found since the turn: the turn shows what
+                # lies that way, and a held aim behind the wall's end kept the vehicle
+                # crawling toward it until a stall, whose block then shut the way out:
+                # dead end 1072)
                 off = wrap(math.atan2(ref.goal[1] - p[1], ref.goal[0] - p[0]) - yaw)
                 if abs(off) > cfg.align_angle:
                     ref = Reference(aim, ref.speed, ref.mode)
