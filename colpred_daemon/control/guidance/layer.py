@@ -340,7 +340,7 @@ class Guidance:
                     and self.map.first_hit_along(cam, goal, t, cfg.look_known_angle)):
                 return self._turn(t, goal_yaw, yaw, goal, speed)
         if cfg.planner:
-            sub = self._plan_subgoal(t, cam, goal)
+            sub = self._plan_subgoal(t, cam, goal, yaw)
             if sub is not None:
                 self._turn_to = None
                 return Reference(sub, speed, EXPLORE if exploring else DETOUR)
@@ -400,7 +400,8 @@ class Guidance:
         self.map.mark_blocked(pts, t - cfg.map_forget_s + cfg.stall_block_s)
         self._next_plan = -math.inf
 
-    def _plan_subgoal(self, t: float, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+    def _plan_subgoal(self, t: float, cam: np.ndarray, goal: np.ndarray,
+                      yaw: float) -> np.ndarray | None:
         """The point ``path_lookahead_m`` along the newest plan's path from the waypoint nearest
         to the camera, pulled back along the path until no blocked cell lies between; None
         without a usable plan (none yet, none within the widest leash, or older than
@@ -414,7 +415,7 @@ class Guidance:
         if not self._path:
             self._sub = None
             return None
-        sub = self._lined_up(t, cam, goal) if cfg.lineup_m > 0 else None
+        sub = self._lined_up(t, cam, goal, yaw) if cfg.lineup_m > 0 else None
         if sub is None:
             sub = self._lookahead(t, cam, goal, self._path)
         self._sub = sub
@@ -527,13 +528,16 @@ class Guidance:
         else:
             self._field, self._path = None, None
 
-    def _held_passage(self, t: float, cam: np.ndarray) -> Passage | None:
+    def _held_passage(self, t: float, cam: np.ndarray, yaw: float) -> Passage | None:
         """The newest plan's narrow passage; without one, the last passage a plan found, for
         ``passage_hold_s`` after it was last found, while the vehicle is within ``gap_ahead_m``
         of it. (Close in front of a slot the network sees its far edges at a
         slant: the map's one-cell channel through it closed for a view and opened again at
         the next, and each closed view sent the plan round the wall's other end: window
-        1004.) A stall or a refused way forgets it (:meth:`_block_ahead`)."""
+        1004.) Not once it lies behind the vehicle: a held "passage" between a wall's end and
+        the network's stray blocked cells, behind the vehicle as it left a dead end, turned it
+        round and sent it back across the mouth (dead end 1072). A stall or a refused way
+        forgets it (:meth:`_block_ahead`)."""
         plan = self._plan
         if plan is not None and plan.passage is not None:
             self._passage = (plan.passage, t)
@@ -541,13 +545,16 @@ class Guidance:
         if self._passage is None:
             return None
         passage, seen = self._passage
+        rel = passage.centre - cam[:2]
         if (t - seen > self.cfg.passage_hold_s
-                or float(np.hypot(*(cam[:2] - passage.centre))) > self.cfg.gap_ahead_m):
+                or float(np.hypot(*rel)) > self.cfg.gap_ahead_m
+                or abs(wrap(math.atan2(rel[1], rel[0]) - yaw)) > 0.5 * math.pi):
             self._passage = None
             return None
         return passage
 
-    def _lined_up(self, t: float, cam: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+    def _lined_up(self, t: float, cam: np.ndarray, goal: np.ndarray,
+                  yaw: float) -> np.ndarray | None:
         """A narrow passage on the path ahead (found by the planner, off the tick; held a while,
         see :meth:`_held_passage`): the NMPC's network sees an opening as free only from in
         front of it, and it will not turn into it from alongside; so first a point lineup_m in
@@ -559,7 +566,7 @@ class Guidance:
         cfg, plan = self.cfg, self._plan
         if plan is None or plan.plan is None:
             return None
-        passage = self._held_passage(t, cam)
+        passage = self._held_passage(t, cam, yaw)
         if passage is None or float((goal[:2] - passage.centre) @ passage.axis) <= 0.0:
             # (through it away from the goal: not an opening toward it but blocked cells on
             # either side of a wall's end, the axis along the wall; with the vehicle at it,
