@@ -219,6 +219,27 @@ def test_after_a_turn_its_subgoal_is_held_for_hold_s():
     assert np.allclose(g2._align(0.0, ahead, np.zeros(3), yaw, 0.0, 1.5).goal, ahead.goal)
 
 
+def test_a_held_subgoal_across_a_wall_the_map_has_found_since_is_let_go():
+    # the turn toward a sub-goal beyond an arm of the U (the map's cells there unknown when the
+    # plan chose it) showed the arm: the sub-goal is no longer held, the newer reference counts
+    # (held, the vehicle crawled toward it until a stall, dead end 1072)
+    from colpred_daemon.control.guidance import Reference
+
+    cfg = GuidanceConfig()
+    p, yaw, t = np.array([3.0, 0.0, Z]), 0.0, 1.0
+    newer = Reference(np.array([0.5, 0.0, Z]), 1.5, DETOUR)  # back toward the mouth
+    for aim, held in ((np.array([3.0, 3.0, Z]), False),  # beyond the arm (y 1.3-1.9)
+                      (np.array([3.6, 1.1, Z]), True)):  # inside the U: nothing between
+        g = Guidance(cfg, BoxField([]), MOUNT)
+        g.map = _u_map()
+        g.status.mode = DETOUR
+        g._held = (aim.copy(), t + cfg.hold_s)
+        out = g._align(t, newer, p, yaw, 0.0, 1.5)
+        assert np.allclose(out.goal, aim) == held
+        if not held:
+            assert np.allclose(out.goal, newer.goal) and g._held is None
+
+
 def test_no_look_at_a_near_goal_behind_a_mapped_wall():
     # in front of a dead end's closed end, the goal 2.8 m away behind it, turned away from it
     # toward the way out: a look at the near goal showed the closed end again (dead end 1008)

@@ -188,11 +188,11 @@ def test_the_lineup_point_reached_off_the_axis_leads_through():
     side = np.array([-ps.axis[1], ps.axis[0]])
     near = lineup - 0.2 * ps.axis + 0.35 * side
     assert math.hypot(*(near - lineup)) < 0.5
-    sub = g._lined_up(1.0, np.r_[near, Z], goal)
+    sub = g._lined_up(1.0, np.r_[near, Z], goal, 0.0)
     assert float((sub[:2] - ps.centre) @ ps.axis) == pytest.approx(cfg.path_lookahead_m)
     # farther off the axis and not at the lineup point yet: the lineup point
     far = lineup - 0.2 * ps.axis + 0.7 * side
-    sub = g._lined_up(1.0, np.r_[far, Z], goal)
+    sub = g._lined_up(1.0, np.r_[far, Z], goal, 0.0)
     assert np.allclose(sub[:2], lineup)
 
 
@@ -203,24 +203,30 @@ def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     g, goal = _slot_layer(GuidanceConfig(passage_hold_s=3.0))
     found, ps = g._plan, g._plan.passage
     cam = np.array([0.4, 0.0, Z])
-    first = g._lined_up(1.0, cam, goal)  # last found at 1.0
+    first = g._lined_up(1.0, cam, goal, 0.0)  # last found at 1.0
     assert first is not None
     g._plan = replace(found, passage=None)  # a newer plan that found none
-    assert np.allclose(g._lined_up(3.9, cam, goal), first)  # held
-    assert g._lined_up(4.1, cam, goal) is None  # let go: the path instead
+    assert np.allclose(g._lined_up(3.9, cam, goal, 0.0), first)  # held
+    # ... but not by a vehicle facing away from it: a "passage" behind it is none it is lining
+    # up with (a held one sent the vehicle back across a dead end's mouth)
+    g_behind, _ = _slot_layer(GuidanceConfig(passage_hold_s=3.0))
+    g_behind._lined_up(1.0, cam, goal, 0.0)
+    g_behind._plan = replace(g_behind._plan, passage=None)
+    assert g_behind._lined_up(1.5, cam, goal, math.pi) is None
+    assert g._lined_up(4.1, cam, goal, 0.0) is None  # let go: the path instead
     # a stall or a refused way drops a held passage at once
     g._plan = found
-    g._lined_up(5.0, cam, goal)
+    g._lined_up(5.0, cam, goal, 0.0)
     g._plan = replace(found, passage=None)
     g._sub = first
     g._block_ahead(cam, 5.1)
-    assert g._lined_up(5.2, cam, goal) is None
+    assert g._lined_up(5.2, cam, goal, 0.0) is None
     # off (0 s): only the newest plan's passage counts
     g0, goal = _slot_layer(GuidanceConfig(passage_hold_s=0.0))
     found0 = g0._plan
-    g0._lined_up(1.0, cam, goal)
+    g0._lined_up(1.0, cam, goal, 0.0)
     g0._plan = replace(found0, passage=None)
-    assert g0._lined_up(1.1, cam, goal) is None
+    assert g0._lined_up(1.1, cam, goal, 0.0) is None
 
 
 
@@ -231,7 +237,7 @@ def test_nearer_than_the_lineup_point_it_joins_the_axis_ahead_not_back():
     ps = g._plan.passage
     side = np.array([-ps.axis[1], ps.axis[0]])
     cam = ps.centre - 0.7 * ps.axis + 0.6 * side
-    sub = g._lined_up(1.0, np.r_[cam, Z], goal)[:2]
+    sub = g._lined_up(1.0, np.r_[cam, Z], goal, 0.0)[:2]
     assert abs(float((sub - ps.centre) @ side)) < 1e-6  # on the axis
     assert float((sub - cam) @ ps.axis) > 0.0  # ahead of the vehicle
     assert float((sub - ps.centre) @ ps.axis) <= -0.4 + 1e-6  # still in front of the opening
@@ -242,10 +248,10 @@ def test_a_passage_whose_way_through_leads_away_from_the_goal_is_not_lined_up_wi
     # wall; through it, away from the goal, is no way to it: the path instead
     g, goal = _slot_layer()
     ps = g._plan.passage
-    assert g._lined_up(1.0, np.array([0.4, 0.0, Z]), goal) is not None
+    assert g._lined_up(1.0, np.array([0.4, 0.0, Z]), goal, 0.0) is not None
     g._plan = replace(g._plan, passage=replace(ps, axis=-ps.axis))
     g._passage = None
-    assert g._lined_up(1.0, np.r_[ps.centre + 0.8 * ps.axis, Z], goal) is None
+    assert g._lined_up(1.0, np.r_[ps.centre + 0.8 * ps.axis, Z], goal, 0.0) is None
 
 
 def test_a_crawl_through_a_lined_up_passage_is_a_refused_way():
