@@ -126,3 +126,18 @@ def test_a_bad_value_of_a_base_is_reported_against_the_base(tmp_path):
     (d / "b.yaml").write_text("extends: a.yaml\ns: 5\n")
     with pytest.raises(ConfigError, match=r"b\.yaml: s: expected a mapping, got 5"):
         load_layered(Outer, read_yaml_layers(d / "b.yaml"), "s")
+
+
+def test_one_merge_serves_mission_overrides_and_extends():
+    # mission overrides merge all the way down; `extends:` one level inside each section (a
+    # nested mapping or a list of the later file replaces the earlier one's whole)
+    from colpred_daemon.config.loader import merge_mappings, merge_sections
+
+    base = {"nmpc": {"w": [1, 2], "inner": {"a": 1, "b": 2}, "k": 1}, "top": 1}
+    over = {"nmpc": {"inner": {"b": 3}, "w": [9]}, "top": {"now": "a mapping"}}
+    deep = merge_mappings(base, over)
+    assert deep == {"nmpc": {"w": [9], "inner": {"a": 1, "b": 3}, "k": 1},
+                    "top": {"now": "a mapping"}}
+    assert merge_sections([base, over]) == {"nmpc": {"w": [9], "inner": {"b": 3}, "k": 1},
+                                            "top": {"now": "a mapping"}}
+    assert base["nmpc"]["inner"] == {"a": 1, "b": 2}  # the inputs are left as they were

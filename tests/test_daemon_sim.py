@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from colpred_daemon.config.mission import mission_from_mapping
-from colpred_daemon.config.loader import to_plain
+from colpred_daemon.config.loader import merge_mappings, to_plain
 from colpred_daemon.geometry import CameraModel, Pose
 from colpred_daemon.perception.filling import DepthPreprocessor
 from colpred_daemon.runtime.clock import SimClock
@@ -77,11 +77,7 @@ class H:
         return [sp for t, sp in self.link.log if t0 <= t < t1]
 
 
-def _merge(a, b):
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
+_merge = merge_mappings  # a test's overrides over BASE, all the way down
 
 
 def make(autopilot="px4", overrides=None, armed=True, ctrl=None, **src_kw) -> H:

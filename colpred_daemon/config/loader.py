@@ -91,15 +91,28 @@ def read_yaml_layers(path: str | Path) -> list[tuple[Path, dict[str, Any]]]:
         p = nxt
 
 
+def merge_mappings(base: dict[str, Any], over: dict[str, Any],
+                   depth: int | None = None) -> dict[str, Any]:
+    """``over``'s keys over ``base``'s: a key that is a mapping in both is merged the same way,
+    down to ``depth`` levels of mappings (None: all the way); anything else (a scalar, a list,
+    a mapping over a non-mapping) is replaced. Neither argument is changed."""
+    out = dict(base)
+    for k, v in over.items():
+        old = out.get(k)
+        if isinstance(old, dict) and isinstance(v, dict) and (depth is None or depth > 1):
+            out[k] = merge_mappings(old, v, None if depth is None else depth - 1)
+        else:
+            out[k] = v
+    return out
+
+
 def merge_sections(layers: list[dict[str, Any]]) -> dict[str, Any]:
     """Later mappings over earlier ones, section by section: a section that is a mapping in both
     gets the later keys over the earlier ones (one level: a list is replaced whole); anything
     else (a scalar key, a section that is not a mapping) is replaced."""
     out: dict[str, Any] = {}
     for data in layers:
-        for k, v in data.items():
-            old = out.get(k)
-            out[k] = {**old, **v} if isinstance(old, dict) and isinstance(v, dict) else v
+        out = merge_mappings(out, data, depth=2)
     return out
 
 

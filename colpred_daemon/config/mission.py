@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 from .camera import CameraConfig
 from .perception import PerceptionConfig
-from .loader import ConfigError, load_section, read_yaml
+from .loader import ConfigError, load_section, merge_mappings, read_yaml
 from .url import parse_url
 
 from ..control.guidance.config import GuidanceConfig
@@ -269,7 +269,7 @@ def load_mission(path: str | Path, overrides: dict[str, Any] | None = None) -> M
     """Read and validate a mission file; ConfigError("file: key: problem") on the first issue."""
     data = read_yaml(path)
     if overrides:
-        data = _merge(data, overrides)
+        data = merge_mappings(data, overrides)
     return mission_from_mapping(data, path)
 
 
@@ -299,11 +299,3 @@ def mission_from_mapping(data: dict[str, Any], file: Any = "<mission>") -> Missi
     return cfg
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
