@@ -86,6 +86,23 @@ def test_a_blind_frame_after_a_near_one_reads_the_minimum_range_until_the_camera
     assert pre.near_guard.guarded_frames == 3
 
 
+def test_a_gap_in_the_stream_forgets_the_frame_before_in_every_engine():
+    # the daemon and the simulator's direct engine both go through process_stamped: a blind
+    # frame within max_gap_s of a near one is guarded, one after a longer gap is not
+    blind = np.zeros(CAM.shape, np.float32)
+    near = np.full(CAM.shape, 3.0, np.float32)
+    near[:, 100:380] = 0.5
+    pre = guarded_pre()
+    pre.process_stamped(near, 1.0, 0.2)
+    assert np.allclose(pre.process_stamped(blind, 1.1, 0.2), GUARDED, atol=1e-3)
+    pre.process_stamped(near, 1.2, 0.2)
+    assert pre.process_stamped(blind, 1.5, 0.2).min() == 1.0  # 0.3 s later: forgotten
+    with pytest.raises(ValueError):  # a rejected frame is not taken: its stamp counts for nothing
+        pre.process_stamped(np.zeros((3, 3), np.float32), 1.6, 0.2)
+    pre.process_stamped(near, 1.7, 0.2)
+    assert np.allclose(pre.process_stamped(blind, 1.85, 0.2), GUARDED, atol=1e-3)
+
+
 def test_guard_off_by_default_and_for_a_camera_without_a_minimum_range():
     assert DepthPreprocessor(CAM).near_guard is None
     d = wall_with_blind_patch(0.42)

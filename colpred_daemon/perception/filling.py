@@ -265,6 +265,7 @@ class DepthPreprocessor:
                                              self.large_hole_px, self.min_depth_m)
         self._model_intr = Intrinsics.from_camera(self.camera)
         self._maps: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
+        self._last_stamp: float | None = None  # capture time of the last frame taken (s)
 
     def resample(self, depth: np.ndarray, intr: Intrinsics) -> np.ndarray:
         if intr.matches(self._model_intr):
@@ -277,6 +278,7 @@ class DepthPreprocessor:
 
     def forget(self) -> None:
         """A new stream of frames (a new episode, a camera restart): nothing remembered."""
+        self._last_stamp = None
         if self.near_guard is not None:
             self.near_guard.forget()
 
@@ -299,5 +301,18 @@ class DepthPreprocessor:
         np.clip(out, 0.0, 1.0, out=out)
         return out
 
-    def process(self, frame: DepthFrame) -> np.ndarray:
-        return self.process_array(frame.depth_m, frame.intrinsics)
+    def process(self, frame: DepthFrame, max_gap_s: float = math.inf) -> np.ndarray:
+        return self.process_stamped(frame.depth_m, frame.stamp, max_gap_s, frame.intrinsics)
+
+    def process_stamped(self, depth_m: np.ndarray, stamp: float, max_gap_s: float = math.inf,
+                        intr: Intrinsics | None = None) -> np.ndarray:
+        """One frame captured at ``stamp`` (s). The near-field guard judges a blind frame by the
+        frame before it (a near surface cannot leave the view in one frame); after a gap in the
+        stream longer than ``max_gap_s`` (a camera that stopped delivering, a run of rejected
+        frames) the last frame taken is not "the frame before" any more, and it is forgotten
+        as for a new stream. A rejected frame (ValueError) is not taken."""
+        if self._last_stamp is not None and stamp - self._last_stamp > max_gap_s:
+            self.forget()
+        out = self.process_array(depth_m, intr)
+        self._last_stamp = stamp
+        return out

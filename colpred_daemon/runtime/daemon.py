@@ -153,7 +153,6 @@ class Daemon:
         self._pending_latency: float | None = None
         self._latent_landed: float | None = None  # when the latent the NMPC holds was put
         self._landed: tuple[int, float] = (0, 0.0)  # (latent slot seq, time it was put)
-        self._preprocessed_stamp: float | None = None  # the last frame the preprocessor took
         self._prepare: Callable[[], Any] | None = None  # the controller's split-RTI preparation
         self._engaged_at = -math.inf
         self._auto_started = False
@@ -427,16 +426,8 @@ class Daemon:
     def _perceive(self, frame: DepthFrame) -> Latent:
         self.stats.perception_start_ms.append((self.clock.now() - frame.stamp) * 1e3)
         t0 = time.perf_counter()
-        # The near-field guard judges a blind frame by the frame before it (near_field.py: a near
-        # surface cannot leave the view in one frame). The daemon's source never restarts within
-        # a run, but a camera that stops delivering (USB reset, driver timeouts, a run of rejected
-        # frames) leaves a gap; past the depth freshness limit the last frame taken is not "the
-        # frame before" any more, so the guard forgets it as for a new stream.
-        last = self._preprocessed_stamp
-        if last is not None and frame.stamp - last > self.cfg.failsafe.depth_max_age_s:
-            self.parts.preprocessor.forget()
-        img = self.parts.preprocessor.process(frame)
-        self._preprocessed_stamp = frame.stamp  # after: a rejected frame never reached the guard
+        # after a gap longer than the depth freshness limit the guard forgets the frame before
+        img = self.parts.preprocessor.process(frame, self.cfg.failsafe.depth_max_age_s)
         t1 = time.perf_counter()
         z = np.asarray(self.parts.encoder.encode(img), np.float32)
         t2 = time.perf_counter()

@@ -139,7 +139,10 @@ class NMPCBrain:
             self.rejected_frames += 1
             return
         # The device delivers metres (0 = no data); the daemon preprocesses that.
-        z = self.encoder.encode(self.preprocess.process_array(frame.depth_m))
+        # (a gap longer than the stale-depth limit: the near-field guard forgets the frame
+        # before, as in the daemon)
+        z = self.encoder.encode(self.preprocess.process_stamped(frame.depth_m, frame.stamp,
+                                                                self.stale_depth_s))
         self.ctrl.set_image(z, self.mount.camera_pose(at.pose))
         self.last_image_t = frame.stamp
         self.images += 1
