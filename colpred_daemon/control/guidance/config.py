@@ -12,9 +12,9 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class GuidanceConfig:
     # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
-    # default until every family holds on the benchmark: corridor, forest, behind_wall (100 %)
-    # and window (93 %) do, dead_end does not (89 %; seeds 0-99 at 1.5 m/s, docs/benchmarks.md,
-    # detour worlds).
+    # default until every family holds on the benchmark at both speeds: window at 3 m/s with
+    # d455 sensing does not (70 % against 80 %, seeds 0-99; the 1.5 m/s figures are in
+    # docs/benchmarks.md, detour worlds).
     enabled: bool = False
     # Re-selection rate of the sub-goal (the field is queried at most this often, and only with
     # an image); the stall detector and memory run every control tick.
