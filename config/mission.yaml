@@ -109,6 +109,7 @@ runtime:
 
 guidance:                          # sub-goals above the NMPC when the straight line is blocked
   enabled: false                   # true: on (off by default, see docs/benchmarks.md detour worlds)
+  face_goal: true                  # also with enabled: false: turn in place toward a goal > 1 rad off the heading at rest
   look_ahead_m: 3.0                # candidate rays are checked this deep (the NMPC's range limit)
   planner: true                    # local map of the field + a path over it (false: rays only)
   scan_yaw_rate: 1.8               # rad/s turn in place (scan, align, look toward the goal); <= limits.yaw_rate_max

@@ -9,6 +9,7 @@ Encoder and controller are the test-only doubles of runtime_doubles.py.
 from __future__ import annotations
 
 import asyncio
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,12 +18,12 @@ import pytest
 
 from colpred_daemon.config.mission import mission_from_mapping
 from colpred_daemon.config.loader import merge_mappings, to_plain
-from colpred_daemon.geometry import CameraModel, Pose
+from colpred_daemon.geometry import CameraModel, Pose, quat_to_euler
 from colpred_daemon.perception.filling import DepthPreprocessor
 from colpred_daemon.runtime.clock import SimClock
 from colpred_daemon.runtime.daemon import DISENGAGED, ENGAGED, FAILSAFE, IDLE, Daemon, DaemonParts
 from colpred_daemon.sources.mock import Cylinder, MockDepthSource
-from runtime_doubles import GoalSeeker, MeanEncoder
+from runtime_doubles import Cmd, GoalSeeker, MeanEncoder
 from tools.sim.fake_ardupilot import FakeArduCopterCore
 from tools.sim.fake_px4 import (MAV_CMD_COMPONENT_ARM_DISARM, CoreLink, FakePX4Core,
                                 KinematicVehicle)
@@ -681,5 +682,46 @@ def test_a_gap_in_the_depth_stream_clears_the_near_field_guards_memory(autopilot
         guarded = 0.4 / cam.d_max
         assert blind_mins == [pytest.approx(guarded, abs=1e-3)] * 2 + [1.0, 1.0]
         assert pre.near_guard.guarded_frames == 2
+
+    run(h, body)
+
+
+@dataclass
+class RestsWithTheGoalBehind(GoalSeeker):
+    """The NMPC's KKT point at rest: slower than 0.1 m/s with the goal more than pi/2 off the
+    heading, the zero command (tests/test_guidance.py measures it on the real solver)."""
+
+    def step(self):
+        cmd = super().step()
+        d = self.goal - self.x[:3]
+        _, _, yaw = quat_to_euler(self.x[3:7])
+        if self.x[7] < 0.1 and abs(math.remainder(math.atan2(d[1], d[0]) - yaw, math.tau)) > math.pi / 2:
+            return Cmd()
+        return cmd
+
+
+@pytest.mark.parametrize("face_goal", [True, False])
+def test_a_goal_behind_at_rest_is_turned_to_then_flown_to_without_the_layer(autopilot, face_goal):
+    # The soak's route: after a 90-degree corner reached slightly yawed, the next leg's goal lay
+    # behind the vehicle at rest, and the NMPC alone hovered until the leg timed out.
+    h = make(autopilot, {"goal": {"position": [-4.0, 0.5, 0.0]},
+                         "guidance": {"enabled": False, "face_goal": face_goal}},
+             ctrl=RestsWithTheGoalBehind())
+
+    async def body(h):
+        await h.until(12.0)
+        d = h.daemon
+        if not face_goal:  # the failure this rule mends: at rest, zero setpoints, forever
+            assert np.linalg.norm(h.core.state.p[:2]) < 0.1 and not d.goal_reached
+            return
+        assert d.goal_reached
+        assert np.linalg.norm(h.core.state.p[:2] - np.array([-4.0, 0.5])) < 0.6
+        moving = [sp for sp in h.sent_between(0.0) if not sp.is_zero]
+        turn = moving[:next(i for i, sp in enumerate(moving) if sp.forward > 0.0)]
+        # first a turn in place (zero translation) at the layer's rate, to the left (FRD:
+        # negative), the goal being behind on the left; 170 deg at 1.8 rad/s: about 1.6 s
+        assert len(turn) >= 100 and all(sp.right == 0.0 and sp.down == 0.0 for sp in turn)
+        assert turn[0].yaw_rate == pytest.approx(-1.8)
+        assert all(sp.yaw_rate < 0 for sp in turn)
 
     run(h, body)

@@ -132,6 +132,21 @@ def test_nmpc_hovers_with_the_goal_behind_at_rest():
     assert out[1.0].forward > 0.1 and abs(out[1.0].yaw_rate) > 0.1  # goal ahead-left: it goes
     assert abs(out[2.3].forward) < 1e-3 and abs(out[2.3].yaw_rate) < 1e-3  # behind: it hovers
     assert float(np.max(out[2.3].scores)) < 0.01
+    # ... which is why a guided step turns in place there, the layer on or off (face_goal)
+    from colpred_daemon.control.guidance.step import guided_step
+
+    for bearing, turns in ((1.0, False), (2.3, True)):
+        ctrl.reset()
+        goal = P0 + 0.73 * np.array([math.cos(bearing), math.sin(bearing), 0.0])
+        cmd, ref = guided_step(None, ctrl, 0.0, P0, Q0, np.zeros(3), goal, 1.5,
+                               facing=GuidanceConfig())
+        assert ref is None and (cmd.status == "turn_to_goal") == turns
+        assert cmd.forward == 0.0 if turns else cmd.ok
+        if turns:  # left (ENU +), as the FRD setpoint's negative rate
+            assert cmd.yaw_rate == pytest.approx(-1.8)
+        off, _ = guided_step(None, ctrl, 0.0, P0, Q0, np.zeros(3), goal, 1.5,
+                             facing=GuidanceConfig(face_goal=False))
+        assert off.status != "turn_to_goal"
 
 
 def test_stall_detector_fires_once_per_window_and_sees_the_escape():

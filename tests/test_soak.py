@@ -40,6 +40,7 @@ def test_soak_one_minute_no_leak_no_missed_watchdog(tmp_path):
     assert res.returncode == 0 and not failed, (failed, r["notes"], res.stdout[-2000:])
     assert len(r["rows"]) >= 5
     assert all(row["pets"] >= 8 for row in r["rows"])  # WATCHDOG=1 every second (2 s / 2)
-    assert sum(row["legs"] for row in r["rows"]) >= 2  # it flew the route, goal after goal
+    # it flew the route, goal after goal (a leg that timed out says why in the notes)
+    assert sum(row["legs"] for row in r["rows"]) >= 2, (r["notes"], res.stdout[-2000:])
     assert r["rows"][-1]["recording_mb"] > 0.1  # the recording grows while flying
     assert "| min | RSS MB |" in res.stdout and "PASS  no missed watchdog" in res.stdout

@@ -292,7 +292,7 @@ def mission_from_mapping(data: dict[str, Any], file: Any = "<mission>") -> Missi
                           f"{cfg.goal.speed} exceeds limits.forward_max = {cfg.limits.forward_max}")
     if cfg.guidance.enabled and cfg.guidance.scan_yaw_rate > cfg.limits.yaw_rate_max:
         # the setpoint clamp would cut every turn in place, and the layer's turns would
-        # end late against its deadlines
+        # end late against its deadlines (face_goal's turn alone has none: clamped, it is slower)
         raise ConfigError(file, "guidance.scan_yaw_rate",
                           f"{cfg.guidance.scan_yaw_rate} exceeds limits.yaw_rate_max = "
                           f"{cfg.limits.yaw_rate_max}")

@@ -732,7 +732,7 @@ class Daemon:
             guidance = None
             self.controller.set_goal(self.goal_world, self.cfg.goal.speed)
         cmd, ref = guided_step(guidance, self.controller, t, pose.p, pose.q, pose.v,
-                               self.goal_world, self.cfg.goal.speed)
+                               self.goal_world, self.cfg.goal.speed, facing=self.cfg.guidance)
         return cmd, ref, (time.thread_time() - c0) * 1e3
 
     async def _offboard_task(self) -> None:

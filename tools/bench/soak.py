@@ -153,17 +153,18 @@ class Row:
         return 100.0 * self.stale_ticks / self.ticks if self.ticks else 0.0
 
 
+def _timeout_note(st: dict[str, Any], minute: float, goal: tuple[float, ...],
+                  timeout_s: float) -> str:
+    """Why a leg timed out, from the daemon's status: where it was, what it was sending."""
+    return (f"leg to {list(goal)} timed out after {timeout_s:g} s at {minute:.2f} min: state "
+            f"{st.get('state')}, goal_relative {st.get('goal_relative')}, zero-setpoint reasons "
+            f"{st.get('zero_setpoint_reasons')}")
+
+
 def mission_yaml(work: Path, port: int, model: str, backend: str | None) -> Path:
-    raw = yaml.safe_load((ROOT / "config" / "mission.yaml").read_text())
+    from colpred_daemon.config.loader import merge_mappings
 
-    def merge(dst: dict, src: dict) -> None:
-        for k, v in src.items():
-            if isinstance(v, dict) and isinstance(dst.get(k), dict):
-                merge(dst[k], v)
-            else:
-                dst[k] = v
-
-    merge(raw, {
+    raw = merge_mappings(yaml.safe_load((ROOT / "config" / "mission.yaml").read_text()), {
         "log_level": "info",  # state changes and goals in the log: what happened, when
         "connection": {"url": f"udpin://127.0.0.1:{port}", "connect_timeout_s": 30.0},
         "source": {"camera": "mock", "pose": "mavlink", "fps": 30},
@@ -323,6 +324,8 @@ class Soak:
                 if st.get("goal_reached") or now - leg_started > a.leg_timeout_s:
                     if not st.get("goal_reached"):
                         timed_out += 1
+                        self.notes.append(_timeout_note(st, (now - t0) / 60.0, ROUTE[leg],
+                                                        a.leg_timeout_s))
                     else:
                         legs += 1
                     leg = (leg + 1) % len(ROUTE)

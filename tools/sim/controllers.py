@@ -107,6 +107,7 @@ class NMPCBrain:
     images: int = 0
     rejected_frames: int = 0
     guidance: Any = None  # colpred_daemon.control.guidance.Guidance or None
+    facing: Any = None  # GuidanceConfig whose face_goal turns toward the goal without the layer
     events: list = field(default_factory=list)  # (t, kind, detail, p) of guidance events
 
     @property
@@ -176,7 +177,7 @@ class NMPCBrain:
         from colpred_daemon.control.guidance.step import guided_step
 
         cmd, ref = guided_step(self.guidance, self.ctrl, t, latest.p, latest.q, latest.v,
-                               self.goal, self.speed)
+                               self.goal, self.speed, facing=self.facing)
         for ev in ref.events if ref is not None else ():
             self.events.append((t, ev.kind, ev.detail, latest.p.copy()))
         return cmd
@@ -357,13 +358,14 @@ def make_brain(spec: Any, scene: Any) -> NMPCBrain:
     """The brain for ``spec.controller`` (the solver from :func:`episode_solver`)."""
     ctrl, _, encoder = episode_solver(spec)
     guidance = episode_guidance(spec, ctrl, scene)
+    facing = guidance_config(spec)  # the daemon's: the turn toward the goal, layer or not
     if spec.controller in ("oracle", "no-avoidance"):
         return NMPCBrain(ctrl, spec.mount, spec.controller, oracle_obstacles=oracle_obstacles(scene),
                          oracle_prims=scene.primitives(), oracle_slots=ORACLE_SLOTS,
-                         stale_depth_s=spec.stale_depth_s, guidance=guidance)
+                         stale_depth_s=spec.stale_depth_s, guidance=guidance, facing=facing)
     pre = spec.preprocessor()  # as the daemon, every frame
     return NMPCBrain(ctrl, spec.mount, spec.controller, encoder=encoder, preprocess=pre,
-                     stale_depth_s=spec.stale_depth_s, guidance=guidance)
+                     stale_depth_s=spec.stale_depth_s, guidance=guidance, facing=facing)
 
 
 def guidance_config(spec: Any) -> Any:

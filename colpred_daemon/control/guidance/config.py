@@ -58,6 +58,9 @@ class GuidanceConfig:
     # is this slow: at v = 0 the NMPC's velocity cost does not depend on the yaw (no gradient).
     align_angle: float = 1.0
     align_speed: float = 0.3
+    # That turn toward the goal also with the layer off (enabled: false): at rest with the goal
+    # behind, the NMPC alone hovers (control/guidance/facing.py).
+    face_goal: bool = True
     # After such a turn the reference it turned toward is held this long (a newer sub-goal far
     # off the heading waits; one in front is taken at once).
     hold_s: float = 2.0

@@ -46,6 +46,7 @@ from ...geometry import CameraMount
 from ...runtime.slots import Slot
 from ...geometry.frames import quat_to_euler, quat_to_rot
 from .config import GuidanceConfig
+from .facing import turn_rate
 from .field import CollisionField, frozen
 from .memory import Memory
 from .occupancy import OccupancyMap
@@ -627,8 +628,7 @@ class Guidance:
             target, sign, deadline, aim = self._align_turn
             err = wrap(target - yaw)
             if abs(err) > 0.5 * cfg.align_angle and t < deadline:
-                rate = math.copysign(min(cfg.scan_yaw_rate, 2.0 * abs(err)), sign)
-                return Reference(ref.goal, speed, ALIGN, rate)
+                return Reference(ref.goal, speed, ALIGN, math.copysign(turn_rate(cfg, err), sign))
             # it faces what it turned for: it goes there for hold_s, unless a newer sub-goal
             # is in front as well (turned toward each plan's sub-goal in turn, it turned back
             # and forth at the mouth of a dead end for 8 s: dead end 1000)
@@ -656,8 +656,7 @@ class Guidance:
             sign = math.copysign(1.0, bearing)
             self._align_turn = (wrap(yaw + bearing), sign, t + 2.0 * math.pi / cfg.scan_yaw_rate,
                                 ref.goal.copy())
-            rate = math.copysign(min(cfg.scan_yaw_rate, 2.0 * abs(bearing)), sign)
-            return Reference(ref.goal, speed, ALIGN, rate)
+            return Reference(ref.goal, speed, ALIGN, turn_rate(cfg, bearing))
         if abs(bearing) > cfg.align_angle and ref.mode in (DETOUR, EXPLORE):
             # a sharp turn of the path (into an opening beside it) at speed: brake first, then
             # turn in place; in a wide turn the network sees the opening only at an angle,
