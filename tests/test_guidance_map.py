@@ -213,6 +213,13 @@ def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     g_behind._lined_up(1.0, cam, goal, 0.0)
     g_behind._plan = replace(g_behind._plan, passage=None)
     assert g_behind._lined_up(1.5, cam, goal, math.pi) is None
+    # (the angle is passage_hold_angle's: at pi, nothing is behind)
+    g_any, _ = _slot_layer(GuidanceConfig(passage_hold_s=3.0, passage_hold_angle=math.pi))
+    g_any._lined_up(1.0, cam, goal, 0.0)
+    g_any._plan = replace(g_any._plan, passage=None)
+    assert g_any._lined_up(1.5, cam, goal, math.pi) is not None
+    with pytest.raises(ValueError, match="passage_hold_angle"):
+        GuidanceConfig(passage_hold_angle=4.0).validate()
     assert g._lined_up(4.1, cam, goal, 0.0) is None  # let go: the path instead
     # a stall or a refused way drops a held passage at once
     g._plan = found

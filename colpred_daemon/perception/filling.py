@@ -301,10 +301,10 @@ class DepthPreprocessor:
         np.clip(out, 0.0, 1.0, out=out)
         return out
 
-    def process(self, frame: DepthFrame, max_gap_s: float = math.inf) -> np.ndarray:
+    def process(self, frame: DepthFrame, max_gap_s: float) -> np.ndarray:
         return self.process_stamped(frame.depth_m, frame.stamp, max_gap_s, frame.intrinsics)
 
-    def process_stamped(self, depth_m: np.ndarray, stamp: float, max_gap_s: float = math.inf,
+    def process_stamped(self, depth_m: np.ndarray, stamp: float, max_gap_s: float,
                         intr: Intrinsics | None = None) -> np.ndarray:
         """One frame captured at ``stamp`` (s). The near-field guard judges a blind frame by the
         frame before it (a near surface cannot leave the view in one frame); after a gap in the

@@ -129,6 +129,9 @@ class GuidanceConfig:
     # flickers shut for single views: 0.8 s in window 1004; 1.5 s gave window 14/20, 3 s 16/20
     # on tuning seeds); 0: only the newest plan's.
     passage_hold_s: float = 3.0
+    # ... and only while it lies within this angle of the heading (rad): one behind the vehicle
+    # (a dead end's skewed "passage", as it left the U) turned it round (dead end 1072).
+    passage_hold_angle: float = 0.5 * math.pi
     # Detouring with the goal out of view: stop and turn to look toward it every this many m
     # (0: never).
     look_every_m: float = 2.0
@@ -158,7 +161,8 @@ class GuidanceConfig:
                     "stall_progress_m", "stall_travel_m", "explore_s", "explore_distance_m", "cell_m", "half_life_s",
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
                     "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "leash_max_m", "switch_margin_m", "stall_block_s",
-                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed", "refuse_speed", "refuse_s", "look_max_angle")
+                    "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed", "refuse_speed", "refuse_s", "look_max_angle",
+                    "passage_hold_angle")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -186,5 +190,6 @@ class GuidanceConfig:
         if self.leash_max_m < self.leash_m:
             raise ValueError(f"leash_max_m must be >= leash_m, got {self.leash_max_m} < "
                              f"{self.leash_m}")
-        if self.align_angle > math.pi:
-            raise ValueError(f"align_angle must be <= pi, got {self.align_angle}")
+        for name in ("align_angle", "passage_hold_angle"):
+            if getattr(self, name) > math.pi:
+                raise ValueError(f"{name} must be <= pi, got {getattr(self, name)}")

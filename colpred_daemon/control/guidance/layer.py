@@ -532,7 +532,7 @@ class Guidance:
     def _held_passage(self, t: float, cam: np.ndarray, yaw: float) -> Passage | None:
         """The newest plan's narrow passage; without one, the last passage a plan found, for
         ``passage_hold_s`` after it was last found, while the vehicle is within ``gap_ahead_m``
-        of it. (Close in front of a slot the network sees its far edges at a
+        of it and within ``passage_hold_angle`` of the heading. (Close in front of a slot the network sees its far edges at a
         slant: the map's one-cell channel through it closed for a view and opened again at
         the next, and each closed view sent the plan round the wall's other end: window
         1004.) Not once it lies behind the vehicle: a held "passage" between a wall's end and
@@ -549,7 +549,7 @@ class Guidance:
         rel = passage.centre - cam[:2]
         if (t - seen > self.cfg.passage_hold_s
                 or float(np.hypot(*rel)) > self.cfg.gap_ahead_m
-                or abs(wrap(math.atan2(rel[1], rel[0]) - yaw)) > 0.5 * math.pi):
+                or abs(wrap(math.atan2(rel[1], rel[0]) - yaw)) > self.cfg.passage_hold_angle):
             self._passage = None
             return None
         return passage
