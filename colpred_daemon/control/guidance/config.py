@@ -37,6 +37,11 @@ class GuidanceConfig:
     # ... and has been for intervene_s (between pillars the NMPC slows down for a moment and
     # picks up again; in front of a wall it stays stopped).
     intervene_s: float = 1.0
+    # After a new goal the NMPC gets this long to reach that pace before a blocked line lets the
+    # layer step in (the start is no slowing down in front of something: with a pillar within
+    # look_ahead_m of the start, the layer stepped in at the first image and lost the vehicle
+    # among the first pillars, corridor 7, 41, 79 with the layer on). 0: at once, at rest.
+    start_grace_s: float = 2.0
     # A ray whose first blocked sample is shallower than this marks its heading blocked from
     # the cell in the memory; a candidate must be free all along (up to look_ahead_m).
     min_free_m: float = 1.2
@@ -167,7 +172,7 @@ class GuidanceConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
-        for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
+        for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "start_grace_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
                      "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s", "side_margin_m",
                      "refuse_through_speed", "look_known_angle"):
             v = getattr(self, name)

@@ -149,8 +149,8 @@ class Guidance:
         self._leash: tuple[np.ndarray, float] | None = None  # (anchor, radius) for this goal
         self._field = None  # the last cost-to-go field
         self._look_p = np.full(3, np.inf)  # where the goal was last in view (or looked at)
-        self._seen_free = False  # the last `direct` came from a survey that saw the line free
         self._slow_since: float | None = None  # below intervene_speed x speed since then
+        self._paced = False  # at intervene_speed x speed once since the goal was set
         # a turn in place toward the reference: (world yaw it turns to, way round, deadline,
         # the reference it turns toward); after it, that reference held: (it, until)
         self._align_turn: tuple[float, float, float, np.ndarray] | None = None
@@ -287,7 +287,6 @@ class Guidance:
         s: Survey | None = None if rays is None else score(
             rays, cfg, goal, self.memory, t, self.field.half_fov, w_goal, self._chosen_yaw)
         if s is None:  # no image (or no sample of one) yet: the NMPC holds anyway
-            self._seen_free = False
             return Reference(goal, speed, DIRECT)
         if s.goal_in_view:
             self._look_p = cam.copy()  # look_every_m counts from the last view of the goal
@@ -298,19 +297,19 @@ class Guidance:
             line_free = not self.map.blocked_between(cam, goal, t, cfg.look_ahead_m)
         if line_free and not exploring:
             self._chosen_yaw = None
-            self._seen_free = True
             return Reference(goal, speed, DIRECT)
         slow = v_h < cfg.intervene_speed * speed
         if not slow:
             self._slow_since = None
+            self._paced = True
         elif self._slow_since is None:
             self._slow_since = t
-        if (self.mode == DIRECT and self._seen_free and not exploring and self._turn_to is None
-                and (not slow or t - self._slow_since < cfg.intervene_s)):
+        grace = cfg.intervene_s if self._paced else cfg.start_grace_s
+        if (self.mode == DIRECT and not exploring and self._turn_to is None
+                and (not slow or t - self._slow_since < grace)):
             # The line is blocked but the NMPC keeps its pace (a pillar it swerves around):
-            # it copes; the layer steps in once it slows down in front of what blocks the way.
-            # (Only once a survey has shown the line free: `direct` before the first sample of
-            # an image is no such judgement.)
+            # it copes; the layer steps in once it slows down in front of what blocks the way,
+            # or, after a new goal, once it has not got going in start_grace_s.
             return Reference(goal, speed, DIRECT)
         dist = float(np.hypot(*(goal[:2] - cam[:2])))
         goal_yaw = math.atan2(goal[1] - cam[1], goal[0] - cam[0])
