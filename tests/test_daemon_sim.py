@@ -449,7 +449,12 @@ def test_shutdown_during_slow_controller_build_or_connect(autopilot):
 
 
 class WalledInSeeker(GoalSeeker):
-    """A controller whose collision field is blocked everywhere in view (a wall right ahead)."""
+    """A controller whose collision field is blocked everywhere in view (a wall right ahead),
+    and which therefore holds, as the NMPC does there."""
+
+    def step(self):
+        super().step()
+        return Cmd()
 
     def collision_field(self, margin_logit):
         seeker = self
@@ -473,12 +478,17 @@ def test_guidance_scans_in_place_when_nothing_is_free_and_reports_it(autopilot):
     h = make(autopilot, {"guidance": {"enabled": True, "planner": False}}, ctrl=WalledInSeeker())
 
     async def body(h):
-        await h.until(4.0)
+        await h.until(5.0)
         assert h.daemon.state == ENGAGED
         st = h.daemon.status()["guidance"]
         assert st["enabled"] and st["mode"] == "scan" and st["scans"] >= 1
-        assert any(e["kind"] == "guidance_scan" for e in h.daemon.stats.events)
-        sent = h.sent_between(3.0, 4.0)
+        events = h.daemon.stats.events
+        assert any(e["kind"] == "guidance_scan" for e in events)
+        # the NMPC first gets start_grace_s (2 s) to get going: the scan begins after it
+        t_engaged = next(t for t, m, why in h.core.mode_log if m == h.core.OFFBOARD_MODE)
+        assert not h.sent_between(0.0, t_engaged + 1.9) or all(
+            abs(sp.yaw_rate) < 0.5 for sp in h.sent_between(0.0, t_engaged + 1.9))
+        sent = h.sent_between(4.0, 5.0)
         assert sent and all(sp.forward == 0 and sp.right == 0 and sp.down == 0 for sp in sent)
         assert all(abs(sp.yaw_rate) > 0.5 for sp in sent)
 

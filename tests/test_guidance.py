@@ -40,13 +40,19 @@ GOAL = np.array([8.0, 0.0, 1.5])
 P0 = np.array([0.0, 0.0, 1.5])
 
 
+def stopped(**kw) -> GuidanceConfig:
+    """Settings for a layer whose vehicle has stopped in front of what blocks the way: the tests
+    start at rest there, so the layer steps in at once (start_grace_s 0, not a start's grace)."""
+    return GuidanceConfig(start_grace_s=0.0, **kw)
+
+
 def _update(g, t, p=P0, yaw=0.0, v=(0.0, 0.0, 0.0), goal=GOAL):
     return g.update(t, np.asarray(p, float), quat_from_euler(0.0, 0.0, yaw), np.asarray(v, float),
                     goal, 1.5)
 
 
 def test_free_line_goes_direct():
-    g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
+    g = Guidance(stopped(), BoxField([]), MOUNT)
     ref = _update(g, 0.0)
     assert ref.mode == DIRECT and ref.yaw_rate is None and np.allclose(ref.goal, GOAL)
 
@@ -61,10 +67,36 @@ def _hover(g, f, t_end, dt=0.1, **kw):
     return ref
 
 
+def test_after_a_new_goal_the_nmpc_gets_the_start_grace_before_the_layer_steps_in():
+    # a wall 2 m ahead, the line to the goal blocked from the first image: at rest, the layer
+    # waits start_grace_s (the start is no slowing down in front of it: with a pillar within
+    # 3 m of the start it stepped in at once and lost the vehicle among the first pillars)
+    f = BoxField([(2.0, 2.3, -3.0, 0.6)])
+    g = Guidance(GuidanceConfig(start_grace_s=2.0), f, MOUNT)
+    assert _hover(g, f, 1.9).mode == DIRECT
+    assert _hover(g, f, 2.2).mode != DIRECT  # not got going in 2 s: in
+    # at pace from the start, the line blocked: the NMPC copes (a pillar it swerves around),
+    # until it has slowed down below intervene_speed for intervene_s
+    g = Guidance(GuidanceConfig(start_grace_s=2.0), f, MOUNT)
+
+    def modes(t0, n, v):
+        out = []
+        for k in range(n):
+            f.set_view(0.0)  # a new image each 0.1 s
+            out.append(_update(g, t0 + 0.1 * k, v=v).mode)
+        return out
+
+    assert modes(0.0, 30, (1.0, 0.0, 0.0)) == [DIRECT] * 30
+    slowed = modes(3.0, 16, (0.0, 0.0, 0.0))
+    assert slowed[:9] == [DIRECT] * 9 and slowed[-1] != DIRECT  # intervene_s (1 s) after slowing
+    g.reset()  # a new goal is a new start
+    assert modes(5.0, 5, (0.0, 0.0, 0.0)) == [DIRECT] * 5
+
+
 def test_blocked_centre_picks_the_free_side():
     # a wall 2 m ahead from y = -3 to y = 0.6: the centre and the right are blocked, the left free
     f = BoxField([(2.0, 2.3, -3.0, 0.6)])
-    g = Guidance(GuidanceConfig(), f, MOUNT)
+    g = Guidance(stopped(), f, MOUNT)
     first = _update(g, 0.0)  # the plan is on its way: the goal meanwhile, the NMPC underneath
     assert first.mode == DETOUR and np.allclose(first.goal, GOAL)
     ref = _hover(g, f, 0.3)
@@ -73,13 +105,13 @@ def test_blocked_centre_picks_the_free_side():
     assert ref.goal[2] == GOAL[2]
     # mirrored wall: the right side
     f = BoxField([(2.0, 2.3, -0.6, 3.0)])
-    g = Guidance(GuidanceConfig(), f, MOUNT)
+    g = Guidance(stopped(), f, MOUNT)
     assert _hover(g, f, 0.3).goal[1] < -0.5
 
 
 def test_selector_prefers_the_shorter_way_around():
     # a wall 2 m ahead, 1 m past the line on the left, 3 m on the right: left is shorter
-    cfg = GuidanceConfig()
+    cfg = stopped()
     s = survey(BoxField([(2.0, 2.3, -3.0, 1.0)]), cfg, P0, GOAL, Memory(1.0, 40.0), 0.0)
     assert not s.goal_line_free and s.best is not None and s.best.yaw > 0.3
 
@@ -88,9 +120,9 @@ def test_nothing_free_scans_toward_the_goal_side_in_place():
     # walled in ahead and on both sides of the view; the goal is to the right (negative ENU yaw).
     # Without the map's path (planner off, or no path) the layer scans in place.
     goal = np.array([3.0, -6.0, 1.5])
-    g = Guidance(GuidanceConfig(planner=False), BoxField([(1.0, 1.3, -9.0, 9.0)]), MOUNT)
+    g = Guidance(stopped(planner=False), BoxField([(1.0, 1.3, -9.0, 9.0)]), MOUNT)
     ref = _update(g, 0.0, goal=goal)
-    assert ref.mode == SCAN and ref.yaw_rate == pytest.approx(-GuidanceConfig().scan_yaw_rate)
+    assert ref.mode == SCAN and ref.yaw_rate == pytest.approx(-stopped().scan_yaw_rate)
     assert [e.kind for e in ref.events] == ["scan"]
     # the camera turned right past the wall's end: a free way shows, the scan ends
     g.field = BoxField([(1.0, 1.3, -9.0, 9.0)], yaw=-1.4)
@@ -103,7 +135,7 @@ def test_stopped_with_the_goal_behind_turns_in_place():
     layer turns toward it, translation-free, and stops turning once it faces it."""
     goal = P0 + 0.73 * np.array([math.cos(2.3), math.sin(2.3), 0.0])
     f = BoxField([])
-    g = Guidance(GuidanceConfig(), f, MOUNT)
+    g = Guidance(stopped(), f, MOUNT)
     ref = _update(g, 0.0, goal=goal)
     assert ref.mode == ALIGN and ref.yaw_rate > 0  # counter-clockwise toward +2.3 rad
     f.set_view(2.3)
@@ -182,7 +214,7 @@ def test_memory_cells_decay_and_tolerate_drift():
 def test_memory_keeps_it_from_the_dead_end_it_found():
     """Two symmetric ways; the one found blocked from this cell is not taken again."""
     f = BoxField([(2.0, 2.3, -0.8, 0.8)])
-    cfg = GuidanceConfig()
+    cfg = stopped()
     free_mem = survey(f, cfg, P0, GOAL, Memory(1.0, 40.0), 0.0)
     m = Memory(1.0, 40.0)
     m.mark_blocked(P0, free_mem.best.yaw, 0.0, 1.0)
@@ -192,7 +224,7 @@ def test_memory_keeps_it_from_the_dead_end_it_found():
 
 def test_stall_switches_to_explore_with_an_event():
     f = BoxField([(2.0, 2.3, -0.6, 3.0)])
-    cfg = GuidanceConfig(stall_window_s=2.0)
+    cfg = stopped(stall_window_s=2.0)
     g = Guidance(cfg, f, MOUNT)
     kinds = []
     for k in range(40):  # the vehicle does not move: no progress
@@ -208,15 +240,15 @@ def test_config_validation_and_mission_section(tmp_path):
     from colpred_daemon.config.mission import load_mission
 
     with pytest.raises(ValueError, match="headings"):
-        GuidanceConfig(headings=1).validate()
+        stopped(headings=1).validate()
     with pytest.raises(ValueError, match="min_free_m"):
-        GuidanceConfig(min_free_m=5.0).validate()
+        stopped(min_free_m=5.0).validate()
     good = tmp_path / "m.yaml"
     good.write_text("guidance:\n  enabled: true\n  scan_yaw_rate: 0.5\n")
     cfg = load_mission(good)
     assert cfg.guidance.enabled is True and cfg.guidance.scan_yaw_rate == 0.5
-    assert GuidanceConfig().enabled is False  # off unless the mission turns it on
-    assert load_mission(tmp_path / "m.yaml").guidance.stall_window_s == GuidanceConfig().stall_window_s
+    assert stopped().enabled is False  # off unless the mission turns it on
+    assert load_mission(tmp_path / "m.yaml").guidance.stall_window_s == stopped().stall_window_s
     bad = tmp_path / "bad.yaml"
     bad.write_text("guidance:\n  scan_rate: 0.5\n")
     with pytest.raises(ConfigError, match=r"bad.yaml: guidance.scan_rate: unknown key"):
@@ -251,7 +283,7 @@ def test_the_layer_leaves_a_slowed_nmpc_that_still_makes_way_alone():
     # (corridor 1004, 1007, 1017); it waits until the vehicle has (nearly) stopped for
     # intervene_s, as it does in front of a wall
     f = BoxField([])
-    cfg = GuidanceConfig()
+    cfg = stopped()
     g = Guidance(cfg, f, MOUNT)
     assert _update(g, 0.0, v=(1.5, 0.0, 0.0)).mode == DIRECT  # the line seen free
     f.boxes = [(1.5, 1.8, -0.2, 0.2)]

@@ -11,13 +11,13 @@ import math
 
 import numpy as np
 
-from colpred_daemon.control.guidance import DETOUR, DIRECT, Guidance, GuidanceConfig
+from colpred_daemon.control.guidance import DETOUR, DIRECT, Guidance
 from colpred_daemon.control.guidance.occupancy import OccupancyMap
 from colpred_daemon.control.guidance.planner import PlanRequest, lookahead_point, make_plan
 from colpred_daemon.control.guidance.selector import wrap
 from colpred_daemon.geometry import quat_from_euler
 
-from test_guidance import MOUNT, BoxField
+from test_guidance import MOUNT, BoxField, stopped
 
 Z = 1.5
 # C-space-like walls 0.6 m thick: back wall at x 4.0-4.6, arms at |y| 1.3-1.9 from x = 1.0
@@ -39,7 +39,7 @@ def _u_map() -> OccupancyMap:
 def test_the_last_subgoal_across_a_mapped_wall_is_not_held_on_to():
     # the last sub-goal lies just beyond the back wall (where an optimistic path once led): the
     # straight way to it is far cheaper than the way out of the U, yet it crosses the wall
-    cfg = GuidanceConfig()
+    cfg = stopped()
     snap = _u_map().snapshot(0.0)
     cam = np.array([3.0, 0.0, Z])
     old = np.array([5.0, 0.3, Z])
@@ -82,7 +82,7 @@ def test_backing_out_of_the_pocket_along_the_path_is_no_stall():
     # inside the U, facing its closed end: the path leads back out of the open end, which
     # lengthens the straight distance to the goal for seconds; the path's cost-to-go falls
     field = BoxField(U)
-    g = Guidance(GuidanceConfig(), field, MOUNT)
+    g = Guidance(stopped(), field, MOUNT)
     g.map = _u_map()  # as seen on the way in
     # (slowly: after the turn in place it travels less than stall_travel_m in stall_window_s,
     # and the straight distance grows all along)
@@ -97,7 +97,7 @@ def test_a_refused_way_is_a_stall_within_refuse_s():
     # a sub-goal on the path that the vehicle does not approach (the NMPC would not go: here
     # it simply does not move) is a stall after refuse_s, long before stall_window_s
     field = BoxField([(1.6, 2.4, -0.9, 6.0)])
-    cfg = GuidanceConfig()
+    cfg = stopped()
     g = Guidance(cfg, field, MOUNT)
     p = np.array([0.0, 0.0, Z])
     kinds, details, t_stall = [], [], None
@@ -118,7 +118,7 @@ def test_the_map_keeps_it_from_flying_back_into_the_pocket():
     # having backed out of the U and turned to the goal, the first 3 m of the straight line are
     # free in view, but the map shows the closed end beyond: no `direct`, the path instead
     field = BoxField(U)
-    g = Guidance(GuidanceConfig(), field, MOUNT)
+    g = Guidance(stopped(), field, MOUNT)
     p = np.array([0.2, 0.0, Z])
     g.map = _u_map()
     g._leash = (p[:2].copy(), g.cfg.leash_m)  # a detour toward this goal is on
@@ -136,7 +136,7 @@ def test_a_turn_in_place_keeps_its_way_round_when_the_reference_flips_sides():
     # toward them keeps the way round it started with until one of them is in front
     from colpred_daemon.control.guidance import ALIGN, Reference
 
-    g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
+    g = Guidance(stopped(), BoxField([]), MOUNT)
     left = Reference(np.array([0.0, 3.0, Z]), 1.5, DETOUR)  # +90 deg
     right = Reference(np.array([0.0, -3.0, Z]), 1.5, DETOUR)  # -90 deg
     first = g._align(0.0, left, np.zeros(3), 0.0, 0.0, 1.5)
@@ -158,7 +158,7 @@ def test_a_turn_in_place_finishes_toward_the_heading_it_started_for():
     # that moment, the short way.
     from colpred_daemon.control.guidance import Reference
 
-    cfg = GuidanceConfig()
+    cfg = stopped()
     g = Guidance(cfg, BoxField([]), MOUNT)
     behind, ahead = math.radians(-146.0), math.radians(-45.0)  # world headings of the sub-goals
     refs = [Reference(np.array([3 * math.cos(a), 3 * math.sin(a), Z]), 1.5, DETOUR)
@@ -192,7 +192,7 @@ def test_after_a_turn_its_subgoal_is_held_for_hold_s():
     # After a turn the sub-goal it turned toward is held for hold_s; one in front is taken.
     from colpred_daemon.control.guidance import ALIGN, Reference
 
-    cfg = GuidanceConfig()
+    cfg = stopped()
     g = Guidance(cfg, BoxField([]), MOUNT)
     left = Reference(np.array([0.0, 3.0, Z]), 1.5, DETOUR)
     right = Reference(np.array([0.5, -3.0, Z]), 1.5, DETOUR)
@@ -225,7 +225,7 @@ def test_a_held_subgoal_across_a_wall_the_map_has_found_since_is_let_go():
     # (held, the vehicle crawled toward it until a stall, dead end 1072)
     from colpred_daemon.control.guidance import Reference
 
-    cfg = GuidanceConfig()
+    cfg = stopped()
     p, yaw, t = np.array([3.0, 0.0, Z]), 0.0, 1.0
     newer = Reference(np.array([0.5, 0.0, Z]), 1.5, DETOUR)  # back toward the mouth
     for aim, held in ((np.array([3.0, 3.0, Z]), False),  # beyond the arm (y 1.3-1.9)
@@ -244,7 +244,7 @@ def test_no_look_at_a_near_goal_behind_a_mapped_wall():
     # in front of a dead end's closed end, the goal 2.8 m away behind it, turned away from it
     # toward the way out: a look at the near goal showed the closed end again (dead end 1008)
     field = BoxField(U)
-    g = Guidance(GuidanceConfig(), field, MOUNT)
+    g = Guidance(stopped(), field, MOUNT)
     g.map = _u_map()
     goal = np.array([6.5, 0.3, Z])
     p = np.array([3.6, 0.0, Z])
@@ -253,7 +253,7 @@ def test_no_look_at_a_near_goal_behind_a_mapped_wall():
         field.set_view(yaw, p + np.array([0.1 * math.cos(yaw), 0.1 * math.sin(yaw), 0.0]))
         g.update(0.1 * k, p, quat_from_euler(0.0, 0.0, yaw), np.zeros(3), goal, 1.5)
     assert g._last_look == -math.inf  # the near-goal look never fired
-    g2 = Guidance(GuidanceConfig(), field, MOUNT)  # the same without the map's wall: it looks
+    g2 = Guidance(stopped(), field, MOUNT)  # the same without the map's wall: it looks
     for k in range(4):
         field.set_view(yaw, p + np.array([0.1 * math.cos(yaw), 0.1 * math.sin(yaw), 0.0]))
         g2.update(0.1 * k, p, quat_from_euler(0.0, 0.0, yaw), np.zeros(3), goal, 1.5)

@@ -10,7 +10,7 @@ from colpred_daemon.control.guidance.field import ray_samples
 from colpred_daemon.control.guidance.occupancy import BLOCKED, FREE, UNKNOWN, OccupancyMap, plan
 from colpred_daemon.geometry import quat_from_euler
 
-from test_guidance import MOUNT, BoxField
+from test_guidance import MOUNT, BoxField, stopped
 
 Z = 1.5
 
@@ -77,7 +77,7 @@ def test_layer_leads_along_the_path_around_a_wall():
     # a wide wall 1.5 m ahead blocks every ray in view, yet the map's path goes around its end
     # in view (y = -0.9; unknown space beyond it is optimistic), not toward its hidden far end
     field = BoxField([(1.6, 2.4, -0.9, 6.0)])
-    g = Guidance(GuidanceConfig(), field, MOUNT)
+    g = Guidance(stopped(), field, MOUNT)
     p = np.array([0.0, 0.0, Z])
     ref = None
     for k in range(5):
@@ -93,7 +93,7 @@ def test_with_the_path_far_off_the_heading_it_turns_in_place_toward_it():
     # walled in across the view, the goal to the right: the path goes right along the wall,
     # more than align_angle off the heading, and the vehicle is at rest: a turn in place, right
     goal = np.array([3.0, -6.0, Z])
-    g = Guidance(GuidanceConfig(), BoxField([(1.0, 1.8, -9.0, 9.0)]), MOUNT)
+    g = Guidance(stopped(), BoxField([(1.0, 1.8, -9.0, 9.0)]), MOUNT)
     ref = g.update(0.0, np.array([0.0, 0.0, Z]), quat_from_euler(0.0, 0.0, 0.0), np.zeros(3),
                    goal, 1.5)
     assert ref.yaw_rate is not None and ref.yaw_rate < 0.0
@@ -104,7 +104,7 @@ def test_it_lines_up_with_an_opening_before_going_through():
     # vehicle 1.5 m in front of it, 1.4 m beside the opening's axis: the sub-goal is a point in
     # front of the opening on its axis, not a cut through its edge
     field = BoxField([(2.0, 2.8, -9.0, 0.9), (2.0, 2.8, 1.9, 9.0)])
-    g = Guidance(GuidanceConfig(), field, MOUNT)
+    g = Guidance(stopped(), field, MOUNT)
     p = np.array([0.4, 0.0, Z])
     goal = np.array([5.0, 1.4, Z])
     ref = None
@@ -118,11 +118,11 @@ def test_it_lines_up_with_an_opening_before_going_through():
 
 
 def test_a_sharp_turn_of_the_path_at_speed_brakes_first():
-    g = Guidance(GuidanceConfig(), BoxField([]), MOUNT)
+    g = Guidance(stopped(), BoxField([]), MOUNT)
     from colpred_daemon.control.guidance import Reference
     ref = Reference(np.array([0.0, -3.0, Z]), 1.5, DETOUR)  # 90 deg right of the heading
     fast = g._align(0.0, ref, np.zeros(3), 0.0, 1.4, 1.5)
-    assert fast.yaw_rate is None and fast.speed == GuidanceConfig().brake_speed
+    assert fast.yaw_rate is None and fast.speed == stopped().brake_speed
     slow = g._align(0.0, ref, np.zeros(3), 0.0, 0.1, 1.5)
     assert slow.yaw_rate is not None and slow.yaw_rate < 0.0
 
@@ -143,7 +143,7 @@ def test_passage_is_found_across_a_ragged_band_with_its_axis_through_it():
         x0 = 2.0 - rng.uniform(0.0, 0.5)  # ragged near face
         m.mark_blocked(np.array([[x, y] for x in np.arange(x0, 2.8, 0.1)]), 0.0)
     cam, goal = np.array([0.5, -1.0, Z]), np.array([5.0, 0.5, Z])
-    cfg = GuidanceConfig()
+    cfg = stopped()
     field = cost_to_go(m, cam, goal, 0.0, 8.0, 0.3, 4.0, 0.8)
     path = field.path_from(cam, 100)
     ps = find_passage(cfg, field, path, cam)
@@ -162,14 +162,14 @@ def test_no_passage_along_a_wall():
     m.mark_blocked(np.array([[x, 0.5] for x in np.arange(-1.0, 6.0, 0.1)]), 0.0)  # wall on the left
     cam, goal = np.array([0.0, 0.0, Z]), np.array([5.0, 0.0, Z])
     field = cost_to_go(m, cam, goal, 0.0, 8.0, 0.3, 4.0, 0.8)
-    assert find_passage(GuidanceConfig(), field, field.path_from(cam, 100), cam) is None
+    assert find_passage(stopped(), field, field.path_from(cam, 100), cam) is None
 
 
 def _slot_layer(cfg=None):
     """The layer of the test above, after looking around in front of the opening y in [0.9, 1.9]
     (its plan has found the passage)."""
     field = BoxField([(2.0, 2.8, -9.0, 0.9), (2.0, 2.8, 1.9, 9.0)])
-    g = Guidance(cfg or GuidanceConfig(), field, MOUNT)
+    g = Guidance(cfg or stopped(), field, MOUNT)
     p = np.array([0.4, 0.0, Z])
     goal = np.array([5.0, 1.4, Z])
     for k, yaw in enumerate(np.linspace(-0.8, 0.8, 9)):
@@ -200,7 +200,7 @@ def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     # the map's channel through a slot closes for a view: a plan without the passage keeps the
     # vehicle lined up with it for passage_hold_s after it was last found, not sent round the
     # wall's other end
-    g, goal = _slot_layer(GuidanceConfig(passage_hold_s=3.0))
+    g, goal = _slot_layer(stopped(passage_hold_s=3.0))
     found, ps = g._plan, g._plan.passage
     cam = np.array([0.4, 0.0, Z])
     first = g._lined_up(1.0, cam, goal, 0.0)  # last found at 1.0
@@ -209,12 +209,12 @@ def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     assert np.allclose(g._lined_up(3.9, cam, goal, 0.0), first)  # held
     # ... but not by a vehicle facing away from it: a "passage" behind it is none it is lining
     # up with (a held one sent the vehicle back across a dead end's mouth)
-    g_behind, _ = _slot_layer(GuidanceConfig(passage_hold_s=3.0))
+    g_behind, _ = _slot_layer(stopped(passage_hold_s=3.0))
     g_behind._lined_up(1.0, cam, goal, 0.0)
     g_behind._plan = replace(g_behind._plan, passage=None)
     assert g_behind._lined_up(1.5, cam, goal, math.pi) is None
     # (the angle is passage_hold_angle's: at pi, nothing is behind)
-    g_any, _ = _slot_layer(GuidanceConfig(passage_hold_s=3.0, passage_hold_angle=math.pi))
+    g_any, _ = _slot_layer(stopped(passage_hold_s=3.0, passage_hold_angle=math.pi))
     g_any._lined_up(1.0, cam, goal, 0.0)
     g_any._plan = replace(g_any._plan, passage=None)
     assert g_any._lined_up(1.5, cam, goal, math.pi) is not None
@@ -229,7 +229,7 @@ def test_a_passage_is_held_while_newer_plans_lose_it_then_let_go():
     g._block_ahead(cam, 5.1)
     assert g._lined_up(5.2, cam, goal, 0.0) is None
     # off (0 s): only the newest plan's passage counts
-    g0, goal = _slot_layer(GuidanceConfig(passage_hold_s=0.0))
+    g0, goal = _slot_layer(stopped(passage_hold_s=0.0))
     found0 = g0._plan
     g0._lined_up(1.0, cam, goal, 0.0)
     g0._plan = replace(found0, passage=None)
@@ -265,7 +265,7 @@ def test_a_crawl_through_a_lined_up_passage_is_a_refused_way():
     # led through a passage (axis +x), the vehicle edges along at 0.1 m/s or slides sideways at
     # 1 m/s (above refuse_speed): less than refuse_through_speed x refuse_s
     # along the axis in refuse_s, refused; 1 m/s along it, not; not led through, never
-    cfg = GuidanceConfig()
+    cfg = stopped()
     for vel, refused in (((0.1, 0.0), True), ((0.0, 1.0), True), ((1.0, 0.0), False)):
         g = Guidance(cfg, BoxField([]), MOUNT)
         g._through = np.array([1.0, 0.0])

@@ -15,7 +15,7 @@ import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from colpred_daemon.control.guidance import DETOUR, Guidance, GuidanceConfig  # noqa: E402
+from colpred_daemon.control.guidance import DETOUR, Guidance  # noqa: E402
 from colpred_daemon.control.guidance import planner as planner_mod  # noqa: E402
 from colpred_daemon.control.guidance.planner import LockstepPlanner, make_plan  # noqa: E402
 from colpred_daemon.geometry import quat_from_euler  # noqa: E402
@@ -24,7 +24,7 @@ from colpred_daemon.runtime.daemon import Daemon  # noqa: E402
 from colpred_daemon.runtime.slots import Slot  # noqa: E402
 from colpred_daemon.runtime.stats import RunStats  # noqa: E402
 
-from test_guidance import MOUNT, BoxField  # noqa: E402
+from test_guidance import MOUNT, BoxField, stopped  # noqa: E402
 
 Z = 1.5
 GOAL = np.array([8.0, 0.0, Z])
@@ -38,7 +38,7 @@ def _tick(g, f, t, yaw=0.0):
 
 
 def test_a_plan_lands_after_the_modelled_latency_and_the_newest_request_wins():
-    cfg = GuidanceConfig(plan_latency_s=0.1)
+    cfg = stopped(plan_latency_s=0.1)
     f = BoxField(WALL)
     g = Guidance(cfg, f, MOUNT, run_planner=False)  # nobody serves: we drive the planner
     _tick(g, f, 0.0)
@@ -67,7 +67,7 @@ def test_the_tick_never_plans_when_the_planner_runs_elsewhere(monkeypatch):
 
     monkeypatch.setattr(planner_mod, "cost_to_go", boom)
     f = BoxField(WALL)
-    g = Guidance(GuidanceConfig(), f, MOUNT, run_planner=False)
+    g = Guidance(stopped(), f, MOUNT, run_planner=False)
     refs = [_tick(g, f, 0.01 * k) for k in range(50)]  # 0.5 s, no plan ever served
     assert g.requests.seq >= 2  # it asked, at plan_rate_hz
     assert all(r.mode == DETOUR for r in refs)
@@ -75,7 +75,7 @@ def test_the_tick_never_plans_when_the_planner_runs_elsewhere(monkeypatch):
 
 
 def test_a_stale_plan_falls_back_to_the_ray_selector():
-    cfg = GuidanceConfig()
+    cfg = stopped()
     f = BoxField(WALL)
     g = Guidance(cfg, f, MOUNT, run_planner=False)
     lp = LockstepPlanner(cfg, g.requests, g.plans)
@@ -100,7 +100,7 @@ def test_a_stale_plan_falls_back_to_the_ray_selector():
 
 
 def test_a_plan_for_an_earlier_goal_is_dropped():
-    cfg = GuidanceConfig()
+    cfg = stopped()
     f = BoxField(WALL)
     g = Guidance(cfg, f, MOUNT, run_planner=False)
     _tick(g, f, 0.0)
@@ -112,7 +112,7 @@ def test_a_plan_for_an_earlier_goal_is_dropped():
 
 
 def test_planner_task_on_simulated_time_publishes_at_the_modelled_instant():
-    cfg = GuidanceConfig(plan_latency_s=0.1)
+    cfg = stopped(plan_latency_s=0.1)
     f = BoxField(WALL)
     g = Guidance(cfg, f, MOUNT, run_planner=False)
 
@@ -150,7 +150,7 @@ def test_on_wall_time_the_tick_goes_on_while_a_slow_plan_runs(monkeypatch):
         return real(*a, **k)
 
     monkeypatch.setattr(planner_mod, "cost_to_go", slow_cost_to_go)
-    cfg = GuidanceConfig()
+    cfg = stopped()
     f = BoxField(WALL)
     g = Guidance(cfg, f, MOUNT, run_planner=False)
     worst, first_plan, _ = _ticks_on_wall_time(g, f, Daemon._planner_task, 0.8,
@@ -210,7 +210,7 @@ def test_the_tick_never_queries_the_field_when_the_field_task_serves_it(monkeypa
     from colpred_daemon.control.guidance.sampling import sample_field
 
     f = BoxField(WALL)
-    g = Guidance(GuidanceConfig(), f, MOUNT, run_planner=False, run_field=False)
+    g = Guidance(stopped(), f, MOUNT, run_planner=False, run_field=False)
     real_free = f.free
     monkeypatch.setattr(f, "free", lambda pts: (_ for _ in ()).throw(
         AssertionError("field queried inside the control tick")))
@@ -238,7 +238,7 @@ def test_on_wall_time_the_tick_goes_on_while_slow_field_rays_run():
         return slow_free(pts)
 
     f.free = slow
-    g = Guidance(GuidanceConfig(), f, MOUNT, run_planner=False, run_field=False)
+    g = Guidance(stopped(), f, MOUNT, run_planner=False, run_field=False)
     worst, first, stats = _ticks_on_wall_time(g, f, Daemon._field_task, 0.9,
                                               lambda ref: ref.mode == DETOUR)
     assert worst < 0.1  # never the 0.2 s (x2 queries) of the rays
@@ -288,7 +288,7 @@ def test_the_leash_widens_to_its_cap_and_no_further_when_plans_keep_failing():
     from colpred_daemon.control.guidance.occupancy import OccupancyMap
     from colpred_daemon.control.guidance.planner import PlanRequest
 
-    cfg = GuidanceConfig()
+    cfg = stopped()
     m = OccupancyMap(0.2, 40.0, 60.0)
     xs, ys = np.meshgrid(np.arange(-1.0, 7.01, 0.1), np.arange(-4.0, 4.01, 0.1))
     m.mark_free(np.stack([xs.ravel(), ys.ravel()], axis=1), 0.0)
@@ -313,7 +313,7 @@ def test_the_leash_widens_to_its_cap_and_no_further_when_plans_keep_failing():
 
 def test_the_leash_cap_is_validated():
     with pytest.raises(ValueError, match="leash_max_m"):
-        GuidanceConfig(leash_m=4.5, leash_max_m=4.0).validate()
+        stopped(leash_m=4.5, leash_max_m=4.0).validate()
 
 
 def _wall_map(y_right: float, y_left: float):
@@ -335,7 +335,7 @@ def test_a_path_round_the_other_side_must_be_side_margin_cheaper():
 
     def side(snap, held, margin=3.0):
         req = PlanRequest(1, 0.0, cam, goal, leash, None, snap, held)
-        res = make_plan(GuidanceConfig(side_margin_m=margin), req)
+        res = make_plan(stopped(side_margin_m=margin), req)
         assert res.path and res.side == path_side(leash[0], goal, res.path)
         return res.side
 
@@ -349,7 +349,7 @@ def test_a_path_round_the_other_side_must_be_side_margin_cheaper():
 
 def test_the_layer_holds_the_side_its_plans_went_round_for_this_goal():
     f = BoxField(WALL)  # its near end 0.6 m left of the line: the plans go left
-    g = Guidance(GuidanceConfig(), f, MOUNT)
+    g = Guidance(stopped(), f, MOUNT)
     for k in range(5):
         _tick(g, f, 0.1 * k)
     assert g._side == 1.0 and g.requests.latest().value.side == 1.0
