@@ -16,6 +16,7 @@ import numpy as np
 from ...geometry.frames import quat_to_euler
 from .config import GuidanceConfig
 from .planner import REACHED_M
+from .selector import wrap
 
 
 def turn_rate(cfg: GuidanceConfig, bearing: float) -> float:
@@ -33,7 +34,7 @@ def facing_turn(cfg: GuidanceConfig, p: np.ndarray, q: np.ndarray, v: np.ndarray
     if float(np.hypot(*rel)) <= REACHED_M or float(np.hypot(*np.asarray(v)[:2])) >= cfg.align_speed:
         return None
     _, _, yaw = quat_to_euler(q)
-    bearing = math.remainder(math.atan2(rel[1], rel[0]) - yaw, 2.0 * math.pi)
+    bearing = wrap(math.atan2(rel[1], rel[0]) - yaw)
     if abs(bearing) <= cfg.align_angle:
         return None
     return turn_rate(cfg, bearing)

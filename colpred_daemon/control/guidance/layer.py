@@ -531,10 +531,10 @@ class Guidance:
     def _held_passage(self, t: float, cam: np.ndarray, yaw: float) -> Passage | None:
         """The newest plan's narrow passage; without one, the last passage a plan found, for
         ``passage_hold_s`` after it was last found, while the vehicle is within ``gap_ahead_m``
-        of it and within ``passage_hold_angle`` of the heading. (Close in front of a slot the network sees its far edges at a
-        slant: the map's one-cell channel through it closed for a view and opened again at
-        the next, and each closed view sent the plan round the wall's other end: window
-        1004.) Not once it lies behind the vehicle: a held "passage" between a wall's end and
+        of it and it lies within ``passage_hold_angle`` of the heading. (Close in front of a
+        slot the network sees its far edges at a slant: the map's one-cell channel through it
+        closed for a view and opened again at the next, and each closed view sent the plan
+        round the wall's other end: window 1004.) Not once it lies behind the vehicle: a held "passage" between a wall's end and
         the network's stray blocked cells, behind the vehicle as it left a dead end, turned it
         round and sent it back across the mouth (dead end 1072). A stall or a refused way
         forgets it (:meth:`_block_ahead`)."""
