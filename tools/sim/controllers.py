@@ -357,8 +357,8 @@ def episode_solver(spec: Any) -> tuple[Any, Any, Any]:
 def make_brain(spec: Any, scene: Any) -> NMPCBrain:
     """The brain for ``spec.controller`` (the solver from :func:`episode_solver`)."""
     ctrl, _, encoder = episode_solver(spec)
-    guidance = episode_guidance(spec, ctrl, scene)
     facing = guidance_config(spec)  # the daemon's: the turn toward the goal, layer or not
+    guidance = episode_guidance(spec, ctrl, scene, facing)
     if spec.controller in ("oracle", "no-avoidance"):
         return NMPCBrain(ctrl, spec.mount, spec.controller, oracle_obstacles=oracle_obstacles(scene),
                          oracle_prims=scene.primitives(), oracle_slots=ORACLE_SLOTS,
@@ -395,11 +395,11 @@ def collision_field(spec: Any, ctrl: Any, scene: Any, margin_logit: float) -> An
     return NetworkField(ctrl, margin_logit)
 
 
-def episode_guidance(spec: Any, ctrl: Any, scene: Any) -> Any:
-    """The guidance layer of a direct-engine episode, or None when off."""
+def episode_guidance(spec: Any, ctrl: Any, scene: Any, cfg: Any) -> Any:
+    """The guidance layer of a direct-engine episode with settings ``cfg``
+    (:func:`guidance_config`), or None when off."""
     from colpred_daemon.control.guidance import Guidance
 
-    cfg = guidance_config(spec)
     if not cfg.enabled:
         return None
     return Guidance(cfg, collision_field(spec, ctrl, scene, cfg.free_margin_logit), spec.mount)
