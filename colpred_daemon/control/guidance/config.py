@@ -37,6 +37,11 @@ class GuidanceConfig:
     # ... and has been for intervene_s (between pillars the NMPC slows down for a moment and
     # picks up again; in front of a wall it stays stopped).
     intervene_s: float = 1.0
+    # At pace with the line blocked and no ray in view open up to look_ahead_m (a wall across
+    # the view): brake (reference brake_speed) at once instead of flying on until the NMPC's
+    # constraint stops the vehicle about a metre from the wall, where the view of the wall
+    # shows little of it.
+    brake_when_blind: bool = False
     # After a new goal the NMPC gets this long to reach that pace before a blocked line lets the
     # layer step in (the start is no slowing down in front of something: with a pillar within
     # look_ahead_m of the start, the layer stepped in at the first image and lost the vehicle
