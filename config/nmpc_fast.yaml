@@ -61,10 +61,8 @@ nmpc:
 # At 3 m/s the NMPC's stop in front of a wall came too late for the defaults; tuning seeds at
 # 3 m/s under d455 with the near-field guard (docs/benchmarks.md "3 m/s with d455: the guard
 # and the layer stepping in sooner"): dead_end 1000-1009 6 -> 8/10, window 1000-1019 7 -> 10/20.
-# brake_when_blind: at pace, with no ray in view open (a wall across the view), brake at once
-# (tuning seeds at 3 m/s d455: window 1000-1059 40 -> 47/60, dead_end 1000-1019 18 -> 20/20;
-# docs/benchmarks.md "Braking in front of a wall").
+# Not here: brake_when_blind (the detour worlds gain, the corridor with the layer on loses 20 ->
+# 14/20 at 3 m/s d455; docs/benchmarks.md "Braking in front of a wall").
 guidance:
   intervene_speed: 0.5
   intervene_s: 0.3
-  brake_when_blind: true

@@ -187,7 +187,7 @@ def test_a_cluster_node_gets_the_4ms_profile_merged_as_one_file(tmp_path):
     assert on_node == guidance_config(specs[1]) and on_node != GuidanceConfig(enabled=True)
 
 
-def test_the_speed_profiles_step_the_detour_layer_in_sooner_and_brake_when_blind_only_when_it_is_on():
+def test_the_speed_profiles_step_the_detour_layer_in_sooner_and_only_when_it_is_on():
     from dataclasses import asdict
 
     from colpred_daemon.control.guidance import GuidanceConfig
@@ -200,7 +200,7 @@ def test_the_speed_profiles_step_the_detour_layer_in_sooner_and_brake_when_blind
         on = guidance_config(build_base_spec(parse_args(["--nmpc", nmpc, "--guidance"])))
         changed = {k: (defaults[k], v) for k, v in asdict(on).items() if defaults[k] != v}
         assert changed == {"enabled": (defaults["enabled"], True), "intervene_speed": (0.2, 0.5),
-                           "intervene_s": (1.0, 0.3), "brake_when_blind": (False, True)}, name
+                           "intervene_s": (1.0, 0.3)}, name
         assert not guidance_config(build_base_spec(parse_args(["--nmpc", nmpc]))).enabled
     assert guidance_config(build_base_spec(parse_args(["--guidance"]))).intervene_speed == 0.2
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 class GuidanceConfig:
     # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
     # default until every family holds on the benchmark at both speeds: window at 3 m/s with
-    # d455 sensing does not (71 % against 80 %, seeds 0-99, b780bc8; the 1.5 m/s figures are in
+    # d455 sensing does not (70 % against 80 %, seeds 0-99, 8aa1835; the 1.5 m/s figures are in
     # docs/benchmarks.md, detour worlds).
     enabled: bool = False
     # Re-selection rate of the sub-goal (the field is queried at most this often, and only with
@@ -40,7 +40,9 @@ class GuidanceConfig:
     # At pace with the line blocked and no ray in view open up to look_ahead_m (a wall across
     # the view): brake (reference brake_speed) at once instead of flying on until the NMPC's
     # constraint stops the vehicle about a metre from the wall, where the view of the wall
-    # shows little of it.
+    # shows little of it. Off (and not in the fast profile): at 3 m/s under d455 it gained in the
+    # detour worlds (tuning seeds 58 -> 67 of 80) and lost the corridor with the layer on (20 ->
+    # 14/20: a row of pillars fills the view too; docs/benchmarks.md "Braking in front of a wall").
     brake_when_blind: bool = False
     # After a new goal the NMPC gets this long to reach that pace before a blocked line lets the
     # layer step in (the start is no slowing down in front of something: with a pillar within
