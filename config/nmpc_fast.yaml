@@ -61,8 +61,8 @@ nmpc:
 # At 3 m/s the NMPC's stop in front of a wall came too late for the defaults; tuning seeds at
 # 3 m/s under d455 with the near-field guard (docs/benchmarks.md "3 m/s with d455: the guard
 # and the layer stepping in sooner"): dead_end 1000-1009 6 -> 8/10, window 1000-1019 7 -> 10/20.
-# Not here: brake_when_blind (the detour worlds gain, the corridor with the layer on loses 20 ->
-# 14/20 at 3 m/s d455; docs/benchmarks.md "Braking in front of a wall").
+# Braking at once in front of a wall across the view was measured and not kept (docs/benchmarks.md
+# "Braking in front of a wall": no gain on the benchmark seeds, the corridor with the layer on lost).
 guidance:
   intervene_speed: 0.5
   intervene_s: 0.3

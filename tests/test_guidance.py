@@ -93,27 +93,6 @@ def test_after_a_new_goal_the_nmpc_gets_the_start_grace_before_the_layer_steps_i
     assert modes(5.0, 5, (0.0, 0.0, 0.0)) == [DIRECT] * 5
 
 
-def test_brake_when_blind_brakes_at_pace_only_in_front_of_a_wall_across_the_view():
-    # at pace (1.5 m/s), the line blocked 2 m ahead: a wall across the whole view brakes at
-    # once (brake_speed), a pillar with open rays beside it does not (the NMPC swerves round it)
-    def first_refs(boxes, **kw):
-        f = BoxField(boxes)
-        g = Guidance(GuidanceConfig(**kw), f, MOUNT)
-        refs = []
-        for k in range(5):
-            f.set_view(0.0)
-            refs.append(_update(g, 0.1 * k, v=(1.5, 0.0, 0.0)))
-        return refs
-
-    wall = [(2.0, 2.3, -20.0, 20.0)]
-    pillar = [(2.0, 2.3, -0.3, 0.3)]
-    braked = first_refs(wall, brake_when_blind=True)
-    assert all(r.mode == DIRECT and np.allclose(r.goal, GOAL) for r in braked)
-    assert braked[-1].speed == pytest.approx(GuidanceConfig().brake_speed)
-    assert first_refs(wall)[-1].speed == 1.5  # off (the default): flies on
-    assert all(r.speed == 1.5 for r in first_refs(pillar, brake_when_blind=True))
-
-
 def test_blocked_centre_picks_the_free_side():
     # a wall 2 m ahead from y = -3 to y = 0.6: the centre and the right are blocked, the left free
     f = BoxField([(2.0, 2.3, -3.0, 0.6)])

@@ -37,13 +37,6 @@ class GuidanceConfig:
     # ... and has been for intervene_s (between pillars the NMPC slows down for a moment and
     # picks up again; in front of a wall it stays stopped).
     intervene_s: float = 1.0
-    # At pace with the line blocked and no ray in view open up to look_ahead_m (a wall across
-    # the view): brake (reference brake_speed) at once instead of flying on until the NMPC's
-    # constraint stops the vehicle about a metre from the wall, where the view of the wall
-    # shows little of it. Off (and not in the fast profile): at 3 m/s under d455 it gained in the
-    # detour worlds (tuning seeds 58 -> 67 of 80) and lost the corridor with the layer on (20 ->
-    # 14/20: a row of pillars fills the view too; docs/benchmarks.md "Braking in front of a wall").
-    brake_when_blind: bool = False
     # After a new goal the NMPC gets this long to reach that pace before a blocked line lets the
     # layer step in (the start is no slowing down in front of something: with a pillar within
     # look_ahead_m of the start, the layer stepped in at the first image and lost the vehicle

@@ -11,9 +11,7 @@ selection runs on each sample.
 
 Modes:
 * ``direct``  the straight line to the goal is in view and free (and, once a detour toward it
-              is on, not blocked in the map beyond the sensing range): the mission goal itself
-              (also while the NMPC keeps its pace past what blocks the line; at
-              ``brake_speed`` with ``brake_when_blind`` once no ray in view is open);
+              is on, not blocked in the map beyond the sensing range): the mission goal itself;
 * ``detour``  it is not, and the vehicle has been below ``intervene_speed`` x speed for
               ``intervene_s`` (while it keeps a pace, or slows for a moment, the NMPC
               copes, e.g. with pillars): a sub-goal along the path
@@ -312,10 +310,6 @@ class Guidance:
             # The line is blocked but the NMPC keeps its pace (a pillar it swerves around):
             # it copes; the layer steps in once it slows down in front of what blocks the way,
             # or, after a new goal, once it has not got going in start_grace_s.
-            if cfg.brake_when_blind and self._paced and s.best is None:
-                # Nothing in view is open (a wall across it, not a pillar): brake now, so
-                # that the layer takes over metres from the wall, not at the last one.
-                return Reference(goal, cfg.brake_speed, DIRECT)
             return Reference(goal, speed, DIRECT)
         dist = float(np.hypot(*(goal[:2] - cam[:2])))
         goal_yaw = math.atan2(goal[1] - cam[1], goal[0] - cam[0])
