@@ -13,7 +13,7 @@ from dataclasses import dataclass
 class GuidanceConfig:
     # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
     # default until every family holds on the benchmark at both speeds: window at 3 m/s with
-    # d455 sensing does not (70 % against 80 %, seeds 0-99, 8aa1835; the 1.5 m/s figures are in
+    # d455 sensing does not (67 % against 80 %, seeds 0-99; the 1.5 m/s figures are in
     # docs/benchmarks.md, detour worlds).
     enabled: bool = False
     # Re-selection rate of the sub-goal (the field is queried at most this often, and only with
