@@ -161,3 +161,21 @@ def test_udp_stub_raw_messages_rates_and_odometry():
     assert 55 <= counts["LOCAL_POSITION_NED"] <= 85  # 1.5 s at 50 Hz
     assert counts["ATTITUDE_QUATERNION"] == pytest.approx(counts["LOCAL_POSITION_NED"], abs=3)
     assert 30 <= counts["ODOMETRY"] <= 50
+
+
+def test_free_udp_port_lies_below_the_ephemeral_range_and_skips_a_taken_port():
+    """An ephemeral port can be taken by any socket's first send between the choice and the
+    daemon's bind; a port below that range cannot. A port in use is never handed out."""
+    import random
+    import socket
+
+    from tools.sim.fake_px4 import _ephemeral_ports
+
+    low, _ = _ephemeral_ports()
+    ports = [free_udp_port(random.Random(s)) for s in range(20)]
+    assert all(10000 <= p < low for p in ports)
+    first = free_udp_port(random.Random(7))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
+        held.bind(("127.0.0.1", first))
+        again = free_udp_port(random.Random(7))
+    assert again != first and 10000 <= again < low

@@ -28,10 +28,12 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -490,9 +492,39 @@ class FakePX4:
             nan_cov, 0, 0, 100))
 
 
-def free_udp_port() -> int:
+_EPHEMERAL_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+# Below 10000 live the well-known services a developer machine may run (databases, X, mDNS).
+_LOWEST_CHOSEN_PORT = 10000
+
+
+def _ephemeral_ports() -> tuple[int, int]:
+    try:
+        low, high = (int(v) for v in _EPHEMERAL_RANGE_FILE.read_text().split())
+        return low, high
+    except (OSError, ValueError):
+        return 32768, 60999  # Linux's default
+
+
+def free_udp_port(rng: random.Random | None = None) -> int:
+    """A UDP port free now, chosen below the kernel's ephemeral range when there is room.
+
+    Between this call and the daemon's bind (seconds: it imports torch first) any socket that
+    sends before binding, the fake autopilot's own included, takes a port from the ephemeral
+    range; a port outside it cannot be taken that way (a CI run lost one test to exactly that,
+    "Address already in use"). Which free port is chosen changes no result."""
     import socket
 
+    rng = rng or random.Random()
+    low, _ = _ephemeral_ports()
+    candidates = range(_LOWEST_CHOSEN_PORT, low)
+    for _ in range(64 if len(candidates) else 0):
+        port = rng.choice(candidates)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
