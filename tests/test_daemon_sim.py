@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -493,6 +494,51 @@ def test_guidance_scans_in_place_when_nothing_is_free_and_reports_it(autopilot):
         assert all(abs(sp.yaw_rate) > 0.5 for sp in sent)
 
     assert run(h, body) == 0
+
+
+class ProfiledSeeker(GoalSeeker):
+    """A controller that keeps each image's horizon profile (guidance field: depth) as
+    NeuralNMPC does, in the image field the layer's depth field reads."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.profiles: list = []
+
+    def set_image(self, z, camera_pose, profile=None) -> None:
+        super().set_image(z, camera_pose)
+        self.profiles.append(profile)
+
+    @property
+    def image_pose(self):
+        return self.images[-1][1] if self.images else None
+
+    def image_field(self):
+        if not self.images:
+            return None
+        return SimpleNamespace(c0=self.images[-1][1], profile=self.profiles[-1])
+
+
+def test_guidance_depth_field_gets_each_frames_measured_profile(autopilot):
+    """``guidance.field: depth``: the layer looks at the depth field, and every image reaches
+    the controller with its frame's profile (the mock camera's pillar, 40 m off, is beyond
+    range: every column far)."""
+    from colpred_daemon.control.guidance import DepthField
+
+    ctrl = ProfiledSeeker()
+    h = make(autopilot, {"guidance": {"enabled": True, "field": "depth"}}, ctrl=ctrl)
+
+    async def body(h):
+        await h.until(2.0)
+        assert isinstance(h.daemon.guidance.field, DepthField)
+        assert h.daemon.status()["guidance"]["enabled"]
+
+    assert run(h, body) == 0
+    assert ctrl.profiles and all(p is not None for p in ctrl.profiles)
+    width = h.daemon.parts.preprocessor.camera.width  # on the model camera (resampled)
+    assert all(p.z.shape == (width,) and p.far.all() for p in ctrl.profiles)
+    plain = ProfiledSeeker()
+    run(make(autopilot, {"guidance": {"enabled": True}}, ctrl=plain), lambda h: h.until(1.0))
+    assert plain.images and not any(plain.profiles)  # the network's field: no profile made
 
 
 def test_guidance_off_by_default_and_without_a_field(autopilot):

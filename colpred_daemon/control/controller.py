@@ -51,6 +51,7 @@ import numpy as np
 from ..geometry import CameraMount, Pose
 from ..geometry.frames import QUAT_NORM_TOL
 from ..perception.head import HeadWeights
+from ..perception.profile import DepthProfile
 from .backend import SolveResult, SolverBackend
 from .config import NMPCConfig
 from .dynamics import NU, NX, P, Q, U_ACCEL, U_PITCH_RATE, U_YAW_RATE, V, state_from_odometry
@@ -139,6 +140,7 @@ class ImageField:
     c0: Pose
     c0_rot: np.ndarray
     z_limit: float
+    profile: DepthProfile | None = None  # the frame's horizon profile (guidance field: depth)
 
     def logits(self, p_cam_w: np.ndarray) -> np.ndarray:
         """Head logits of camera positions (K, 3) in W, as the OCP judges its nodes."""
@@ -180,7 +182,10 @@ class NeuralNMPC:
         return NeuralNMPC(cfg, _head_from_model(model, cfg), mount or CameraMount(), cache_root)
 
     # -- inputs (never raise; rejected values are reported by step()) -------------------------
-    def set_image(self, z: np.ndarray, camera_pose: Pose) -> bool:
+    def set_image(self, z: np.ndarray, camera_pose: Pose,
+                  profile: DepthProfile | None = None) -> bool:
+        """The latent of a new image and its camera pose at capture (W_T_C0); ``profile``: the
+        frame's horizon profile, kept for the guidance layer's depth field (not used by the OCP)."""
         try:
             theta = self.head.params(z)
             cp = np.asarray(camera_pose.p, dtype=float).reshape(3)
@@ -202,6 +207,7 @@ class NeuralNMPC:
         self._c0_rot = self._c0.rot
         # The image part of every node's parameter row, packed once per image.
         self._params[:] = self.ocp.layout.pack(theta, self._c0, np.zeros(3), 0.0, 0.0)
+        self._profile = profile
         self._errors.pop("image", None)
         return True
 
@@ -285,6 +291,7 @@ class NeuralNMPC:
         self._theta: np.ndarray | None = None
         self._c0: Pose | None = None
         self._c0_rot = np.eye(3)
+        self._profile: DepthProfile | None = None
         self._avoid = self.cfg.avoidance
         self._errors: dict[str, str] = {}
 
@@ -417,7 +424,8 @@ class NeuralNMPC:
         """The current image's field, frozen (:class:`ImageField`); None before an image."""
         if self._c0 is None or self._theta is None:
             return None
-        return ImageField(self.head, self._theta, self._c0, self._c0_rot, self._z_limit)
+        return ImageField(self.head, self._theta, self._c0, self._c0_rot, self._z_limit,
+                          self._profile)
 
     def _setpoint(self, x0: np.ndarray, u0: np.ndarray) -> ControlCommand:
         # Scalar maths on purpose: numpy on 3/4-vectors costs ~10x more at 100 Hz.

@@ -282,6 +282,15 @@ class DepthPreprocessor:
         if self.near_guard is not None:
             self.near_guard.forget()
 
+    def measured(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
+        """The frame on the model camera as measured, nothing filled: normalized depth, 0 where
+        the device gave no data (a hole or no return), clipped to 1."""
+        intr = intr or self._model_intr
+        d = self.resample(no_return_as_far(check_depth(depth_m, intr), self.camera.d_max), intr)
+        out = np.where(d > self.min_depth_m, d, 0.0).astype(np.float32)
+        out *= np.float32(1.0 / self.camera.d_max)
+        return np.minimum(out, np.float32(1.0))
+
     def process_array(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
         """One frame of the stream (the near-field guard remembers the frame before)."""
         intr = intr or self._model_intr

@@ -38,8 +38,9 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from ..config.mission import MissionConfig
-from ..control.guidance import Guidance, NetworkField, Reference
+from ..control.guidance import DepthField, Guidance, NetworkField, Reference
 from ..control.guidance.step import guided_step
+from ..perception.profile import DepthProfile, depth_profile
 from ..geometry import CameraMount, Pose, quat_to_euler
 from ..perception.filling import DepthPreprocessor
 from ..sources.base import DepthFrame, DepthSource, PoseSource
@@ -78,6 +79,7 @@ class EncoderLike(Protocol):
 
 class ControllerLike(Protocol):
     def set_image(self, z: np.ndarray, camera_pose: Pose) -> None: ...
+    # (NeuralNMPC also takes ``profile=``: the image's depth profile, for the guidance layer)
 
     def set_state(self, x: np.ndarray) -> None: ...
 
@@ -111,6 +113,7 @@ class Latent:
     frame_seq: int
     fill_ms: float
     encode_ms: float
+    profile: DepthProfile | None = None  # the frame's horizon profile (guidance.field: depth)
 
 
 @dataclass(frozen=True)
@@ -433,7 +436,13 @@ class Daemon:
         t2 = time.perf_counter()
         if z.ndim != 1 or not np.all(np.isfinite(z)):
             raise ValueError(f"encoder returned an invalid latent (shape {z.shape})")
-        return Latent(z, frame.seq, (t1 - t0) * 1e3, (t2 - t1) * 1e3)
+        g = self.cfg.guidance
+        profile = None
+        if g.enabled and g.field == "depth":  # the layer's field: the frame as measured
+            pre = self.parts.preprocessor
+            profile = depth_profile(pre.measured(frame.depth_m, frame.intrinsics), pre.camera,
+                                    g.depth_clearance_m)
+        return Latent(z, frame.seq, (t1 - t0) * 1e3, (t2 - t1) * 1e3, profile)
 
     async def _perception_task(self) -> None:
         seq = 0
@@ -515,7 +524,11 @@ class Daemon:
             if at_capture is None:
                 self.stats.latents_without_pose += 1
             else:
-                ctrl.set_image(latent.value.z, self.mount.camera_pose(at_capture.pose))
+                cam = self.mount.camera_pose(at_capture.pose)
+                if latent.value.profile is None:
+                    ctrl.set_image(latent.value.z, cam)
+                else:
+                    ctrl.set_image(latent.value.z, cam, profile=latent.value.profile)
                 self._image_stamp = latent.stamp
                 self._pending_latency = latent.stamp
                 self._latent_landed = self._landed[1] if self._landed[0] == latent.seq else None
@@ -626,7 +639,10 @@ class Daemon:
             return None
         make_field = getattr(ctrl, "collision_field", None)
         if make_field is not None:
-            fld = make_field(cfg.free_margin_logit)
+            fld = make_field(cfg.free_margin_logit) if cfg.field == "network" else make_field(
+                cfg.free_margin_logit, cfg.field, cfg.depth_clearance_m)
+        elif cfg.field == "depth" and hasattr(ctrl, "image_field"):
+            fld = DepthField(ctrl, cfg.depth_clearance_m)
         elif hasattr(ctrl, "collision_logits"):
             fld = NetworkField(ctrl, cfg.free_margin_logit)
         else:

@@ -142,9 +142,18 @@ class NMPCBrain:
         # The device delivers metres (0 = no data); the daemon preprocesses that.
         # (a gap longer than the stale-depth limit: the near-field guard forgets the frame
         # before, as in the daemon)
-        z = self.encoder.encode(self.preprocess.process_stamped(frame.depth_m, frame.stamp,
-                                                                self.stale_depth_s))
-        self.ctrl.set_image(z, self.mount.camera_pose(at.pose))
+        img = self.preprocess.process_stamped(frame.depth_m, frame.stamp, self.stale_depth_s)
+        z = self.encoder.encode(img)
+        g = getattr(self.guidance, "cfg", None)
+        if g is not None and g.field == "depth":  # the layer's depth field, as in the daemon
+            from colpred_daemon.perception.profile import depth_profile
+
+            pre = self.preprocess
+            profile = depth_profile(pre.measured(frame.depth_m, getattr(frame, "intrinsics", None)), pre.camera,
+                                    g.depth_clearance_m)
+            self.ctrl.set_image(z, self.mount.camera_pose(at.pose), profile=profile)
+        else:
+            self.ctrl.set_image(z, self.mount.camera_pose(at.pose))
         self.last_image_t = frame.stamp
         self.images += 1
 
@@ -386,13 +395,15 @@ def guidance_config(spec: Any) -> Any:
                    and spec.controller != "no-avoidance")
 
 
-def collision_field(spec: Any, ctrl: Any, scene: Any, margin_logit: float) -> Any:
-    """The field the guidance layer of ``spec.controller`` queries."""
-    from colpred_daemon.control.guidance import NetworkField
+def collision_field(spec: Any, ctrl: Any, scene: Any, cfg: Any) -> Any:
+    """The field the guidance layer (settings ``cfg``) of ``spec.controller`` queries."""
+    from colpred_daemon.control.guidance import DepthField, NetworkField
 
     if spec.controller == "oracle":
         return ExactField(scene.primitives(), spec.camera_model, exact_field_clearance(spec))
-    return NetworkField(ctrl, margin_logit)
+    if cfg.field == "depth":
+        return DepthField(ctrl, cfg.depth_clearance_m)
+    return NetworkField(ctrl, cfg.free_margin_logit)
 
 
 def episode_guidance(spec: Any, ctrl: Any, scene: Any, cfg: Any) -> Any:
@@ -402,6 +413,6 @@ def episode_guidance(spec: Any, ctrl: Any, scene: Any, cfg: Any) -> Any:
 
     if not cfg.enabled:
         return None
-    return Guidance(cfg, collision_field(spec, ctrl, scene, cfg.free_margin_logit), spec.mount)
+    return Guidance(cfg, collision_field(spec, ctrl, scene, cfg), spec.mount)
 
 

@@ -64,13 +64,13 @@ class ProbedController:
     _cam: Any = None
     _exact: Any = None
 
-    def set_image(self, z: np.ndarray, camera_pose: Pose) -> Any:
+    def set_image(self, z: np.ndarray, camera_pose: Pose, profile: Any = None) -> Any:
         if self._exact is not None:  # the guidance field looks through this image's camera
             self._exact.set_view(camera_pose)
         if self.mode == "oracle":
             self._cam = camera_pose  # the latent is replaced by the obstacles at each step
             return True
-        return self.ctrl.set_image(z, camera_pose)
+        return self.ctrl.set_image(z, camera_pose, profile=profile)
 
     def set_odometry(self, p: np.ndarray, q: np.ndarray, v: np.ndarray) -> Any:
         self._pos = np.asarray(p, float)
@@ -82,14 +82,18 @@ class ProbedController:
     def set_avoidance(self, on: bool) -> None:
         self.ctrl.set_avoidance(on)
 
-    def collision_field(self, margin_logit: float) -> Any:
-        """The guidance layer's field: the network's (nmpc) or the exact geometry (oracle)."""
+    def collision_field(self, margin_logit: float, kind: str = "network",
+                        depth_clearance_m: float = 0.0) -> Any:
+        """The guidance layer's field: the network's or the depth image's (nmpc, ``kind``), or
+        the exact geometry (oracle)."""
         from .controllers import ExactField, exact_field_clearance
-        from colpred_daemon.control.guidance import NetworkField
+        from colpred_daemon.control.guidance import DepthField, NetworkField
 
         if self.mode == "oracle":
             self._exact = ExactField(self.prims, self.camera_model, self.clearance_m)
             return self._exact
+        if kind == "depth":
+            return DepthField(self.ctrl, depth_clearance_m)
         return NetworkField(self.ctrl, margin_logit)
 
     def prepare(self) -> bool:

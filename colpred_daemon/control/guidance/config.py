@@ -9,6 +9,9 @@ import math
 from dataclasses import dataclass
 
 
+FIELDS = ("network", "depth")
+
+
 @dataclass(frozen=True)
 class GuidanceConfig:
     # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
@@ -47,6 +50,18 @@ class GuidanceConfig:
     min_free_m: float = 1.2
     # A field point is free if its logit is below the NMPC's own bound less this margin.
     free_margin_logit: float = 0.25
+    # The field the layer looks at: "network" (the NMPC's own head, above) or "depth": the
+    # depth frame's horizon profile (perception/profile.py: the nearest measured surface per
+    # column within depth_clearance_m of the camera's height, the frame as measured, nothing
+    # filled: a hole says nothing), a camera point free in front of its column's surface and
+    # depth_clearance_m from every surface (the oracle's clearance: drone radius + the camera's
+    # offset + 8 cm). The NMPC keeps the network's constraint either way. At 3 m/s under d455
+    # the network's field, and the profile of the filled image the encoder sees, show an
+    # opening seen at a slant shut (stereo shadows and the filling widen its edges): tuning
+    # window 1000-1039 network 24/40, filled profile 24/40, measured profile 29/40, exact
+    # geometry 33/40 (docs/benchmarks.md "The layer's own field").
+    field: str = "network"
+    depth_clearance_m: float = 0.43
     # Extra cost (m) of an open ray next to a blocked one (it grazes a corner).
     graze_m: float = 0.5
     # The sub-goal is put at least this far along the chosen ray, beyond the NMPC's arrival
@@ -167,7 +182,7 @@ class GuidanceConfig:
                     "map_cell_m", "map_size_m", "map_forget_s", "map_step_m", "map_fill_m",
                     "plan_radius_m", "plan_rate_hz", "plan_latency_s", "plan_max_age_s", "near_band_m", "path_lookahead_m", "leash_m", "leash_max_m", "switch_margin_m", "stall_block_s",
                     "gap_clear_m", "gap_ahead_m", "lineup_tol_m", "brake_speed", "refuse_speed", "refuse_s", "look_max_angle",
-                    "passage_hold_angle")
+                    "passage_hold_angle", "depth_clearance_m")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -178,6 +193,8 @@ class GuidanceConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.field not in FIELDS:
+            raise ValueError(f"field must be one of {', '.join(FIELDS)}, got {self.field!r}")
         if self.map_headings < 3:
             raise ValueError(f"map_headings must be >= 3, got {self.map_headings}")
         if self.headings < 3:

@@ -69,6 +69,63 @@ class NetworkField:
                                   self.half_fov)
 
 
+class FrozenDepthField:
+    """:class:`DepthField` of one image: its horizon profile seen from its camera pose."""
+
+    SURFACE_EVERY = 4  # columns between the surface points a clearance is measured to
+
+    def __init__(self, image: Any, clearance_m: float, half_fov: float) -> None:
+        self.image = image
+        self.clearance_m = float(clearance_m)
+        self.half_fov = float(half_fov)
+
+    def view(self) -> Pose | None:
+        return None if self.image is None else self.image.c0
+
+    def free(self, points_w: np.ndarray) -> np.ndarray:
+        if self.image is None:
+            raise ValueError("no image yet")
+        pts = np.asarray(points_w, dtype=float).reshape(-1, 3)
+        profile = self.image.profile
+        if profile is None:  # an image without a profile says nothing is free
+            return np.zeros(len(pts), bool)
+        cam = profile.camera
+        view = self.image.c0
+        pc = (pts - view.p) @ view.rot  # camera frame (optical: z forward)
+        x, z = pc[:, 0], pc[:, 2]
+        _, col = cam.project(pc)
+        ok = (z > 0) & (np.abs(x) < z * math.tan(cam.alpha_h)) & (z < cam.d_max)
+        ok &= z < profile.z[col]  # in front of its column's surface (not behind a wall)
+        surf = profile.surface_xz(self.SURFACE_EVERY)
+        if len(surf) and ok.any():
+            q = np.stack([x[ok], z[ok]], axis=1)
+            d2 = ((q[:, None, :] - surf[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+            ok[ok] = d2 > self.clearance_m ** 2
+        return ok
+
+
+class DepthField:
+    """The depth image's own field (guidance ``field: depth``): a camera position is free when
+    the image sees it, in front of the surface in its column, and ``clearance_m`` from every
+    surface of the image's horizon profile (perception/profile.py). It needs the controller's
+    image to carry its profile (the daemon attaches one when this field is chosen)."""
+
+    def __init__(self, ctrl: Any, clearance_m: float) -> None:
+        self.ctrl = ctrl
+        self.clearance_m = float(clearance_m)
+        camera = getattr(getattr(ctrl, "head", None), "camera", None)
+        self.half_fov = float(camera.alpha_h) if camera is not None else math.pi / 4
+
+    def view(self) -> Pose | None:
+        return self.ctrl.image_pose
+
+    def free(self, points_w: np.ndarray) -> np.ndarray:
+        return self.frozen().free(points_w)
+
+    def frozen(self) -> FrozenDepthField:
+        return FrozenDepthField(self.ctrl.image_field(), self.clearance_m, self.half_fov)
+
+
 def camera_yaw(view: Pose) -> float:
     """Yaw (rad, ENU) of the optical axis z_C of a camera pose."""
     axis = view.rot[:, 2]

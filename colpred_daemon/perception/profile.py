@@ -1,0 +1,51 @@
+"""A depth frame's horizon profile: the nearest surface in each image column, at flight height.
+
+The guidance layer's ``depth`` field (control/guidance/field.py, ``guidance.field: depth``) reads
+walls and openings from it: per column, the nearest measured surface within ``band_m`` above or
+below the optical axis (the drone's own height band), from the frame as the camera measured it
+on the model camera (``DepthPreprocessor.measured``: nothing filled, so a stereo hole or a
+no-return region says nothing, as the device says nothing there). Camera frame and units as in
+geometry/camera.py (depth along z_C, normalized by d_max; 0 = no data).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import CameraModel
+
+FAR_SHARE = 0.98  # a column whose nearest surface is this close to d_max has none (no return)
+
+
+@dataclass(frozen=True)
+class DepthProfile:
+    z: np.ndarray  # (W,) depth along z_C of each column's nearest surface in the band (m); d_max: none
+    camera: CameraModel
+
+    @property
+    def far(self) -> np.ndarray:
+        """(W,) columns with no surface in range."""
+        return self.z >= FAR_SHARE * self.camera.d_max
+
+    def surface_xz(self, every: int = 1) -> np.ndarray:
+        """(K, 2) camera-frame (x, z) of the surfaces of every ``every``-th column."""
+        u = np.arange(0, self.camera.width, every)
+        keep = ~self.far[u]
+        u, z = u[keep], self.z[u[keep]]
+        x = (u + 0.5 - self.camera.cx) / self.camera.fx * z
+        return np.stack([x, z], axis=1)
+
+
+def depth_profile(image: np.ndarray, camera: CameraModel, band_m: float) -> DepthProfile:
+    """Profile of a frame on the model camera (H, W), normalized depth (0 = no data): in each
+    column the smallest depth among the pixels whose point lies within ``band_m`` of the optical
+    axis's height; d_max where none has a depth."""
+    img = np.asarray(image, np.float32)
+    if img.shape != camera.shape:
+        raise ValueError(f"image shape {img.shape} is not the camera's {camera.shape}")
+    z = img * np.float32(camera.d_max)
+    rows = np.abs((np.arange(camera.height, dtype=np.float32) + 0.5 - camera.cy) / camera.fy)
+    inside = (rows[:, None] * z <= band_m) & (z > 0)
+    zz = np.where(inside, z, np.float32(camera.d_max)).min(axis=0)
+    return DepthProfile(zz.astype(float), camera)
