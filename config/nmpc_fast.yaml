@@ -63,6 +63,10 @@ nmpc:
 # and the layer stepping in sooner"): dead_end 1000-1009 6 -> 8/10, window 1000-1019 7 -> 10/20.
 # Braking at once in front of a wall across the view was measured and not kept (docs/benchmarks.md
 # "Braking in front of a wall": no gain on the benchmark seeds, the corridor with the layer on lost).
+# The layer's field: the depth frame as measured, not the network (the NMPC keeps the network's
+# constraint): at 3 m/s under d455 the network shows an opening seen at a slant shut (docs/
+# benchmarks.md "The layer's own field": window 67 -> 78 % on the benchmark seeds).
 guidance:
   intervene_speed: 0.5
   intervene_s: 0.3
+  field: depth
