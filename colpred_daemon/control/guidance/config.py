@@ -16,7 +16,7 @@ FIELDS = ("network", "depth")
 class GuidanceConfig:
     # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
     # default until every family holds on the benchmark at both speeds: window at 3 m/s with
-    # d455 sensing does not (67 % against 80 %, seeds 0-99; the 1.5 m/s figures are in
+    # d455 sensing does not (78 % against 80 %, seeds 0-99; the 1.5 m/s figures are in
     # docs/benchmarks.md, detour worlds).
     enabled: bool = False
     # Re-selection rate of the sub-goal (the field is queried at most this often, and only with
@@ -55,11 +55,10 @@ class GuidanceConfig:
     # column within depth_clearance_m of the camera's height, the frame as measured, nothing
     # filled: a hole says nothing), a camera point free in front of its column's surface and
     # depth_clearance_m from every surface (the oracle's clearance: drone radius + the camera's
-    # offset + 8 cm). The NMPC keeps the network's constraint either way. At 3 m/s under d455
-    # the network's field, and the profile of the filled image the encoder sees, show an
-    # opening seen at a slant shut (stereo shadows and the filling widen its edges): tuning
-    # window 1000-1039 network 24/40, filled profile 24/40, measured profile 29/40, exact
-    # geometry 33/40 (docs/benchmarks.md "The layer's own field").
+    # offset + 8 cm). The NMPC keeps the network's constraint either way. The fast profiles
+    # use "depth": window at 3 m/s under d455, tuning seeds 1000-1039, network 28/40, measured
+    # profile 29/40, the exact geometry (a diagnosis) 33/40; benchmark seeds 67 -> 78 %
+    # (docs/benchmarks.md "The layer's own field").
     field: str = "network"
     depth_clearance_m: float = 0.43
     # Extra cost (m) of an open ray next to a blocked one (it grazes a corner).
