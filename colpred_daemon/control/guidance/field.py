@@ -32,34 +32,52 @@ def frozen(field: CollisionField) -> CollisionField:
     return field if freeze is None else freeze()
 
 
-class FrozenNetworkField:
-    """:class:`NetworkField` of one image (the controller's :class:`ImageField`)."""
+class _FrozenImageField:
+    """A field of one image (the controller's :class:`ImageField`: its code, camera pose and,
+    when made, its frame's profile), safe to query on another thread."""
 
-    def __init__(self, image: Any, free_logit: float, half_fov: float) -> None:
+    def __init__(self, image: Any, half_fov: float) -> None:
         self.image = image
-        self.free_logit = float(free_logit)
         self.half_fov = float(half_fov)
 
     def view(self) -> Pose | None:
         return None if self.image is None else self.image.c0
 
-    def free(self, points_w: np.ndarray) -> np.ndarray:
+    def _held(self) -> Any:
         if self.image is None:
             raise ValueError("no image yet")
-        return self.image.logits(points_w) <= self.free_logit
+        return self.image
 
 
-class NetworkField:
-    """The network's field, from the controller that holds the current image's code."""
+class _ControllerField:
+    """A field of the controller's current image."""
 
-    def __init__(self, ctrl: Any, margin_logit: float = 0.0) -> None:
+    def __init__(self, ctrl: Any) -> None:
         self.ctrl = ctrl
-        self.margin = float(margin_logit)
         camera = getattr(getattr(ctrl, "head", None), "camera", None)
         self.half_fov = float(camera.alpha_h) if camera is not None else math.pi / 4
 
     def view(self) -> Pose | None:
         return self.ctrl.image_pose
+
+
+class FrozenNetworkField(_FrozenImageField):
+    """:class:`NetworkField` of one image."""
+
+    def __init__(self, image: Any, free_logit: float, half_fov: float) -> None:
+        super().__init__(image, half_fov)
+        self.free_logit = float(free_logit)
+
+    def free(self, points_w: np.ndarray) -> np.ndarray:
+        return self._held().logits(points_w) <= self.free_logit
+
+
+class NetworkField(_ControllerField):
+    """The network's field, from the controller that holds the current image's code."""
+
+    def __init__(self, ctrl: Any, margin_logit: float = 0.0) -> None:
+        super().__init__(ctrl)
+        self.margin = float(margin_logit)
 
     def free(self, points_w: np.ndarray) -> np.ndarray:
         return self.ctrl.collision_logits(points_w) <= self.ctrl.free_logit - self.margin
@@ -69,28 +87,23 @@ class NetworkField:
                                   self.half_fov)
 
 
-class FrozenDepthField:
+class FrozenDepthField(_FrozenImageField):
     """:class:`DepthField` of one image: its horizon profile seen from its camera pose."""
 
     SURFACE_EVERY = 4  # columns between the surface points a clearance is measured to
 
     def __init__(self, image: Any, clearance_m: float, half_fov: float) -> None:
-        self.image = image
+        super().__init__(image, half_fov)
         self.clearance_m = float(clearance_m)
-        self.half_fov = float(half_fov)
-
-    def view(self) -> Pose | None:
-        return None if self.image is None else self.image.c0
 
     def free(self, points_w: np.ndarray) -> np.ndarray:
-        if self.image is None:
-            raise ValueError("no image yet")
+        image = self._held()
         pts = np.asarray(points_w, dtype=float).reshape(-1, 3)
-        profile = self.image.profile
+        profile = image.profile
         if profile is None:  # an image without a profile says nothing is free
             return np.zeros(len(pts), bool)
         cam = profile.camera
-        view = self.image.c0
+        view = image.c0
         pc = (pts - view.p) @ view.rot  # camera frame (optical: z forward)
         x, z = pc[:, 0], pc[:, 2]
         _, col = cam.project(pc)
@@ -104,20 +117,15 @@ class FrozenDepthField:
         return ok
 
 
-class DepthField:
-    """The depth image's own field (guidance ``field: depth``): a camera position is free when
+class DepthField(_ControllerField):
+    """The depth frame's own field (guidance ``field: depth``): a camera position is free when
     the image sees it, in front of the surface in its column, and ``clearance_m`` from every
-    surface of the image's horizon profile (perception/profile.py). It needs the controller's
+    surface of the frame's horizon profile (perception/profile.py). It needs the controller's
     image to carry its profile (the daemon attaches one when this field is chosen)."""
 
     def __init__(self, ctrl: Any, clearance_m: float) -> None:
-        self.ctrl = ctrl
+        super().__init__(ctrl)
         self.clearance_m = float(clearance_m)
-        camera = getattr(getattr(ctrl, "head", None), "camera", None)
-        self.half_fov = float(camera.alpha_h) if camera is not None else math.pi / 4
-
-    def view(self) -> Pose | None:
-        return self.ctrl.image_pose
 
     def free(self, points_w: np.ndarray) -> np.ndarray:
         return self.frozen().free(points_w)
