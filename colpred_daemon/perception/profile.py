@@ -20,7 +20,7 @@ FAR_SHARE = 0.98  # a column whose nearest surface is this close to d_max has no
 
 @dataclass(frozen=True)
 class DepthProfile:
-    z: np.ndarray  # (W,) depth along z_C of each column's nearest surface in the band (m); d_max: none
+    z: np.ndarray  # (W,) depth along z_C of the nearest surface in the band (m); d_max: none
     camera: CameraModel
 
     @property

@@ -40,9 +40,9 @@ import numpy as np
 from ..config.mission import MissionConfig
 from ..control.guidance import DepthField, Guidance, NetworkField, Reference
 from ..control.guidance.step import guided_step
-from ..perception.profile import DepthProfile, depth_profile
 from ..geometry import CameraMount, Pose, quat_to_euler
 from ..perception.filling import DepthPreprocessor
+from ..perception.profile import DepthProfile, depth_profile
 from ..sources.base import DepthFrame, DepthSource, PoseSource
 from ..vehicle.base import ZERO, LinkError, VehicleLink, VelocitySetpoint
 from . import control_socket

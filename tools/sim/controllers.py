@@ -149,8 +149,8 @@ class NMPCBrain:
             from colpred_daemon.perception.profile import depth_profile
 
             pre = self.preprocess
-            profile = depth_profile(pre.measured(frame.depth_m, getattr(frame, "intrinsics", None)), pre.camera,
-                                    g.depth_clearance_m)
+            measured = pre.measured(frame.depth_m, getattr(frame, "intrinsics", None))
+            profile = depth_profile(measured, pre.camera, g.depth_clearance_m)
             self.ctrl.set_image(z, self.mount.camera_pose(at.pose), profile=profile)
         else:
             self.ctrl.set_image(z, self.mount.camera_pose(at.pose))
