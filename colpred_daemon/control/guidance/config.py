@@ -56,9 +56,9 @@ class GuidanceConfig:
     # filled: a hole says nothing), a camera point free in front of its column's surface and
     # depth_clearance_m from every surface (the oracle's clearance: drone radius + the camera's
     # offset + 8 cm). The NMPC keeps the network's constraint either way. The fast profiles
-    # use "depth": window at 3 m/s under d455, tuning seeds 1000-1039, network 28/40, measured
-    # profile 29/40, the exact geometry (a diagnosis) 33/40; benchmark seeds 67 -> 78 %
-    # (docs/benchmarks.md "The layer's own field").
+    # use "depth": window at 3 m/s under d455, tuning seeds 1000-1079, network 53/80, measured
+    # profile 67/80 (the exact geometry, a diagnosis, 33/40 on 1000-1039); benchmark seeds
+    # 67 -> 78 % (docs/benchmarks.md "The layer's own field").
     field: str = "network"
     depth_clearance_m: float = 0.43
     # Extra cost (m) of an open ray next to a blocked one (it grazes a corner).
