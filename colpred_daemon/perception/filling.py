@@ -282,19 +282,26 @@ class DepthPreprocessor:
         if self.near_guard is not None:
             self.near_guard.forget()
 
-    def measured(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
-        """The frame on the model camera as measured, nothing filled: normalized depth, 0 where
-        the device gave no data (a hole or no return), clipped to 1."""
+    def _on_model_camera(self, depth_m: np.ndarray, intr: Intrinsics | None) -> np.ndarray:
         intr = intr or self._model_intr
-        d = self.resample(no_return_as_far(check_depth(depth_m, intr), self.camera.d_max), intr)
+        return self.resample(no_return_as_far(check_depth(depth_m, intr), self.camera.d_max), intr)
+
+    def _as_measured(self, d: np.ndarray) -> np.ndarray:
+        """Normalized depth on the model camera, nothing filled: 0 where the device gave no data
+        (a hole or no return), clipped to 1 (a new array)."""
         out = np.where(d > self.min_depth_m, d, 0.0).astype(np.float32)
         out *= np.float32(1.0 / self.camera.d_max)
         return np.minimum(out, np.float32(1.0))
 
+    def measured(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
+        """The frame on the model camera as measured (see ``_as_measured``)."""
+        return self._as_measured(self._on_model_camera(depth_m, intr))
+
     def process_array(self, depth_m: np.ndarray, intr: Intrinsics | None = None) -> np.ndarray:
         """One frame of the stream (the near-field guard remembers the frame before)."""
-        intr = intr or self._model_intr
-        d = self.resample(no_return_as_far(check_depth(depth_m, intr), self.camera.d_max), intr)
+        return self._prepared(self._on_model_camera(depth_m, intr))
+
+    def _prepared(self, d: np.ndarray) -> np.ndarray:
         if self.stereo_baseline_m > 0:
             d = fill_stereo_shadows(d, self.camera.fx, self.stereo_baseline_m, self.stereo_side,
                                     self.min_depth_m)
@@ -320,8 +327,17 @@ class DepthPreprocessor:
         stream longer than ``max_gap_s`` (a camera that stopped delivering, a run of rejected
         frames) the last frame taken is not "the frame before" any more, and it is forgotten
         as for a new stream. A rejected frame (ValueError) is not taken."""
+        return self.process_stamped_measured(depth_m, stamp, max_gap_s, intr, measured=False)[0]
+
+    def process_stamped_measured(self, depth_m: np.ndarray, stamp: float, max_gap_s: float,
+                                 intr: Intrinsics | None = None, measured: bool = True
+                                 ) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`process_stamped`, and (``measured``) the frame as measured on the model camera
+        (:meth:`measured`, normalized) from the same check and resampling; None when not asked."""
         if self._last_stamp is not None and stamp - self._last_stamp > max_gap_s:
             self.forget()
-        out = self.process_array(depth_m, intr)
+        d = self._on_model_camera(depth_m, intr)
+        raw = self._as_measured(d) if measured else None  # before the steps below touch d
+        out = self._prepared(d)
         self._last_stamp = stamp
-        return out
+        return out, raw

@@ -430,18 +430,17 @@ class Daemon:
         self.stats.perception_start_ms.append((self.clock.now() - frame.stamp) * 1e3)
         t0 = time.perf_counter()
         # after a gap longer than the depth freshness limit the guard forgets the frame before
-        img = self.parts.preprocessor.process(frame, self.cfg.failsafe.depth_max_age_s)
+        g, pre = self.cfg.guidance, self.parts.preprocessor
+        img, measured = pre.process_stamped_measured(  # measured: the depth field's profile
+            frame.depth_m, frame.stamp, self.cfg.failsafe.depth_max_age_s, frame.intrinsics,
+            measured=g.enabled and g.field == "depth")
         t1 = time.perf_counter()
         z = np.asarray(self.parts.encoder.encode(img), np.float32)
         t2 = time.perf_counter()
         if z.ndim != 1 or not np.all(np.isfinite(z)):
             raise ValueError(f"encoder returned an invalid latent (shape {z.shape})")
-        g = self.cfg.guidance
-        profile = None
-        if g.enabled and g.field == "depth":  # the layer's field: the frame as measured
-            pre = self.parts.preprocessor
-            profile = depth_profile(pre.measured(frame.depth_m, frame.intrinsics), pre.camera,
-                                    g.depth_clearance_m)
+        profile = (None if measured is None
+                   else depth_profile(measured, pre.camera, g.depth_clearance_m))
         return Latent(z, frame.seq, (t1 - t0) * 1e3, (t2 - t1) * 1e3, profile)
 
     async def _perception_task(self) -> None:

@@ -142,15 +142,15 @@ class NMPCBrain:
         # The device delivers metres (0 = no data); the daemon preprocesses that.
         # (a gap longer than the stale-depth limit: the near-field guard forgets the frame
         # before, as in the daemon)
-        img = self.preprocess.process_stamped(frame.depth_m, frame.stamp, self.stale_depth_s)
-        z = self.encoder.encode(img)
         g = getattr(self.guidance, "cfg", None)
-        if g is not None and g.field == "depth":  # the layer's depth field, as in the daemon
+        depth_field = g is not None and g.field == "depth"  # the layer's, as in the daemon
+        img, measured = self.preprocess.process_stamped_measured(
+            frame.depth_m, frame.stamp, self.stale_depth_s, measured=depth_field)
+        z = self.encoder.encode(img)
+        if measured is not None:
             from colpred_daemon.perception.profile import depth_profile
 
-            pre = self.preprocess
-            measured = pre.measured(frame.depth_m, getattr(frame, "intrinsics", None))
-            profile = depth_profile(measured, pre.camera, g.depth_clearance_m)
+            profile = depth_profile(measured, self.preprocess.camera, g.depth_clearance_m)
             self.ctrl.set_image(z, self.mount.camera_pose(at.pose), profile=profile)
         else:
             self.ctrl.set_image(z, self.mount.camera_pose(at.pose))
