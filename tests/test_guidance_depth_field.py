@@ -86,3 +86,16 @@ def test_the_field_key_is_validated():
     GuidanceConfig(field="depth").validate()
     with pytest.raises(ValueError, match="field must be one of network, depth"):
         GuidanceConfig(field="lidar").validate()
+
+
+def test_a_profile_is_made_when_first_read_not_when_the_frame_arrives():
+    # the daemon's perception task wraps each frame (on the setpoint path); the layer's field
+    # task, which reads it, makes it
+    measured = DepthPreprocessor(CAM).measured(_wall_frame(opening=(0.3, 1.8), hole_y=-0.5))
+    prof = depth_profile(measured, CAM, CLEAR)
+    assert "z" not in vars(prof)  # nothing made yet
+    z = prof.z
+    assert prof.z is z  # made once
+    assert z.shape == (CAM.width,) and np.isclose(z.min(), WALL_X - _view().p[0], atol=1e-3)
+    with pytest.raises(ValueError, match="not the camera's"):
+        depth_profile(measured[:, :-1], CAM, CLEAR)  # a wrong shape is caught at once

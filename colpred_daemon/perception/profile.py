@@ -6,10 +6,16 @@ below the optical axis (the drone's own height band), from the frame as the came
 on the model camera (``DepthPreprocessor.measured``: nothing filled, so a stereo hole or a
 no-return region says nothing, as the device says nothing there). Camera frame and units as in
 geometry/camera.py (depth along z_C, normalized by d_max; 0 = no data).
+
+A profile is made when first read, not when the frame arrives: the daemon's perception task
+only wraps the frame (the setpoint path pays nothing), and the layer's field task, which reads
+it at the layer's rate on its own lane, makes it there (0.9 / 5.1 ms p50 / p99 a frame,
+docs/benchmarks.md "The layer's own field").
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -18,10 +24,22 @@ from ..geometry import CameraModel
 FAR_SHARE = 0.98  # a column whose nearest surface is this close to d_max has none (no return)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DepthProfile:
-    z: np.ndarray  # (W,) depth along z_C of the nearest surface in the band (m); d_max: none
+    image: np.ndarray  # (H, W) the frame on the model camera, normalized depth (0 = no data)
     camera: CameraModel
+    band_m: float  # half height (m) of the band around the optical axis
+
+    @cached_property
+    def z(self) -> np.ndarray:
+        """(W,) depth along z_C of the nearest surface in the band (m); d_max where none: in
+        each column the smallest depth among the pixels whose point lies within ``band_m`` of
+        the optical axis's height."""
+        cam = self.camera
+        z = np.asarray(self.image, np.float32) * np.float32(cam.d_max)
+        rows = np.abs((np.arange(cam.height, dtype=np.float32) + 0.5 - cam.cy) / cam.fy)
+        inside = (rows[:, None] * z <= self.band_m) & (z > 0)
+        return np.where(inside, z, np.float32(cam.d_max)).min(axis=0).astype(float)
 
     @property
     def far(self) -> np.ndarray:
@@ -38,14 +56,9 @@ class DepthProfile:
 
 
 def depth_profile(image: np.ndarray, camera: CameraModel, band_m: float) -> DepthProfile:
-    """Profile of a frame on the model camera (H, W), normalized depth (0 = no data): in each
-    column the smallest depth among the pixels whose point lies within ``band_m`` of the optical
-    axis's height; d_max where none has a depth."""
-    img = np.asarray(image, np.float32)
-    if img.shape != camera.shape:
-        raise ValueError(f"image shape {img.shape} is not the camera's {camera.shape}")
-    z = img * np.float32(camera.d_max)
-    rows = np.abs((np.arange(camera.height, dtype=np.float32) + 0.5 - camera.cy) / camera.fy)
-    inside = (rows[:, None] * z <= band_m) & (z > 0)
-    zz = np.where(inside, z, np.float32(camera.d_max)).min(axis=0)
-    return DepthProfile(zz.astype(float), camera)
+    """Profile of a frame on the model camera (H, W), normalized depth (0 = no data); made when
+    first read (:attr:`DepthProfile.z`). The frame must not change afterwards (the
+    preprocessor's measured frame is a new array each time)."""
+    if np.shape(image) != camera.shape:
+        raise ValueError(f"image shape {np.shape(image)} is not the camera's {camera.shape}")
+    return DepthProfile(image, camera, float(band_m))
