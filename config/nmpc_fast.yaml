@@ -65,8 +65,12 @@ nmpc:
 # "Braking in front of a wall": no gain on the benchmark seeds, the corridor with the layer on lost).
 # The layer's field: the depth frame as measured, not the network (the NMPC keeps the network's
 # constraint): at 3 m/s under d455 the network shows an opening seen at a slant shut (docs/
-# benchmarks.md "The layer's own field": window 67 -> 78 % on the benchmark seeds).
+# benchmarks.md "The layer's own field": window 67 -> 78 % on the benchmark seeds). Its map
+# rays reach 4.5 m (the frame's range; the network's 3 m is its range limit): an opening off
+# the line is in view only on the approach, 3-4.5 m from the wall (docs/benchmarks.md "The
+# map's rays to 4.5 m": window tuning seeds 1000-1079 67 -> 78/80).
 guidance:
   intervene_speed: 0.5
   intervene_s: 0.3
   field: depth
+  map_depth_m: 4.5

@@ -355,3 +355,28 @@ def test_the_layer_holds_the_side_its_plans_went_round_for_this_goal():
     assert g._side == 1.0 and g.requests.latest().value.side == 1.0
     g.reset()  # a new goal: no side held
     assert g._side == 0.0
+
+
+@pytest.mark.parametrize("map_depth_m, seen", [(0.0, False), (4.5, True)])
+def test_map_rays_reach_map_depth_m_and_show_an_opening_seen_from_afar(map_depth_m, seen):
+    # A wall 3.5 m ahead with an opening 2 m off the line: on the approach the camera sees
+    # through it, but only rays deeper than 3.5 m (the default look_ahead_m is 3) reach it
+    from colpred_daemon.control.guidance.sampling import FieldQuery, sample_field
+
+    cfg = stopped(map_depth_m=map_depth_m)
+    assert cfg.map_depth == (map_depth_m or cfg.look_ahead_m)
+    f = BoxField([(3.5, 3.7, -9.0, 1.5), (3.5, 3.7, 2.7, 9.0)])
+    cam = f.view().p
+    s = sample_field(cfg, FieldQuery(1, 0.0, cam, GOAL, f, f.view()))
+    assert s.map_ds[-1] == pytest.approx(cfg.map_depth, abs=cfg.map_step_m)
+    g = Guidance(cfg, f, MOUNT)
+    g.map.observe(cam, s.map_yaws, s.map_ds, s.map_ok, 0.0, cfg.map_fill_m)
+    r, c, _ = g.map.index(np.array([[3.6, 2.1], [3.6, 0.0]]))  # in the opening; in the wall
+    through, wall = g.map.state[r, c]
+    assert bool(through == 1) is seen  # FREE through the opening only with the deeper rays
+    assert wall == (2 if seen else 0)  # the wall BLOCKED; beyond 3 m rays, not reached
+
+
+def test_map_depth_m_is_validated():
+    with pytest.raises(ValueError, match="map_depth_m"):
+        stopped(map_depth_m=-1.0).validate()

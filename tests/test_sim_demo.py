@@ -200,7 +200,8 @@ def test_the_speed_profiles_step_the_detour_layer_in_sooner_and_only_when_it_is_
         on = guidance_config(build_base_spec(parse_args(["--nmpc", nmpc, "--guidance"])))
         changed = {k: (defaults[k], v) for k, v in asdict(on).items() if defaults[k] != v}
         assert changed == {"enabled": (defaults["enabled"], True), "intervene_speed": (0.2, 0.5),
-                           "intervene_s": (1.0, 0.3), "field": ("network", "depth")}, name
+                           "intervene_s": (1.0, 0.3), "field": ("network", "depth"),
+                           "map_depth_m": (0.0, 4.5)}, name
         assert not guidance_config(build_base_spec(parse_args(["--nmpc", nmpc]))).enabled
     assert guidance_config(build_base_spec(parse_args(["--guidance"]))).intervene_speed == 0.2
 

@@ -115,6 +115,9 @@ class GuidanceConfig:
     map_forget_s: float = 60.0
     map_headings: int = 49  # rays per image into the map (finer than `headings`)
     map_step_m: float = 0.1
+    # Depth (m) of the map's rays; 0: look_ahead_m. The network's field knows 3 m (its range
+    # limit); the depth field knows the frame's range.
+    map_depth_m: float = 0.0
     map_fill_m: float = 0.25  # join two neighbouring rays' hits closer than this
     plan_radius_m: float = 8.0
     plan_rate_hz: float = 5.0
@@ -174,6 +177,11 @@ class GuidanceConfig:
     # along its axis in refuse_s (0: off).
     refuse_through_speed: float = 0.3
 
+    @property
+    def map_depth(self) -> float:
+        """Depth (m) of the map's rays."""
+        return self.map_depth_m or self.look_ahead_m
+
     def validate(self) -> None:
         positive = ("rate_hz", "fov_fraction", "ray_step_m", "look_ahead_m", "min_free_m",
                     "carrot_m", "scan_yaw_rate", "scan_accept_m", "align_angle", "hold_s", "look_at_goal_m", "look_interval_s", "stall_window_s",
@@ -188,7 +196,7 @@ class GuidanceConfig:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         for name in ("ray_start_m", "free_margin_logit", "graze_m", "intervene_speed", "intervene_s", "start_grace_s", "align_speed", "explore_goal_weight", "visit_weight", "blocked_weight", "turn_weight",
                      "unknown_cost", "near_cost", "lineup_m", "look_every_m", "passage_hold_s", "side_margin_m",
-                     "refuse_through_speed", "look_known_angle"):
+                     "refuse_through_speed", "look_known_angle", "map_depth_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

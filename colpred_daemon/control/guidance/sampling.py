@@ -57,7 +57,7 @@ def sample_field(cfg: GuidanceConfig, query: FieldQuery, with_map: bool = True) 
         half = cfg.fov_fraction * query.field.half_fov
         yaws = camera_yaw(query.view) + np.linspace(-half, half, cfg.map_headings)
         ok, ds = ray_samples(query.field, query.cam, yaws, cfg.ray_start_m, cfg.map_step_m,
-                             cfg.look_ahead_m)
+                             cfg.map_depth)
     else:
         yaws, ok, ds = np.zeros(0), np.zeros((0, 0), bool), np.zeros(0)
     return FieldSample(query.epoch, query.t, query.view, rays, yaws, ok, ds,
