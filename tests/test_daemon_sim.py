@@ -457,7 +457,7 @@ class WalledInSeeker(GoalSeeker):
         super().step()
         return Cmd()
 
-    def collision_field(self, margin_logit):
+    def collision_field(self, cfg):
         seeker = self
 
         class Blocked:

@@ -636,10 +636,9 @@ class Daemon:
         cfg = self.cfg.guidance
         if not cfg.enabled:
             return None
-        make_field = getattr(ctrl, "collision_field", None)
+        make_field = getattr(ctrl, "collision_field", None)  # its own (the simulator: the oracle exact)
         if make_field is not None:
-            fld = make_field(cfg.free_margin_logit) if cfg.field == "network" else make_field(
-                cfg.free_margin_logit, cfg.field, cfg.depth_clearance_m)
+            fld = make_field(cfg)
         elif cfg.field == "depth" and hasattr(ctrl, "image_field"):
             fld = DepthField(ctrl, cfg.depth_clearance_m)
         elif hasattr(ctrl, "collision_logits"):

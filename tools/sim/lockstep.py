@@ -82,19 +82,18 @@ class ProbedController:
     def set_avoidance(self, on: bool) -> None:
         self.ctrl.set_avoidance(on)
 
-    def collision_field(self, margin_logit: float, kind: str = "network",
-                        depth_clearance_m: float = 0.0) -> Any:
-        """The guidance layer's field: the network's or the depth image's (nmpc, ``kind``), or
-        the exact geometry (oracle)."""
+    def collision_field(self, cfg: Any) -> Any:
+        """The field of a guidance layer with settings ``cfg`` (GuidanceConfig): the network's
+        or the depth image's (nmpc, ``cfg.field``), or the exact geometry (oracle)."""
         from .controllers import ExactField, exact_field_clearance
         from colpred_daemon.control.guidance import DepthField, NetworkField
 
         if self.mode == "oracle":
             self._exact = ExactField(self.prims, self.camera_model, self.clearance_m)
             return self._exact
-        if kind == "depth":
-            return DepthField(self.ctrl, depth_clearance_m)
-        return NetworkField(self.ctrl, margin_logit)
+        if cfg.field == "depth":
+            return DepthField(self.ctrl, cfg.depth_clearance_m)
+        return NetworkField(self.ctrl, cfg.free_margin_logit)
 
     def prepare(self) -> bool:
         """Split RTI as the daemon runs it; not for the oracle, whose obstacles replace the
