@@ -14,10 +14,11 @@ FIELDS = ("network", "depth")
 
 @dataclass(frozen=True)
 class GuidanceConfig:
-    # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Off by
-    # default until every family holds on the benchmark at both speeds: window at 3 m/s with
-    # d455 sensing does not (78 % against 80 %, seeds 0-99; the 1.5 m/s figures are in
-    # docs/benchmarks.md, detour worlds).
+    # Off (the default): the NMPC gets the mission goal itself (the paper's reactive use). Every
+    # detour family holds on the benchmark at both speeds (docs/benchmarks.md, detour worlds);
+    # it stays off by default because the corridor and forest rows of the avoidance work (issue
+    # 11, every speed) were flown without it: turning it on for every mission means flying
+    # those again. A mission that needs detours turns it on.
     enabled: bool = False
     # Re-selection rate of the sub-goal (the field is queried at most this often, and only with
     # an image); the stall detector and memory run every control tick.
