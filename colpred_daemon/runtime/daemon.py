@@ -636,7 +636,8 @@ class Daemon:
         cfg = self.cfg.guidance
         if not cfg.enabled:
             return None
-        make_field = getattr(ctrl, "collision_field", None)  # its own (the simulator: the oracle exact)
+        # a controller may bring its own field (the simulator: exact geometry for the oracle)
+        make_field = getattr(ctrl, "collision_field", None)
         if make_field is not None:
             fld = make_field(cfg)
         elif cfg.field == "depth" and hasattr(ctrl, "image_field"):
