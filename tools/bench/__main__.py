@@ -1,4 +1,4 @@
-"""python -m tools.bench <name> [options]: benchmarks (dataset, encoder, nmpc, pipeline, recorder, soak, wakeup).
+"""python -m tools.bench <name> [options]: benchmarks (dataset, encoder, field, nmpc, pipeline, recorder, soak, wakeup).
 
 Each benchmark lives in ``tools/bench/<name>.py`` with ``main(argv) -> int``, imported only when
 asked for, so a missing or broken one does not stop the others.
@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 import sys
 
-BENCHMARKS = ("dataset", "encoder", "nmpc", "pipeline", "recorder", "soak", "wakeup")
+BENCHMARKS = ("dataset", "encoder", "field", "nmpc", "pipeline", "recorder", "soak", "wakeup")
 
 
 def main(argv: list[str] | None = None) -> int:
